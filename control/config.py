@@ -1,0 +1,173 @@
+"""The whole system's configuration as validated pydantic models (units in the field names).
+
+``load_config(overlays)`` reads ``config/default.yaml`` and deep-merges each overlay YAML onto
+it; validation errors name the offending key path (``ConfigError``).  Relative file paths in
+the configuration are resolved against the directory of the default file.
+"""
+
+from __future__ import annotations
+
+import copy
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from control.frames import RigidTransform
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+
+
+class Strict(BaseModel):
+    """Base of every config model: unknown keys and non-finite numbers are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _rotation(v: list[list[float]]) -> list[list[float]]:
+    r = np.asarray(v, dtype=float)
+    if r.shape != (3, 3):
+        raise ValueError("rotation must be a 3x3 matrix")
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0.999:
+        raise ValueError("rotation must be a proper rotation matrix (orthonormal, det = +1)")
+    return v
+
+
+class TransformConfig(Strict):
+    """``x_to = rotation · x_from + translation_m``."""
+
+    rotation: list[list[float]] = Field(default_factory=lambda: np.eye(3).tolist())
+    translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    _check_rot = field_validator("rotation")(_rotation)
+
+    def transform(self) -> RigidTransform:
+        return RigidTransform(np.asarray(self.rotation, dtype=float), np.asarray(self.translation_m, dtype=float))
+
+
+class MagneticsConfig(Strict):
+    """Field models: the one the controller allocates with (and the twin's truth lives in ``twin``)."""
+
+    model_file: Path = Path("navion/Navion_2_Calibration_24-02-2020.yaml")
+    mpem_to_world: TransformConfig = TransformConfig(
+        rotation=[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], translation_m=(0.0, 0.0, 0.20)
+    )
+
+
+class CoilsConfig(Strict):
+    """Coil hardware limits (Navion: 7.5 Ω coils; the paper's amplifiers run 45 A)."""
+
+    n_coils: int = Field(3, ge=1, le=8)
+    current_limit_a: float = Field(45.0, gt=0.0, le=60.0)
+    resistance_ohm: float = Field(7.5, gt=0.0)
+    slew_limit_a_per_s: float = Field(3000.0, gt=0.0)
+
+
+class TipConfig(Strict):
+    """The tip magnet: 0.6 mm × 9 mm tube, 2.47 mm³, b_r = 0.28 T → |m| ≈ 5.5e-4 A m²."""
+
+    m_abs_am2: float = Field(5.5e-4, gt=0.0)
+    lever_m: float = Field(0.010, ge=0.0)
+    magnet_length_m: float = Field(0.009, gt=0.0)
+    magnet_diameter_m: float = Field(0.0006, gt=0.0)
+
+
+class HolderConfig(Strict):
+    """Holder frame H in W (registered by motion capture on hardware; nominal here)."""
+
+    world_from_holder: TransformConfig = TransformConfig(
+        rotation=[[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], translation_m=(0.0, 0.0, 0.437)
+    )
+
+
+class AllocationConfig(Strict):
+    """Torque allocation (paper Eq. regularized_allocation)."""
+
+    method: Literal["constrained", "pinv", "clip"] = "constrained"
+    epsilon: float = Field(1e-6, gt=0.0, lt=1.0)
+
+
+class Config(Strict):
+    """The whole system."""
+
+    magnetics: MagneticsConfig = MagneticsConfig()
+    coils: CoilsConfig = CoilsConfig()
+    tip: TipConfig = TipConfig()
+    holder: HolderConfig = HolderConfig()
+    allocation: AllocationConfig = AllocationConfig()
+
+    base_dir: Path = CONFIG_DIR
+
+    def resolve(self, path: Path | str) -> Path:
+        """A config path relative to the default config directory (absolute paths unchanged)."""
+        p = Path(path)
+        return p if p.is_absolute() else (self.base_dir / p).resolve()
+
+    @cached_property
+    def mpem_to_world(self) -> RigidTransform:
+        return self.magnetics.mpem_to_world.transform()
+
+    @cached_property
+    def world_from_holder(self) -> RigidTransform:
+        return self.holder.world_from_holder.transform()
+
+
+class ConfigError(ValueError):
+    """A configuration that does not validate; the message names every offending key."""
+
+
+def deep_merge(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge: mappings merge key by key, everything else is replaced."""
+    out = copy.deepcopy(base)
+    for k, v in overlay.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read config {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {path}: top level must be a mapping")
+    return data
+
+
+def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err["loc"])
+        parts.append(f"{prefix}{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    data = dict(data)
+    data.setdefault("base_dir", str(CONFIG_DIR))
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError("invalid configuration: " + format_validation_error(exc)) from exc
+
+
+def load_config_dict(overlays: list[Path | str] | None = None, extra: dict[str, Any] | None = None) -> dict:
+    """The merged raw configuration mapping (default ← overlays ← extra)."""
+    data = _read_yaml(DEFAULT_CONFIG)
+    for ov in overlays or []:
+        data = deep_merge(data, _read_yaml(Path(ov)))
+    if extra:
+        data = deep_merge(data, extra)
+    return data
+
+
+def load_config(overlays: list[Path | str] | None = None, extra: dict[str, Any] | None = None) -> Config:
+    """Default configuration with each overlay YAML (then ``extra``) deep-merged onto it."""
+    return config_from_dict(load_config_dict(overlays, extra))
