@@ -18,7 +18,7 @@ import numpy as np
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``skew(v) w = v × w`` (3, 3)."""
-    x, y, z = np.asarray(v, dtype=float)
+    x, y, z = (float(c) for c in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 

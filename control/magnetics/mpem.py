@@ -84,6 +84,7 @@ class MpemModel:
             dirs=np.vstack(dirs),
             coeffs=np.vstack(co),
             onehot=onehot,
+            onehot_t=np.ascontiguousarray(onehot.T),
         )
 
     @property
@@ -100,15 +101,16 @@ class MpemModel:
         lead = p.shape[:-1]
         pk = self._packed
         b_s, g_s = source_field_gradient(p.reshape(-1, 3), pk["pos"], pk["dirs"], pk["coeffs"])
-        b = np.einsum("nsi,sc->nci", b_s, pk["onehot"])
-        g = np.einsum("nsij,sc->ncij", g_s, pk["onehot"])
+        n = b_s.shape[0]
+        b = pk["onehot_t"] @ b_s  # (C, S) @ (N, S, 3) → (N, C, 3)
+        g = pk["onehot_t"] @ g_s.reshape(n, -1, 9)
         return b.reshape(*lead, self.n_coils, 3), g.reshape(*lead, self.n_coils, 3, 3)
 
     def actuation_matrix(self, p_m: np.ndarray) -> np.ndarray:
         """``A(p)`` (…, 8, 3): rows b (3) and g (5, paper order) per ampere of each coil."""
         b, g = self.field_gradient_per_amp(p_m)
-        rows = np.concatenate([b, gradient_five(g)], axis=-1)  # (…, C, 8)
-        return np.swapaxes(rows, -1, -2)
+        gf = g.reshape(*g.shape[:-2], 9)[..., _FIVE]
+        return np.swapaxes(np.concatenate([b, gf], axis=-1), -1, -2)  # (…, 8, C)
 
     def offset_field(self, p_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Current-independent field (…, 3) T and gradient (…, 3, 3) T/m; zero without an Offset coil."""
@@ -125,6 +127,9 @@ class MpemModel:
         i = np.asarray(currents_a, dtype=float)
         b0, g0 = self.offset_field(p_m)
         return np.einsum("...ci,...c->...i", b_c, i) + b0, np.einsum("...cij,...c->...ij", g_c, i) + g0
+
+
+_FIVE = np.array([0, 1, 2, 4, 5])  # flat indices of G00, G01, G02, G11, G12
 
 
 def gradient_five(g: np.ndarray) -> np.ndarray:
@@ -160,38 +165,51 @@ def source_field_gradient(
     """Field (N, S, 3) and gradient (N, S, 3, 3) of S axisymmetric multipole sources at N points.
 
     ``coeffs`` (S, K) holds B_1..B_K.  Analytic derivative of
-    ``b = B r^-(n+2) [c(u) r̂ − P_n'(u) z]`` with ``c = (n+1) P_n + u P_n'``.
+    ``b = B r^-(n+2) [c(u) r̂ − P_n'(u) z]`` with ``c = (n+1) P_n + u P_n'``; for a pure dipole
+    (K = 1) this is ``G = 3 B_1 r^-4 [z r̂ᵀ + r̂ zᵀ + u I − 5 u r̂ r̂ᵀ]``.
     """
     r = p_m[:, None, :] - pos_m[None, :, :]  # (N, S, 3)
-    rn = np.sqrt(np.einsum("nsi,nsi->ns", r, r))
-    rh = r / rn[..., None]
-    u = np.einsum("nsi,si->ns", rh, dirs)
+    rn = np.sqrt((r * r).sum(axis=-1))
+    inv_r = 1.0 / rn
+    rh = r * inv_r[..., None]
+    u = (rh * dirs).sum(axis=-1)
+    zz = np.broadcast_to(dirs, r.shape)
+    if coeffs.shape[1] == 1:
+        scale = coeffs[:, 0] * inv_r**3  # (N, S)
+        b = scale[..., None] * (3.0 * u[..., None] * rh - zz)
+        f = (3.0 * scale * inv_r)[..., None, None]
+        uu = u[..., None, None]
+        outer_rz = rh[..., :, None] * zz[..., None, :]
+        rr = rh[..., :, None] * rh[..., None, :]
+        g = f * (outer_rz + np.swapaxes(outer_rz, -1, -2) + uu * _EYE - 5.0 * uu * rr)
+        return b, g
     k = coeffs.shape[1]
     P, dP, ddP = _legendre(u, k)  # (N, S, K)
     orders = np.arange(1, k + 1)
     c = (orders + 1) * P + u[..., None] * dP
     dc = (orders + 2) * dP + u[..., None] * ddP
-    scale = coeffs[None] * rn[..., None] ** (-(orders + 2))  # (N, S, K)
-    # Sum over orders with the order-dependent factors folded in.
-    sc = np.einsum("nsk,nsk->ns", scale, c)
-    sdp = np.einsum("nsk,nsk->ns", scale, dP)
-    b = sc[..., None] * rh - sdp[..., None] * dirs[None]
+    scale = coeffs[None] * inv_r[..., None] ** (orders + 2)  # (N, S, K)
+    sc = (scale * c).sum(axis=-1)
+    sdp = (scale * dP).sum(axis=-1)
+    b = sc[..., None] * rh - sdp[..., None] * zz
     # Gradient pieces; du/dx_j = (z_j − u r̂_j)/r, dr̂_i/dx_j = (δ_ij − r̂_i r̂_j)/r.
-    inv_r = 1.0 / rn
-    du = (dirs[None] - u[..., None] * rh) * inv_r[..., None]  # (N, S, 3)
-    radial = np.einsum("nsk,nsk->ns", scale * (orders + 2), c)
-    radial_dp = np.einsum("nsk,nsk->ns", scale * (orders + 2), dP)
-    sdc = np.einsum("nsk,nsk->ns", scale, dc)
-    sddp = np.einsum("nsk,nsk->ns", scale, ddP)
-    eye = np.eye(3)
+    du = (zz - u[..., None] * rh) * inv_r[..., None]  # (N, S, 3)
+    radial = (scale * (orders + 2) * c).sum(axis=-1)
+    radial_dp = (scale * (orders + 2) * dP).sum(axis=-1)
+    sdc = (scale * dc).sum(axis=-1)
+    sddp = (scale * ddP).sum(axis=-1)
+    rr = rh[..., :, None] * rh[..., None, :]
     g = (
-        -(inv_r * radial)[..., None, None] * rh[..., :, None] * rh[..., None, :]
-        + (inv_r * radial_dp)[..., None, None] * dirs[None, :, :, None] * rh[..., None, :]
+        -(inv_r * radial)[..., None, None] * rr
+        + (inv_r * radial_dp)[..., None, None] * zz[..., :, None] * rh[..., None, :]
         + sdc[..., None, None] * rh[..., :, None] * du[..., None, :]
-        + (sc * inv_r)[..., None, None] * (eye - rh[..., :, None] * rh[..., None, :])
-        - sddp[..., None, None] * dirs[None, :, :, None] * du[..., None, :]
+        + (sc * inv_r)[..., None, None] * (_EYE - rr)
+        - sddp[..., None, None] * zz[..., :, None] * du[..., None, :]
     )
     return b, g
+
+
+_EYE = np.eye(3)
 
 
 def _read_coil(name: str, node: dict) -> CoilSources:

@@ -16,7 +16,7 @@ def m_b(m_am2: np.ndarray) -> np.ndarray:
 
 def m_g(m_am2: np.ndarray) -> np.ndarray:
     """``M_g(m)`` (3, 5): gradient 5-vector (T/m) → force ``f = ∇(m·b)`` (N)."""
-    mx, my, mz = np.asarray(m_am2, dtype=float)
+    mx, my, mz = (float(c) for c in m_am2)
     return np.array(
         [
             [mx, my, mz, 0.0, 0.0],
@@ -52,10 +52,13 @@ def effective_torque(n: np.ndarray, m_abs_am2: float, lever_m: float, b_t: np.nd
 
 
 def allocation_from_actuation(a_8x3: np.ndarray, n: np.ndarray, m_abs_am2: float, lever_m: float) -> np.ndarray:
-    """``Λ = J(n) M(|m| n) A`` (3, C) from an actuation matrix A (8, C)."""
+    """``Λ = J(n) M(|m| n) A`` (3, C) from an actuation matrix A (8, C).
+
+    Evaluated as ``skew(n) (|m| A_b + ℓ M_g(m) A_g)`` (m = |m| n, one cross-product matrix).
+    """
     n = np.asarray(n, dtype=float)
     m = m_abs_am2 * n
-    return skew(m) @ a_8x3[:3] + lever_m * skew(n) @ (m_g(m) @ a_8x3[3:])
+    return skew(n) @ (m_abs_am2 * a_8x3[:3] + lever_m * (m_g(m) @ a_8x3[3:]))
 
 
 def allocation_matrix(n: np.ndarray, p: np.ndarray, model: MpemModel, m_abs: float, lever_m: float) -> np.ndarray:

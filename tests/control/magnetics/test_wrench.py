@@ -21,7 +21,8 @@ def test_force_matrix_is_gradient_of_energy(navion: MpemModel, rng: np.random.Ge
         m = 5.5e-4 * _unit(rng)
         _, g = navion.field(p, i)
         h = 1e-6
-        fd = np.array([(m @ navion.field(p + h * e, i)[0] - m @ navion.field(p - h * e, i)[0]) / (2 * h) for e in np.eye(3)])
+        energy = [m @ navion.field(p + h * e, i)[0] - m @ navion.field(p - h * e, i)[0] for e in np.eye(3)]
+        fd = np.array(energy) / (2 * h)
         np.testing.assert_allclose(m_g(m) @ gradient_five(g), fd, rtol=1e-6, atol=1e-15)
 
 
@@ -46,4 +47,4 @@ def test_allocation_equals_direct_wrench(navion: MpemModel, rng: np.random.Gener
         tau_c, tau, f = effective_torque(n, 5.5e-4, 0.01, b, gradient_five(g))
         np.testing.assert_allclose(allocation_matrix(n, p, navion, 5.5e-4, 0.01) @ i, tau_c, rtol=1e-10, atol=1e-18)
         np.testing.assert_allclose(tau, skew(5.5e-4 * n) @ b)
-        np.testing.assert_allclose(f, np.cross(np.zeros(3), b) + m_g(5.5e-4 * n) @ gradient_five(g))
+        np.testing.assert_allclose(f, m_g(5.5e-4 * n) @ gradient_five(g))
