@@ -33,3 +33,14 @@ holder:
 allocation:
   method: constrained            # constrained | pinv | clip
   epsilon: 1.0e-6                # regularisation of Eq. regularized_allocation
+
+server:
+  host: 127.0.0.1                # bind address (console reachable from this machine only)
+  port: 8000                     # REST + WebSockets + web console
+  viser_port: 8080               # viser 3D view (view-only)
+  record_dir: runs               # MCAP recordings, trial outputs and the trial registry
+  claim_timeout_s: 10.0          # operator claim released after this long without a message
+  max_body_bytes: 65536          # larger request bodies are refused (413)
+  telemetry_max_hz: 60.0         # /ws/telemetry rate cap per client
+  viser_max_hz: 30.0             # 3D view update rate cap
+  allow_fault_injection: false   # test-only twin fault knobs over REST (never on hardware)

@@ -17,6 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from control.frames import RigidTransform
+from server.config import ServerConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -99,6 +100,7 @@ class Config(Strict):
     tip: TipConfig = TipConfig()
     holder: HolderConfig = HolderConfig()
     allocation: AllocationConfig = AllocationConfig()
+    server: ServerConfig = ServerConfig()
 
     base_dir: Path = CONFIG_DIR
 

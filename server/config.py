@@ -1,0 +1,47 @@
+"""The ``server:`` configuration section (REST/WebSocket server, viser view, recording, registry).
+
+Defaults bind to 127.0.0.1 only.  The optional API key guards ``POST /api/operator/claim`` (and
+trial submission); it is read from the environment variable ``api_key_env`` or the file
+``api_key_file`` and never logged or returned by ``GET /api/config``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Strict(BaseModel):
+    # Same policy as control.config.Strict (not imported: control.config imports this module).
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class ServerConfig(Strict):
+    """Server, viser view, recorder and trial registry settings (units in the names)."""
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    viser_enabled: bool = True
+    viser_host: str = "127.0.0.1"
+    viser_port: int = Field(8080, ge=0, le=65535)
+    # Recordings (MCAP) of live sessions and trial outputs; relative to the working directory.
+    record_dir: Path = Path("runs")
+    record_live: bool = True
+    registry_file: str = "trials.sqlite"          # inside record_dir unless absolute
+    claim_timeout_s: float = Field(10.0, gt=0.0, le=3600.0)
+    api_key_env: str | None = None                # name of an environment variable holding the key
+    api_key_file: Path | None = None              # or a file holding it (first line)
+    max_body_bytes: int = Field(65536, ge=256, le=16 * 1024 * 1024)
+    telemetry_max_hz: float = Field(60.0, gt=0.0, le=200.0)
+    telemetry_initial_credit: int = Field(2, ge=1, le=1000)
+    telemetry_max_credit: int = Field(120, ge=1, le=10000)
+    viser_max_hz: float = Field(30.0, gt=0.0, le=120.0)
+    loop_call_timeout_s: float = Field(2.0, gt=0.0, le=60.0)
+    loop_start_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
+    loop_auto_restart: bool = False               # restart a dead loop without waiting for POST /api/reset
+    loop_seed: int = 0
+    # Test-only: accept {"type": "fault_knobs", ...} on POST /api/debug/fault_knobs (twin only).
+    allow_fault_injection: bool = False
+    batch_trial_workers: int = Field(1, ge=1, le=8)
+    recording_flush_s: float = Field(0.5, gt=0.0, le=1.0)
