@@ -1,0 +1,282 @@
+"""Allocation (paper Eqs. current_to_torque, regularized_allocation, nullspace_current_norm)
+against independent oracles: numpy's pinv, a plain loop over the box faces, scipy's bounded
+least squares, and torques built from ``nᵀΛ = 0``."""
+
+from __future__ import annotations
+
+from itertools import product
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from control.allocation import (
+    QpAllocator,
+    allocate,
+    allocate_field,
+    allocation_matrix,
+    constrained_objective,
+    nullspace,
+    solve_box_qp_exact,
+)
+from control.config import Config
+from control.magnetics import MpemModel
+
+I_MAX = 45.0
+EPS = 1e-6
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _pose(config: Config, navion: MpemModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(Λ, n) at a random pose of the Navion workspace (W: |x|, |y| ≤ 0.1 m, z ∈ [0.25, 0.55] m)."""
+    p_w = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.25, 0.55)])
+    n = _unit(rng)
+    p_m = config.mpem_to_world.inverse().apply(p_w)
+    return allocation_matrix(n, p_m, navion, config.tip.m_abs_am2, config.tip.lever_m), n
+
+
+def _enumerate_oracle(lam: np.ndarray, tau: np.ndarray, i_max: float, eps: float) -> tuple[np.ndarray, float]:
+    """Plain loop over the 27 faces in physical units: on each face solve the reduced normal
+    equations, keep the in-bounds point of lowest objective."""
+    w = eps * np.linalg.norm(lam, 2) ** 2
+    h = lam.T @ lam + w * np.eye(3)
+    b = lam.T @ tau
+    best, best_f = None, np.inf
+    for face in product((None, -i_max, i_max), repeat=3):
+        free = [k for k in range(3) if face[k] is None]
+        x = np.array([0.0 if v is None else v for v in face])
+        if free:
+            fixed = [k for k in range(3) if face[k] is not None]
+            rhs = b[free] - h[np.ix_(free, fixed)] @ x[fixed]
+            x[free] = np.linalg.solve(h[np.ix_(free, free)], rhs)
+        if np.abs(x).max() > i_max * (1 + 1e-12):
+            continue
+        f = constrained_objective(lam, tau, x, eps)
+        if f < best_f:
+            best, best_f = x, f
+    return best, best_f
+
+
+def _saturating_torque(lam: np.ndarray, n: np.ndarray, rng: np.random.Generator, lo: float, hi: float) -> np.ndarray:
+    """A torque ⟂ n (realisable direction) scaled so that ‖Λ⁺τ‖∞ = k ī, k ∈ [lo, hi]."""
+    u = np.cross(n, rng.normal(size=3))
+    u *= I_MAX / np.abs(np.linalg.pinv(lam) @ u).max()
+    return u * rng.uniform(lo, hi)
+
+
+def test_pinv_exact_when_feasible(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    solver = QpAllocator()
+    for _ in range(300):
+        lam, n = _pose(config, navion, rng)
+        tau = _saturating_torque(lam, n, rng, 0.05, 0.99)
+        ref = np.linalg.pinv(lam, rcond=1e-9) @ tau
+        for method in ("pinv", "constrained", "clip"):
+            r = allocate(lam, tau, I_MAX, method=method, solver=solver)
+            assert r.method == "pinv" and not r.active_constraint and not r.pinv_violation
+            np.testing.assert_allclose(r.currents_a, ref, rtol=1e-9, atol=1e-9)
+            assert r.residual_rel < 1e-10
+            assert np.abs(r.currents_a).max() <= I_MAX
+
+
+def test_torques_from_n_transpose_lambda_are_realisable(config: Config, navion: MpemModel,
+                                                         rng: np.random.Generator) -> None:
+    """``nᵀΛ = 0`` and rank 2: every τ ⟂ n (τ = n × w) is realised exactly by pinv; the
+    component along n is never realised."""
+    for _ in range(200):
+        lam, n = _pose(config, navion, rng)
+        tau = np.cross(n, rng.normal(size=3)) * 1e-6
+        r = allocate(lam, tau, 1e6, method="pinv")
+        assert r.residual_rel < 1e-9
+        r_n = allocate(lam, tau + 1e-6 * n, 1e6, method="pinv")
+        np.testing.assert_allclose(lam @ r_n.currents_a, tau, rtol=1e-8, atol=1e-18)
+
+
+def test_nullspace_and_current_norm(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    """``Λz = 0``, ``i_pinv ⟂ ker Λ`` and Eq. nullspace_current_norm."""
+    for _ in range(200):
+        lam, n = _pose(config, navion, rng)
+        z = nullspace(lam)
+        assert abs(np.linalg.norm(z) - 1.0) < 1e-12
+        assert np.linalg.norm(lam @ z) <= 1e-12 * np.linalg.norm(lam, 2)
+        tau = _saturating_torque(lam, n, rng, 0.1, 3.0)
+        i_p = allocate(lam, tau, I_MAX, method="pinv").currents_a
+        assert abs(i_p @ z) <= 1e-10 * np.linalg.norm(i_p)
+        for eta in rng.normal(scale=30.0, size=3):
+            i = i_p + eta * z
+            np.testing.assert_allclose(lam @ i, lam @ i_p, rtol=1e-9, atol=1e-13 * np.abs(tau).max())
+            np.testing.assert_allclose(i @ i, i_p @ i_p + eta**2, rtol=1e-12)
+
+
+def test_constrained_equals_exact_enumeration(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    """Thousands of saturating cases: constrained (OSQP, verified) matches a plain face
+    enumeration to a relative objective gap ≤ 1e-9, always within ±ī; OSQP carries most."""
+    solver = QpAllocator()
+    methods: dict[str, int] = {}
+    for _ in range(2000):
+        lam, n = _pose(config, navion, rng)
+        tau = _saturating_torque(lam, n, rng, 1.01, 4.0)
+        r = allocate(lam, tau, I_MAX, eps=EPS, solver=solver)
+        methods[r.method] = methods.get(r.method, 0) + 1
+        assert r.pinv_violation and r.active_constraint
+        assert np.abs(r.currents_a).max() <= I_MAX
+        _, f_ref = _enumerate_oracle(lam, tau, I_MAX, EPS)
+        f = constrained_objective(lam, tau, r.currents_a, EPS)
+        assert (f - f_ref) / f_ref <= 1e-9
+        np.testing.assert_allclose(r.residual_rel, np.linalg.norm(lam @ r.currents_a - tau) / np.linalg.norm(tau),
+                                   rtol=1e-9)
+    assert set(methods) <= {"qp", "exact"}
+    assert methods.get("qp", 0) >= 0.8 * 2000, methods
+
+
+def test_exact_solver_against_scipy_bounded_least_squares(rng: np.random.Generator) -> None:
+    """The batched enumeration equals scipy's BVLS on the stacked regularised system
+    ``[L; √ε I] x ≈ [t; 0]``, −1 ≤ x ≤ 1, for rank-2 and full-rank matrices."""
+    for k in range(300):
+        lmat = rng.normal(size=(3, 3))
+        if k % 2 == 0:  # rank 2, like Λ
+            lmat -= np.outer(lmat @ (z := _unit(rng)), z)
+        lmat /= np.linalg.norm(lmat, 2)
+        t = rng.normal(size=3) * rng.uniform(0.1, 5.0)
+        x, f = solve_box_qp_exact(lmat, t, EPS)
+        a = np.vstack([lmat, np.sqrt(EPS) * np.eye(3)])
+        ref = lsq_linear(a, np.concatenate([t, np.zeros(3)]), bounds=(-1.0, 1.0), method="bvls", tol=1e-14)
+        f_ref = float(np.sum((a @ ref.x - np.concatenate([t, np.zeros(3)])) ** 2))
+        assert np.abs(x).max() <= 1.0
+        assert f <= f_ref * (1 + 1e-9) + 1e-15
+        assert abs(f - f_ref) <= 1e-9 * f_ref + 1e-15
+        np.testing.assert_allclose(x, ref.x, atol=1e-6)
+
+
+def _realisable_saturating(config: Config, navion: MpemModel, rng: np.random.Generator, n_cases: int):
+    """τ = Λ i_true with ‖i_true‖∞ = 0.999 ī but ‖Λ⁺τ‖∞ > ī: only the nullspace realises it."""
+    out = []
+    while len(out) < n_cases:
+        lam, _ = _pose(config, navion, rng)
+        i_true = rng.uniform(-1.0, 1.0, 3)
+        i_true *= 0.999 * I_MAX / np.abs(i_true).max()
+        tau = lam @ i_true
+        if np.abs(np.linalg.pinv(lam, rcond=1e-9) @ tau).max() > I_MAX:
+            out.append((lam, tau))
+    return out
+
+
+@pytest.mark.parametrize(("eps", "max_residual"), [(1e-9, 1e-5), (1e-6, 2e-3)])
+def test_feasible_torque_realised_through_nullspace(config: Config, navion: MpemModel, rng: np.random.Generator,
+                                                    eps: float, max_residual: float) -> None:
+    """When some ‖i‖∞ ≤ ī realises τ but pinv does not, constrained allocation realises it up
+    to the regularisation bias, which vanishes as ε → 0 (paper Sec. allocation): ≤ 1e-5 for
+    every case at ε = 1e-9; at the configured ε = 1e-6 the median is ≤ 1e-5 (bias ∝ ε, largest
+    where the feasible set is a short piece of the nullspace line).  Clipping is strictly worse."""
+    solver = QpAllocator()
+    residuals = []
+    for lam, tau in _realisable_saturating(config, navion, rng, 300):
+        r = allocate(lam, tau, I_MAX, eps=eps, solver=solver)
+        assert r.pinv_violation and r.active_constraint and np.abs(r.currents_a).max() <= I_MAX
+        residuals.append(r.residual_rel)
+        clip = allocate(lam, tau, I_MAX, method="clip")
+        assert clip.method == "clip" and clip.active_constraint and np.abs(clip.currents_a).max() <= I_MAX
+        assert clip.residual_rel > 10 * r.residual_rel
+    assert max(residuals) <= max_residual
+    assert np.median(residuals) <= 1e-5 * eps / 1e-6
+
+
+def test_clip_never_better_under_active_constraints(config: Config, navion: MpemModel,
+                                                    rng: np.random.Generator) -> None:
+    """Clipping pinv is feasible, so never better in Eq. regularized_allocation's objective;
+    strictly worse unless the clipped vector is itself the optimum (a corner, for torques far
+    beyond reach)."""
+    solver = QpAllocator()
+    n_strict = 0
+    for _ in range(300):
+        lam, n = _pose(config, navion, rng)
+        tau = _saturating_torque(lam, n, rng, 1.05, 3.0)
+        r = allocate(lam, tau, I_MAX, solver=solver)
+        clip = allocate(lam, tau, I_MAX, method="clip")
+        np.testing.assert_allclose(clip.currents_a, np.clip(r.currents_pinv_a, -I_MAX, I_MAX))
+        f_c = constrained_objective(lam, tau, r.currents_a, EPS)
+        f_clip = constrained_objective(lam, tau, clip.currents_a, EPS)
+        assert f_clip >= f_c * (1 - 1e-12)
+        if np.abs(clip.currents_a - r.currents_a).max() > 1e-6 * I_MAX:
+            assert f_clip > f_c * (1 + 1e-9)
+            n_strict += 1
+        # pinv currents are the unconstrained Moore–Penrose solution, reported for telemetry
+        np.testing.assert_allclose(r.currents_pinv_a, np.linalg.pinv(lam, rcond=1e-9) @ tau, rtol=1e-9)
+    assert n_strict >= 150
+
+
+def test_fallback_to_exact_when_osqp_inexact(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    """An OSQP problem that may not converge (one iteration) falls back to the exact solver."""
+    solver = QpAllocator(max_iter=1)
+    for _ in range(50):
+        lam, n = _pose(config, navion, rng)
+        tau = _saturating_torque(lam, n, rng, 1.2, 3.0)
+        r = allocate(lam, tau, I_MAX, solver=solver)
+        assert r.method == "exact"
+        _, f_ref = _enumerate_oracle(lam, tau, I_MAX, EPS)
+        assert abs(constrained_objective(lam, tau, r.currents_a, EPS) - f_ref) <= 1e-9 * f_ref
+
+
+def test_temporary_solver_and_zero_torque(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    lam, n = _pose(config, navion, rng)
+    tau = _saturating_torque(lam, n, rng, 1.5, 1.5)
+    r1 = allocate(lam, tau, I_MAX)  # solver=None: a temporary QpAllocator
+    r2 = allocate(lam, tau, I_MAX, solver=QpAllocator())
+    np.testing.assert_allclose(r1.currents_a, r2.currents_a, rtol=1e-8, atol=1e-9)
+    assert r1.solve_us > 0.0
+    z = allocate(lam, np.zeros(3), I_MAX)
+    assert z.method == "zero" and z.residual_rel == 0.0 and not z.currents_a.any()
+    with pytest.raises(ValueError, match="coils"):
+        allocate(lam, tau, I_MAX, solver=QpAllocator(n_coils=2))
+
+
+def test_allocate_field(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    """Field alignment ``A_b⁺ b_SP``: exact within bounds, clamped (and flagged) beyond."""
+    w2m = config.mpem_to_world.inverse()
+    for _ in range(100):
+        p_m = w2m.apply(np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.25, 0.55)]))
+        a_b = navion.actuation_matrix(p_m)[:3]
+        i_true = rng.uniform(-40.0, 40.0, 3)
+        b_sp = a_b @ i_true
+        r = allocate_field(a_b, b_sp, I_MAX)
+        assert r.method == "pinv" and not r.active_constraint
+        np.testing.assert_allclose(r.currents_a, i_true, rtol=1e-9, atol=1e-9)
+        assert r.residual_rel < 1e-10
+        big = allocate_field(a_b, 3.0 * b_sp / (np.abs(i_true).max() / I_MAX), I_MAX)
+        assert big.method == "clip" and big.active_constraint and big.pinv_violation
+        assert np.abs(big.currents_a).max() == pytest.approx(I_MAX)
+        np.testing.assert_allclose(big.currents_a, np.clip(big.currents_pinv_a, -I_MAX, I_MAX))
+        b_big = 3.0 * b_sp / (np.abs(i_true).max() / I_MAX)
+        assert big.residual_rel == pytest.approx(np.linalg.norm(a_b @ big.currents_a - b_big) / np.linalg.norm(b_big))
+
+
+@pytest.mark.parametrize(
+    ("lam", "tau", "i_max", "kw", "match"),
+    [
+        (np.full((3, 3), np.nan), np.ones(3), 45.0, {}, "non-finite"),
+        (np.ones((2, 3)), np.ones(3), 45.0, {}, "shape"),
+        (np.ones(3), np.ones(3), 45.0, {}, "shape"),
+        (np.eye(3), np.ones(2), 45.0, {}, "shape"),
+        (np.eye(3), np.array([1.0, np.inf, 0.0]), 45.0, {}, "non-finite"),
+        (np.eye(3), np.ones(3), 0.0, {}, "i_max"),
+        (np.eye(3), np.ones(3), -1.0, {}, "i_max"),
+        (np.eye(3), np.ones(3), float("nan"), {}, "i_max"),
+        (np.eye(3), np.ones(3), 45.0, {"method": "lsq"}, "method"),
+        (np.eye(3), np.ones(3), 45.0, {"eps": 0.0}, "eps"),
+    ],
+)
+def test_input_validation(lam, tau, i_max, kw, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        allocate(lam, tau, i_max, **kw)
+
+
+def test_field_input_validation() -> None:
+    with pytest.raises(ValueError, match="non-finite"):
+        allocate_field(np.eye(3), np.array([np.nan, 0, 0]), 45.0)
+    with pytest.raises(ValueError, match="shape"):
+        allocate_field(np.eye(4), np.ones(3), 45.0)
+    with pytest.raises(ValueError, match="i_max"):
+        allocate_field(np.eye(3), np.ones(3), 0.0)
