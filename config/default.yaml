@@ -44,3 +44,31 @@ server:
   telemetry_max_hz: 60.0         # /ws/telemetry rate cap per client
   viser_max_hz: 30.0             # 3D view update rate cap
   allow_fault_injection: false   # test-only twin fault knobs over REST (never on hardware)
+
+controllers:
+  manual:
+    max_torque_nm: 1.0e-5        # operator torque command limit (radial), paper: up to 10 uN m
+  attitude:                      # Eq. reduced_attitude_feedback: tau = -K_d w_B + k_p R (n x n_SP)
+    kp_nm_per_rad: 1.65e-6       # = |m| * 3 mT (matched to the field-alignment benchmark);
+                                 # free wire in water: loop gain k_p K = 1.4, gain margin 2.2
+    kd_nms_per_rad: 0.0          # 0 in water (paper); in air damp through the estimator
+  repetitive:                    # Sec. repetitive_control: u[(i-d) mod M] += gain * k_p * e[i]
+    enabled: true
+    gain: 0.5                    # dimensionless (x k_p for torque, rad/rad for field alignment)
+    lead_ms: 65.0                # phase lead d*T_s
+    window: 17                   # centred moving-average Q-filter, odd, wraparound
+  field_alignment:
+    field_mt: 3.0                # prescribed |b|; matched torque gain k_p = |m| |b|
+
+estimator:                       # delay-aware Kalman filter on (alpha, beta), re-propagation
+  enabled: true
+  model: constant_acceleration   # constant_velocity | constant_acceleration | second_order
+  accel_noise_psd_rad2_per_s3: 20.0   # white angular acceleration (constant_velocity, second_order)
+  jerk_noise_psd_rad2_per_s5: 3.0     # white angular jerk (constant_acceleration)
+  measurement_noise_rad: 0.002   # tip-angle measurement noise (1 sigma)
+  measurement_delay_ms: 15.0     # capture -> arrival, used when the pose carries no capture time
+  history_s: 0.5                 # how far back a delayed measurement can still be fused
+  initial_rate_std_rad_s: 1.0
+  plant_static_gain_rad_per_nm: 8.3e5   # second_order only: the paper's water fit
+  plant_natural_frequency_hz: 2.9
+  plant_damping_ratio: 0.40

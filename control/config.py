@@ -16,6 +16,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from control.controllers.config import ControllersConfig
+from control.estimation import EstimatorConfig
 from control.frames import RigidTransform
 from server.config import ServerConfig
 
@@ -101,6 +103,8 @@ class Config(Strict):
     holder: HolderConfig = HolderConfig()
     allocation: AllocationConfig = AllocationConfig()
     server: ServerConfig = ServerConfig()
+    controllers: ControllersConfig = ControllersConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
 
     base_dir: Path = CONFIG_DIR
 
