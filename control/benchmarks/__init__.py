@@ -7,4 +7,5 @@ machine.  Targets are printed beside the figures, never asserted in tests (no fl
 # Modules under control.benchmarks (or dotted paths elsewhere) run by `emns bench`, in order.
 SUITES = [
     "control.benchmarks.magnetics",
+    "control.benchmarks.allocation",
 ]
