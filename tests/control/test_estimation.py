@@ -1,0 +1,183 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from control.estimation import DelayAwareKalman, omega_body_from_rates
+from control.frames import body_rotation, skew
+from tests.control.controllers.plant import AIR, R_WH_DEFAULT, AxisPlant
+
+F_HZ, AMP = 0.75, np.radians(5.0)
+W = 2 * np.pi * F_HZ
+
+
+def _truth(t):
+    return AMP * np.sin(W * t), 0.5 * AMP * np.cos(W * t)
+
+
+# --- body angular velocity -----------------------------------------------------------------
+def test_omega_body_matches_finite_differences(rng):
+    h = 1e-6
+    for r_wh in [R_WH_DEFAULT, Rotation.random(random_state=3).as_matrix()]:
+        for _ in range(5):
+            a, b = rng.uniform(-1.2, 1.2, 2)
+            ad, bd = rng.normal(size=2)
+            r = body_rotation(a, b, r_wh)
+            dr = (body_rotation(a + ad * h, b + bd * h, r_wh) - body_rotation(a - ad * h, b - bd * h, r_wh)) / (2 * h)
+            w = omega_body_from_rates(a, b, ad, bd, r_wh)
+            assert skew(w) == pytest.approx(r.T @ dr, abs=1e-8)
+
+
+# --- exact oracles -------------------------------------------------------------------------
+def test_process_noise_matches_closed_form():
+    """Constant velocity: Q = q [[dt³/3, dt²/2], [dt²/2, dt]] (the Van Loan result, by hand)."""
+    q, r, dt = 7.0, 1e-3, 0.037
+    kf = DelayAwareKalman(q, r, model="constant_velocity")
+    kf.update(0.1, 0.2, 0.0)
+    p0 = kf.covariance(0.0)[0]
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    expected = f @ p0 @ f.T + q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    assert kf.covariance(dt)[0] == pytest.approx(expected, rel=1e-10)
+    assert kf.estimate(dt) == pytest.approx((0.1, 0.2, 0.0, 0.0))
+
+
+def _inputs(k):
+    return np.array([1e-7 * np.sin(0.3 * k), -2e-7 * np.cos(0.2 * k)])
+
+
+@pytest.mark.parametrize("model", ["constant_velocity", "constant_acceleration", "second_order"])
+def test_repropagation_equals_in_order_filter(model):
+    """Delayed measurements fused late == the same measurements fused in capture order."""
+    kw = {"model": model, "plant_static_gain_rad_per_nm": 9.8e5, "plant_natural_frequency_hz": 4.8,
+          "plant_damping_ratio": 0.035}
+    late = DelayAwareKalman(5.0, 2e-3, 1.0, **kw)
+    ref = DelayAwareKalman(5.0, 2e-3, 1.0, **kw)
+    meas = {0.0: (0.01, -0.02), 0.123: (0.015, -0.018), 0.187: (0.02, -0.01), 0.25: (0.018, -0.005)}
+    # in-order oracle: every capture time is a node, measurement fused when time reaches it
+    ticks = sorted(set([round(k * 0.01, 10) for k in range(31)]) | set(meas))
+    u_of = {}
+    for t in ticks:
+        k = int(np.ceil(t / 0.01 - 1e-9))              # input of the 10 ms interval ending at tick k
+        u_of[t] = _inputs(k)
+    for t in ticks:
+        ref.predict_to(t, u_of[t])
+        if t in meas:
+            ref.update(*meas[t], t)
+    # delayed: measurements arrive 48 ms late and out of order (0.187 before 0.123)
+    late.update(*meas[0.0], 0.0)
+    arrivals = {0.24: [0.187], 0.25: [0.123], 0.30: [0.25]}
+    for k in range(1, 31):
+        t = round(k * 0.01, 10)
+        late.predict_to(t, _inputs(k))
+        for tc in arrivals.get(t, []):
+            assert late.update(*meas[tc], tc)
+    assert late.estimate(0.30) == pytest.approx(ref.estimate(0.30), rel=1e-9, abs=1e-13)
+    assert late.covariance(0.30) == pytest.approx(ref.covariance(0.30), rel=1e-9, abs=1e-16)
+    assert late.estimate(0.337) == pytest.approx(ref.estimate(0.337), rel=1e-9, abs=1e-13)
+
+
+# --- delay and frame rate ------------------------------------------------------------------
+def _sinusoid_run(kf_aware, kf_blind, rate_hz, delay_s, noise_rad, t_end=6.0, seed=1):
+    """Truth sampled at capture times, available delay_s later; errors at the 100 Hz ticks (t > 1 s)."""
+    rng = np.random.default_rng(seed)
+    pending, err_aware, err_blind, err_hold = [], [], [], []
+    next_capture, latest = 0.0, None
+    for k in range(round(t_end / 0.01)):
+        t = k * 0.01
+        while next_capture <= t + 1e-9:
+            z = np.array(_truth(next_capture)) + noise_rad * rng.standard_normal(2)
+            pending.append((next_capture + delay_s, next_capture, z))
+            next_capture += 1.0 / rate_hz
+        kf_aware.predict_to(t)
+        kf_blind.predict_to(t)
+        for item in [p for p in pending if p[0] <= t + 1e-9]:
+            pending.remove(item)
+            kf_aware.update(*item[2], item[1])       # at its capture time
+            kf_blind.update(*item[2], t)             # as if it had been captured now
+            latest = item[2]
+        if t > 1.0:
+            truth = np.array(_truth(t))
+            err_aware.append(np.array(kf_aware.estimate(t)[:2]) - truth)
+            err_blind.append(np.array(kf_blind.estimate(t)[:2]) - truth)
+            err_hold.append(latest - truth)
+    rms = [float(np.degrees(np.sqrt(np.mean(np.square(e))))) for e in (err_aware, err_blind, err_hold)]
+    return rms
+
+
+def test_delay_aware_beats_delay_blind_at_100hz():
+    noise = np.radians(0.05)
+    aware, blind, hold = _sinusoid_run(DelayAwareKalman(3.0, noise), DelayAwareKalman(3.0, noise), 100.0, 0.048, noise)
+    print(f"100 Hz, 48 ms: RMS aware {aware:.3f} deg, blind {blind:.3f} deg, held raw {hold:.3f} deg")
+    assert aware < blind / 4.0
+    assert aware < 0.2
+
+
+def test_predicts_between_15hz_frames():
+    noise = np.radians(0.05)
+    aware, blind, hold = _sinusoid_run(DelayAwareKalman(3.0, noise), DelayAwareKalman(3.0, noise), 15.0, 0.048, noise)
+    print(f"15 Hz, 48 ms: RMS aware {aware:.3f} deg, blind {blind:.3f} deg, held raw {hold:.3f} deg")
+    assert aware < hold / 3.0
+    assert aware < blind / 2.0
+
+
+def test_second_order_model_with_torque_input_in_air():
+    """Resonant air plant driven by a known torque; the model filter predicts through the delay."""
+    nd, noise = round(AIR["Td_s"] / 0.01), np.radians(0.1)
+    kw = {"model": "second_order", "plant_static_gain_rad_per_nm": AIR["K"],
+          "plant_natural_frequency_hz": AIR["f0_hz"], "plant_damping_ratio": AIR["D"]}
+    errs = {}
+    for aware in (True, False):
+        rng = np.random.default_rng(3)
+        plant = AxisPlant(AIR["K"], AIR["f0_hz"], AIR["D"], 0.0)
+        kf = DelayAwareKalman(0.1, noise, **kw)
+        captured, u_prev, e = [], np.zeros(2), []
+        for k in range(500):
+            t = k * 0.01
+            kf.predict_to(t, u_prev)
+            captured.append((t, plant.y + noise * rng.standard_normal()))
+            if len(captured) > nd:
+                tc, z = captured[-1 - nd]
+                kf.update(z, 0.0, tc if aware else t)
+            if t > 1.0:
+                e.append(kf.estimate(t)[0] - plant.y)
+            u = 1e-7 * np.sin(2 * np.pi * 1.5 * t) + 0.5e-7 * np.sin(2 * np.pi * 4.1 * t)
+            plant.step(u)
+            u_prev = np.array([u, 0.0])
+        errs[aware] = float(np.degrees(np.sqrt(np.mean(np.square(e)))))
+    print(f"air, second-order model, 48 ms: RMS aware {errs[True]:.3f} deg, blind {errs[False]:.3f} deg")
+    assert errs[True] < errs[False] / 20.0
+
+
+# --- bookkeeping and bad input -------------------------------------------------------------
+def test_history_limits_and_errors():
+    kf = DelayAwareKalman(history_s=0.2)
+    with pytest.raises(ValueError):
+        kf.estimate(0.0)                               # nothing fused yet
+    kf.predict_to(0.0)
+    kf.update(0.01, 0.02, 0.0)
+    for k in range(1, 51):
+        kf.predict_to(k * 0.01)
+    assert kf.update(0.0, 0.0, 0.1) is False           # older than the 0.2 s history: dropped
+    assert kf.n_dropped == 1
+    assert kf.update(0.01, 0.02, 0.35) is True
+    with pytest.raises(ValueError):
+        kf.predict_to(0.3)                             # time went backwards
+    with pytest.raises(ValueError):
+        kf.update(np.nan, 0.0, 0.4)
+    with pytest.raises(ValueError):
+        kf.predict_to(0.6, np.array([np.inf, 0.0]))
+    with pytest.raises(ValueError):
+        DelayAwareKalman(model="kinematic")
+    with pytest.raises(ValueError):
+        DelayAwareKalman(-1.0)
+    kf.reset()
+    assert not kf.initialized
+
+
+def test_first_measurement_after_time_advanced():
+    """A delayed first measurement initialises at its capture time and is predicted to now."""
+    kf = DelayAwareKalman(model="constant_velocity")
+    kf.predict_to(1.0)
+    kf.update(0.05, -0.05, 0.95)
+    assert kf.t_now_s == 1.0
+    a, b, ad, bd = kf.estimate(1.0)
+    assert (a, b, ad, bd) == pytest.approx((0.05, -0.05, 0.0, 0.0))
