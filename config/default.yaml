@@ -45,6 +45,21 @@ server:
   viser_max_hz: 30.0             # 3D view update rate cap
   allow_fault_injection: false   # test-only twin fault knobs over REST (never on hardware)
 
+sysid:
+  # Multisine identification of torque -> tip angle (paper Sec. Identification, Fig. sysid_beta).
+  dt_s: 0.01                     # the 100 Hz control period
+  period_s: 10.0                 # 1000 samples per period, 0.1 Hz line spacing
+  f_min_hz: 0.0                  # lines in (f_min_hz, f_max_hz]
+  f_max_hz: 10.0
+  line_spacing: 1                # every k-th DFT line
+  amplitude_nm: 1.0e-8           # RMS torque: ~1.8 deg RMS in air (resonance-dominated), ~0.4 deg in water
+  operating_point_nm: 0.0        # constant torque added to the multisine
+  realisations: 10               # random-phase realisations
+  periods: 10                    # periods applied per realisation
+  transient_periods: 4           # dropped per realisation
+  seed: 0
+  axis: beta                     # beta (driven by tau_x) | alpha (driven by tau_y)
+
 controllers:
   manual:
     max_torque_nm: 1.0e-5        # operator torque command limit (radial), paper: up to 10 uN m

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from control.controllers.config import ControllersConfig
 from control.estimation import EstimatorConfig
 from control.frames import RigidTransform
+from control.sysid.multisine import SysidConfig
 from server.config import ServerConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -103,6 +104,7 @@ class Config(Strict):
     holder: HolderConfig = HolderConfig()
     allocation: AllocationConfig = AllocationConfig()
     server: ServerConfig = ServerConfig()
+    sysid: SysidConfig = SysidConfig()
     controllers: ControllersConfig = ControllersConfig()
     estimator: EstimatorConfig = EstimatorConfig()
 
