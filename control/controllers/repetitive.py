@@ -7,7 +7,8 @@ tracking error ``e_φ[i] = φ_SP[i] − φ[i]``, the learning update is
     u_rc,φ[(i − d) mod M] ← u_rc,φ[(i − d) mod M] + k_rc e_φ[i],      d = round(lead / T_s),
 
 i.e. the correction is stored at a phase that *precedes* the observed error by d T_s ≈ 65 ms
-(phase lead).  After each full cycle u is smoothed by a centred moving average of odd length N_q
+(phase lead; at 100 Hz ``round(0.065 / 0.01)`` = 6 samples, 60 ms).  After each full cycle u is
+smoothed by a centred moving average of odd length N_q
 with wraparound (zero phase).
 
 Sample index: i is the phase bin of ``t − t0`` (t0 = first step after a reset), bin width
