@@ -238,10 +238,18 @@ class QpAllocator:
     triangle of P, identity constraint matrix) is fixed at construction; each ``solve``
     updates the P and q values and warm-starts from the previous solution.  One instance per
     control loop (it holds the solver state); not thread-safe.
+
+    Tolerances are tight (1e-10, with polishing) because ``allocate`` accepts OSQP's point
+    only within ``QP_OBJECTIVE_RTOL`` of the exact optimum; ``max_iter`` bounds the time
+    spent before the exact solution is used instead.  The ε-curvature along ker Λ makes
+    ADMM slow exactly when the torque is realisable only through the nullspace, so there
+    the exact solver carries a large share of the periods (see the allocation benchmark).
+    OSQP's C library prints "Polishing not needed" to stdout when it converges to a point
+    without active bounds; ``allocate`` never calls it when the optimum is interior.
     """
 
     def __init__(self, n_coils: int = 3, eps_abs: float = 1e-10, eps_rel: float = 1e-10,
-                 max_iter: int = 200) -> None:
+                 max_iter: int = 100) -> None:
         import osqp  # vendor solver, imported where it is used
 
         if n_coils < 1:

@@ -1,0 +1,134 @@
+"""Allocation benchmark: pinv, constrained (OSQP path, warm-started; exact path), Λ per pose.
+
+Targets on one core: constrained p99 ≤ 150 µs; field + Λ evaluation ≤ 50 µs per pose.
+The trajectory cases follow the paper's Fig. allocation_limit: the tip 437 mm from the
+cover, α swinging ±5°, a body torque rotating in the torque plane with a magnitude between
+the largest pinv realises within 45 A and the largest any allocation realises (so only the
+nullspace realises it, as in the paper) — successive problems are similar, as in the loop.
+The random cases (any pose and direction, torques 1.05–3× beyond pinv's reach) are the
+harder, cold-started mix.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from control.allocation import QpAllocator, allocate, allocate_field, allocation_matrix, solve_box_qp_exact
+from control.benchmarks.timing import summary_us, time_calls
+from control.config import load_config
+from control.frames import body_rotation
+from control.magnetics import load_mpem
+from control.workspace import exact_max_torque_along_nm, pinv_max_torque_along_nm
+
+
+def _trajectory_cases(cfg, model, n_cases: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Λ, τ) in the MPEM frame along a 100 Hz saturating trajectory at 437 mm."""
+    w2m = cfg.mpem_to_world.inverse()
+    r_wh = cfg.world_from_holder.rotation
+    i_max = cfg.coils.current_limit_a
+    p_m = w2m.apply(np.array([0.0, 0.0, 0.437]))
+    out = []
+    for k in range(n_cases):
+        t_s = 0.01 * k
+        r_wb = body_rotation(np.radians(5.0 * np.sin(2 * np.pi * 0.75 * t_s)), 0.0, r_wh)
+        n_m = w2m.apply_vector(r_wb[:, 2])
+        lam = allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
+        phi = 2 * np.pi * 0.3 * t_s
+        dir_m = w2m.apply_vector(r_wb @ np.array([np.cos(phi), np.sin(phi), 0.0]))
+        s_pinv = pinv_max_torque_along_nm(lam, dir_m, i_max)
+        s_exact = exact_max_torque_along_nm(lam, n_m, dir_m, i_max)
+        frac = 0.6 + 0.35 * np.sin(2 * np.pi * 0.5 * t_s)
+        out.append((lam, dir_m * (s_pinv + frac * (s_exact - s_pinv))))
+    return out
+
+
+def _random_cases(cfg, model, rng: np.random.Generator, n_cases: int, saturating: bool):
+    """(Λ, τ) at random poses in the workspace (W: |x|, |y| ≤ 0.1 m, z ∈ [0.25, 0.55] m)."""
+    w2m = cfg.mpem_to_world.inverse()
+    i_max = cfg.coils.current_limit_a
+    out = []
+    for _ in range(n_cases):
+        p_w = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.25, 0.55)])
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        lam = allocation_matrix(n, w2m.apply(p_w), model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
+        u = np.cross(n, rng.normal(size=3))
+        u /= np.abs(np.linalg.pinv(lam) @ u).max() / i_max
+        out.append((lam, u * (rng.uniform(1.05, 3.0) if saturating else rng.uniform(0.1, 0.95))))
+    return out
+
+
+def _cycling(cases, fn):
+    it = itertools.cycle(cases)
+
+    def call() -> object:
+        lam, tau = next(it)
+        return fn(lam, tau)
+
+    return call
+
+
+def run(quick: bool = False, config_overlays: list | None = None) -> dict:
+    cfg = load_config(config_overlays)
+    model = load_mpem(cfg.resolve(cfg.magnetics.model_file))
+    i_max = cfg.coils.current_limit_a
+    eps = cfg.allocation.epsilon
+    reps = 1000 if quick else 6000
+    rng = np.random.default_rng(0)
+    traj = _trajectory_cases(cfg, model, reps)
+    rand_sat = _random_cases(cfg, model, rng, 500 if quick else 2000, saturating=True)
+    rand_ok = _random_cases(cfg, model, rng, 200, saturating=False)
+
+    lam_cols = traj[0][0].shape[1]
+    solver = QpAllocator(lam_cols)
+    results = [allocate(lam, tau, i_max, eps=eps, solver=solver) for lam, tau in traj]
+    methods = {m: sum(r.method == m for r in results) for m in ("qp", "exact", "pinv")}
+    active = np.array([r.active_constraint for r in results])
+    residual = np.array([r.residual_rel for r in results])
+    clip_res = np.array([allocate(lam, tau, i_max, method="clip").residual_rel for lam, tau in traj])
+
+    solver = QpAllocator(lam_cols)
+    t_traj = time_calls(_cycling(traj, lambda lam, tau: allocate(lam, tau, i_max, eps=eps, solver=solver)), reps)
+    solver_r = QpAllocator(lam_cols)
+    rand_results = [allocate(lam, tau, i_max, eps=eps, solver=solver_r) for lam, tau in rand_sat]
+    t_rand = time_calls(_cycling(rand_sat, lambda lam, tau: allocate(lam, tau, i_max, eps=eps, solver=solver_r)),
+                        reps)
+
+    def exact_only(lam: np.ndarray, tau: np.ndarray) -> object:
+        s0 = np.linalg.norm(lam, 2)
+        return solve_box_qp_exact(lam / s0, tau / (s0 * i_max), eps)
+
+    t_exact = time_calls(_cycling(rand_sat, exact_only), reps)
+    t_pinv = time_calls(_cycling(rand_ok, lambda lam, tau: allocate(lam, tau, i_max, method="pinv")), reps)
+
+    w2m = cfg.mpem_to_world.inverse()
+    p_m = w2m.apply(np.array([0.0, 0.0, 0.437]))
+    n_m = w2m.apply_vector(cfg.world_from_holder.rotation[:, 2])
+    t_lambda = time_calls(lambda: allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m), reps)
+    a_b = model.actuation_matrix(p_m)[:3]
+    b_sp = np.array([0.0, 0.003, 0.0])
+    t_field = time_calls(lambda: allocate_field(a_b, b_sp, i_max), reps)
+
+    def full(lam_tau: tuple) -> object:
+        lam = allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
+        return allocate(lam, lam_tau[1], i_max, eps=eps, solver=solver)
+
+    t_full = time_calls(_cycling(traj, lambda lam, tau: full((lam, tau))), reps)
+    return {
+        "pinv_feasible": summary_us(t_pinv),
+        "constrained_trajectory_437mm_warm": summary_us(t_traj, target_p99_us=150.0),
+        "constrained_random_saturating": summary_us(t_rand, target_p99_us=150.0),
+        "exact_solver_only": summary_us(t_exact),
+        "lambda_per_pose": summary_us(t_lambda, target_p99_us=50.0),
+        "field_alignment_allocation": summary_us(t_field),
+        "lambda_plus_constrained_per_period": summary_us(t_full),
+        "trajectory_methods": methods,
+        "trajectory_active_fraction": round(float(active.mean()), 3),
+        "trajectory_residual_rel_median_active": float(np.median(residual[active])),
+        "trajectory_residual_rel_max_active": float(residual[active].max()),
+        "trajectory_clip_residual_rel_median_active": float(np.median(clip_res[active])),
+        "random_saturating_exact_fallback_fraction": round(
+            float(np.mean([r.method == "exact" for r in rand_results])), 4),
+    }
