@@ -110,7 +110,12 @@ def _identify_twin(args: argparse.Namespace, cfg: Any, env: str, out: Path, labe
             "the batch twin runtime is not available yet (control.trials.make_sysid_plant could not be "
             f"imported: {exc}); identify a recording with --from-recording FILE instead") from exc
     s = cfg.sysid
-    apply_torque = make_sysid_plant(cfg, env, s.axis, s.seed)
+    try:
+        apply_torque = make_sysid_plant(cfg, env, s.axis, s.seed)
+    except ModuleNotFoundError as exc:            # parts of the twin not there yet
+        raise TwinUnavailableError(
+            f"the batch twin runtime is not available yet (building the {env} twin failed: {exc}); "
+            "identify a recording with --from-recording FILE instead") from exc
     u_all, y_all = run_experiment(apply_torque, s, progress=not args.no_progress)
     write_recording(out / "recording.csv", u_all, y_all, s)
     return _analyse(u_all, y_all, s, out, label, {"source": "twin", "env": env, "axis": s.axis})
