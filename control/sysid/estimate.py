@@ -42,6 +42,7 @@ class FrfEstimate:
     sigma_nl: np.ndarray         # (F,) σ̂_nl, total (noise + nonlinear distortion) on Ĝ_BLA
     sigma_s: np.ndarray          # (F,) σ̂_s, nonlinear distortion of one realisation's FRF
     g_realisations: np.ndarray   # (M, F) complex, Ĝ^[m]
+    g_periods: np.ndarray        # (M, P, F) complex, G^[m,p]
     u_lines: np.ndarray          # (M, F) complex, U^[m] (DFT, scaled to sine amplitudes)
     n_realisations: int
     n_periods: int
@@ -110,6 +111,7 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, excited_lines: np.ndarray, dt_s: 
         sigma_nl=np.sqrt(var_nl),
         sigma_s=np.sqrt(var_s),
         g_realisations=G_m,
+        g_periods=G_mp,
         u_lines=U_m,
         n_realisations=m,
         n_periods=p,

@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         return _err(str(exc))
     except ValueError as exc:
         return _err(str(exc))
+    except RuntimeError as exc:                   # e.g. the twin left its running state
+        return _err(f"the experiment failed: {exc}")
     _print_summary(params, args.out)
     return 0
 

@@ -45,6 +45,7 @@ def test_variances_follow_the_documented_formulas() -> None:
         Gm = G.mean(axis=1)
         var_n = np.mean([np.var(G[a], ddof=1) for a in range(m)]) / (p * m)
         var_nl = np.var(Gm, ddof=1) / m
+        np.testing.assert_allclose(est.g_periods[:, :, j], G, rtol=1e-10)
         assert est.g_bla[j] == pytest.approx(Gm.mean(), rel=1e-10)
         assert est.sigma_n[j] ** 2 == pytest.approx(var_n, rel=1e-10)
         assert est.sigma_nl[j] ** 2 == pytest.approx(var_nl, rel=1e-10)

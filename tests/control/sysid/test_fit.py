@@ -33,6 +33,7 @@ def _synthetic(g: np.ndarray, freq: np.ndarray, sigma: np.ndarray) -> FrfEstimat
     m = 10
     return FrfEstimate(freq_hz=freq, lines=np.arange(1, freq.size + 1), g_bla=g, sigma_n=sigma,
                        sigma_nl=sigma, sigma_s=np.zeros_like(sigma), g_realisations=np.tile(g, (m, 1)),
+                       g_periods=np.tile(g, (m, 6, 1)),
                        u_lines=np.ones((m, freq.size), complex), n_realisations=m, n_periods=6)
 
 
