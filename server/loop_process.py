@@ -1,0 +1,475 @@
+"""The control loop in its own process (DESIGN §5), and the server's handle on it.
+
+Process structure: the server process (uvicorn, WebSockets, viser, recorder, registry) starts
+one loop process (``multiprocessing`` spawn context) that builds
+``control.runtime.build_runtime(cfg, realtime=True)`` and runs ``RealTimeRunner`` in its main
+thread.  Exchanges:
+
+- **Commands** go over a one-way pipe (server → loop) as ``(req_id, op, payload)`` and their
+  replies come back over a second pipe (loop → server) as ``(req_id, result)``.  On the server
+  side a sender thread with a bounded queue and a reader thread resolve ``Future`` objects, so
+  no server code ever blocks on the loop (callers wait on the future with a timeout).  In the
+  loop process ``submit`` runs on the pipe thread (``rt.submit`` is thread-safe); trial and
+  fault-knob operations are queued and run in the loop thread between two steps.
+- **Telemetry** comes back through :class:`FrameRing`, a ``multiprocessing.shared_memory``
+  ring of fixed-size slots, each guarded by a seqlock (version odd while being written).  The
+  writer (the loop) never waits for a reader and overwrites the oldest slot, so nothing can
+  back up; readers take the newest frame (newest wins) or, when they keep up, every frame
+  since their last read (the recorder does).
+
+If the loop process dies, the pipes hit EOF, every pending call fails with "loop process
+died", ``LoopProcess.alive`` turns false, and the server reports it; the twin lives in the
+loop process and dies with it (its currents are gone with it; on hardware the amplifier
+firmware watchdog ramps the coils to zero when commands stop, DESIGN §3/§6).  The loop
+process exits when the server dies (its command pipe hits EOF); ``rt.close()`` zeroes currents.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import queue
+import struct
+import threading
+import time
+import traceback
+from concurrent.futures import Future
+from multiprocessing import shared_memory
+from typing import Any
+
+log = logging.getLogger("emns.loop")
+
+_MAGIC = 0x454D4E53  # "EMNS"
+_HDR = struct.Struct("<IIIIQdd")         # magic, n_slots, slot_bytes, pid, write_count, hb_wall, hb_mono
+_SLOT = struct.Struct("<QIId")           # version, length, reserved, wall time of the write
+
+
+class LoopDiedError(RuntimeError):
+    """The loop process is not running (died or not started)."""
+
+
+class FrameRing:
+    """Shared-memory ring of the newest telemetry frames (one writer, any number of readers).
+
+    Each slot: ``version u64 | length u32 | reserved u32 | wall_t f64 | JSON bytes``; the
+    writer makes ``version`` odd, writes, then even; a reader copies and accepts the copy only
+    if ``version`` was even and unchanged.  ``write_count`` in the header counts frames
+    written; frame ``k`` lives in slot ``k % n_slots`` until overwritten ``n_slots`` frames later.
+    """
+
+    def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
+        self._shm = shm
+        self._owner = owner
+        self.buf = shm.buf
+        magic, self.n_slots, self.slot_bytes, _, _, _, _ = _HDR.unpack_from(self.buf, 0)
+        if magic != _MAGIC:
+            raise ValueError("shared memory segment is not an emns frame ring")
+        self._count = _HDR.unpack_from(self.buf, 0)[4]
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    @classmethod
+    def create(cls, n_slots: int = 32, slot_bytes: int = 65536) -> FrameRing:
+        if n_slots < 2 or slot_bytes <= _SLOT.size:
+            raise ValueError("a frame ring needs ≥ 2 slots larger than the slot header")
+        shm = shared_memory.SharedMemory(create=True, size=_HDR.size + n_slots * slot_bytes)
+        _HDR.pack_into(shm.buf, 0, _MAGIC, n_slots, slot_bytes, 0, 0, 0.0, 0.0)
+        for k in range(n_slots):
+            _SLOT.pack_into(shm.buf, _HDR.size + k * slot_bytes, 0, 0, 0, 0.0)
+        return cls(shm, owner=True)
+
+    @classmethod
+    def attach(cls, name: str) -> FrameRing:
+        # track=False: the server owns (and unlinks) the segment, not the loop process.
+        try:
+            shm = shared_memory.SharedMemory(name=name, track=False)
+        except TypeError:  # Python < 3.13
+            shm = shared_memory.SharedMemory(name=name)
+        return cls(shm, owner=False)
+
+    def _off(self, k: int) -> int:
+        return _HDR.size + (k % self.n_slots) * self.slot_bytes
+
+    def write(self, data: bytes, wall_t: float | None = None) -> int:
+        """Publish one frame (never blocks); returns its index.  Oversized frames are replaced
+        by a small JSON error frame rather than truncated."""
+        if len(data) > self.slot_bytes - _SLOT.size:
+            data = json.dumps({"error": f"telemetry frame of {len(data)} B exceeds the ring slot"}).encode()
+        k = self._count
+        off = self._off(k)
+        ver = _SLOT.unpack_from(self.buf, off)[0]
+        wall = time.time() if wall_t is None else wall_t
+        _SLOT.pack_into(self.buf, off, ver + 1, 0, 0, wall)           # odd: being written
+        self.buf[off + _SLOT.size: off + _SLOT.size + len(data)] = data
+        _SLOT.pack_into(self.buf, off, ver + 2, len(data), 0, wall)   # even: consistent
+        self._count = k + 1
+        struct.pack_into("<Qdd", self.buf, 16, self._count, wall, time.monotonic())
+        return k
+
+    def heartbeat(self) -> None:
+        struct.pack_into("<dd", self.buf, 24, time.time(), time.monotonic())
+
+    def set_pid(self, pid: int) -> None:
+        struct.pack_into("<I", self.buf, 12, pid)
+
+    def count(self) -> int:
+        return struct.unpack_from("<Q", self.buf, 16)[0]
+
+    def heartbeat_age_s(self) -> float:
+        """Seconds since the writer last published (monotonic clocks are shared on one host)."""
+        hb = struct.unpack_from("<d", self.buf, 32)[0]
+        return math.inf if hb == 0.0 else time.monotonic() - hb
+
+    def read(self, k: int) -> tuple[float, bytes] | None:
+        """Frame ``k`` (wall time, bytes) if it is still in the ring and consistent, else None."""
+        off = self._off(k)
+        for _ in range(4):
+            v1, n, _, wall = _SLOT.unpack_from(self.buf, off)
+            if v1 & 1:
+                time.sleep(0)
+                continue
+            data = bytes(self.buf[off + _SLOT.size: off + _SLOT.size + n])
+            v2 = _SLOT.unpack_from(self.buf, off)[0]
+            if v1 == v2:
+                # version 2(j+1) means the slot holds its j-th frame: frame index j·n_slots + slot.
+                if v1 // 2 - 1 != k // self.n_slots:
+                    return None
+                return wall, data
+        return None
+
+    def latest(self) -> tuple[int, float, bytes] | None:
+        c = self.count()
+        for k in range(c - 1, max(c - 3, -1), -1):
+            got = self.read(k)
+            if got is not None:
+                return k, got[0], got[1]
+        return None
+
+    def read_since(self, last: int) -> list[tuple[int, float, bytes]]:
+        """Every frame with index > ``last`` still in the ring, oldest first."""
+        c = self.count()
+        out = []
+        for k in range(max(last + 1, c - self.n_slots + 1), c):
+            got = self.read(k)
+            if got is not None:
+                out.append((k, got[0], got[1]))
+        return out
+
+    def close(self) -> None:
+        self.buf = None  # type: ignore[assignment]
+        self._shm.close()
+        if self._owner:
+            with contextlib.suppress(FileNotFoundError):
+                self._shm.unlink()
+
+
+def _finite(obj: Any) -> Any:
+    """JSON-able copy with non-finite floats replaced by None (strict JSON for every client)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _finite(obj.tolist())
+    return obj
+
+
+def encode_frame(frame: dict) -> bytes:
+    try:
+        return json.dumps(frame, separators=(",", ":"), allow_nan=False).encode()
+    except (ValueError, TypeError):
+        return json.dumps(_finite(frame), separators=(",", ":"), allow_nan=False).encode()
+
+
+# --- the loop process --------------------------------------------------------------------------
+
+
+def fault_knobs_of(rt: Any) -> Any:
+    """The twin's FaultKnobs object reachable from a runtime (None if the backend has none)."""
+    for path in ("fault_knobs", "faults", "backend.twin.faults", "backend.twin.fault_knobs", "twin.faults",
+                 "backend.faults",
+                 "devices.faults"):
+        obj = rt
+        for part in path.split("."):
+            obj = getattr(obj, part, None)
+            if obj is None:
+                break
+        if obj is not None and hasattr(obj, "set") and hasattr(obj, "clear"):
+            return obj
+    return None
+
+
+def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, seed: int,
+               allow_fault_injection: bool) -> None:
+    """Entry point of the loop process (spawned)."""
+    from control.config import config_from_dict
+    from control.runtime import RealTimeRunner, build_runtime
+
+    replies: queue.SimpleQueue = queue.SimpleQueue()
+
+    def reply_sender() -> None:
+        while True:
+            item = replies.get()
+            if item is None:
+                return
+            try:
+                rep_conn.send(item)
+            except (OSError, EOFError, BrokenPipeError):
+                return
+
+    threading.Thread(target=reply_sender, name="loop-replies", daemon=True).start()
+    ring = FrameRing.attach(ring_name)
+    ring.set_pid(os.getpid())
+    try:
+        cfg = config_from_dict(cfg_dict)
+        rt = build_runtime(cfg, seed=seed, realtime=True)
+    except Exception as exc:
+        replies.put((0, {"ok": False, "error": f"runtime start failed: {exc}",
+                         "traceback": traceback.format_exc()}))
+        time.sleep(0.5)
+        raise
+    stop = threading.Event()
+    pending: queue.SimpleQueue = queue.SimpleQueue()
+
+    driver_box: list[Any] = [None]
+
+    def loop_op(op: str, payload: Any) -> dict:
+        if op == "start_trial":
+            from pathlib import Path
+
+            from control.trials import TrialDriver, TrialSpec
+
+            spec = TrialSpec.model_validate(payload["spec"])
+            driver = TrialDriver(spec, Path(payload["out_dir"]) if payload.get("out_dir") else None)
+            rt.start_trial(driver)
+            driver_box[0] = driver
+            return {"ok": True, "error": None}
+        if op == "cancel_trial":
+            rt.cancel_trial()
+            return {"ok": True, "error": None}
+        if op == "trial_result":
+            d = driver_box[0]
+            if d is None:
+                return {"ok": False, "error": "no trial has run in this loop"}
+            return {"ok": True, "error": d.error, "state": d.state, "result": _finite(d.result)}
+        if op == "fault_knobs":
+            if not allow_fault_injection:
+                return {"ok": False, "error": "fault injection is disabled (server.allow_fault_injection)"}
+            knobs = fault_knobs_of(rt)
+            if knobs is None:
+                return {"ok": False, "error": "this backend has no fault knobs"}
+            if payload.get("clear"):
+                knobs.clear()
+            knobs.set(**payload.get("set", {}))
+            return {"ok": True, "error": None}
+        if op == "stats":
+            return {"ok": True, "error": None, "stats": _finite(runner.stats())}
+        return {"ok": False, "error": f"unknown loop operation {op!r}"}
+
+    def on_frame(frame: dict) -> None:
+        ring.write(encode_frame(frame))
+        while True:
+            try:
+                req_id, op, payload = pending.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                res = loop_op(op, payload)
+            except Exception as exc:
+                res = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            replies.put((req_id, res))
+
+    def pipe_reader() -> None:
+        while not stop.is_set():
+            try:
+                req_id, op, payload = req_conn.recv()
+            except (EOFError, OSError):
+                stop.set()          # the server is gone: stop the loop (rt.close zeroes currents)
+                return
+            if op == "submit":
+                try:
+                    res = rt.submit(payload["command"], source=payload["source"])
+                except Exception as exc:
+                    res = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "seq": None}
+                replies.put((req_id, res))
+            elif op == "ping":
+                replies.put((req_id, {"ok": True, "error": None, "pid": os.getpid()}))
+            elif op == "stop":
+                replies.put((req_id, {"ok": True, "error": None}))
+                stop.set()
+            else:
+                pending.put((req_id, op, payload))
+
+    runner = RealTimeRunner(rt, on_frame=on_frame)
+    threading.Thread(target=pipe_reader, name="loop-commands", daemon=True).start()
+    replies.put((0, {"ok": True, "error": None, "pid": os.getpid()}))     # ready
+    try:
+        runner.run(stop)
+    finally:
+        try:
+            rt.close()
+        finally:
+            replies.put(None)
+            ring.close()
+
+
+class LoopProcess:
+    """Server-side handle on the loop process: start/stop/restart, non-blocking calls."""
+
+    def __init__(self, cfg_dict: dict, seed: int = 0, allow_fault_injection: bool = False,
+                 start_timeout_s: float = 60.0) -> None:
+        self._cfg_dict = cfg_dict
+        self._seed = seed
+        self._allow_faults = allow_fault_injection
+        self._start_timeout_s = start_timeout_s
+        self._ctx = mp.get_context("spawn")
+        self._ids = itertools.count(1)
+        self._lock = threading.Lock()
+        self._pending: dict[int, Future] = {}
+        self.proc: Any = None
+        self.ring: FrameRing | None = None
+        self.starts = 0
+        self.death_reason: str | None = None
+        self._send_q: queue.Queue | None = None
+        self._stopping = False
+
+    # -- lifecycle --
+    def start(self) -> None:
+        """Spawn the loop process and wait (≤ start_timeout_s) until its runtime is built."""
+        ring = FrameRing.create()
+        req_r, req_w = self._ctx.Pipe(duplex=False)
+        rep_r, rep_w = self._ctx.Pipe(duplex=False)
+        proc = self._ctx.Process(target=_loop_main, name="emns-loop", daemon=True,
+                                 args=(self._cfg_dict, ring.name, req_r, rep_w, self._seed, self._allow_faults))
+        proc.start()
+        req_r.close()
+        rep_w.close()
+        if not rep_r.poll(self._start_timeout_s):
+            proc.kill()
+            ring.close()
+            raise LoopDiedError(f"loop process did not start within {self._start_timeout_s} s")
+        try:
+            _, ready = rep_r.recv()
+        except EOFError:
+            proc.join(1.0)
+            ring.close()
+            raise LoopDiedError(f"loop process exited during start-up (exit code {proc.exitcode})") from None
+        if not ready.get("ok"):
+            proc.join(2.0)
+            ring.close()
+            raise LoopDiedError(ready.get("error") or "loop process failed to start")
+        old_ring = self.ring
+        self.proc, self.ring = proc, ring
+        self._stopping = False
+        self.death_reason = None
+        self.starts += 1
+        send_q: queue.Queue = queue.Queue(maxsize=256)
+        self._send_q = send_q
+        threading.Thread(target=self._sender, args=(req_w, send_q), name="loop-send", daemon=True).start()
+        threading.Thread(target=self._reader, args=(rep_r, proc), name="loop-recv", daemon=True).start()
+        if old_ring is not None:
+            old_ring.close()
+
+    def _sender(self, conn: Any, q: queue.Queue) -> None:
+        while True:
+            item = q.get()
+            if item is None:
+                conn.close()
+                return
+            try:
+                conn.send(item)
+            except (OSError, BrokenPipeError, EOFError):
+                self._fail_pending("loop process died")
+                return
+
+    def _reader(self, conn: Any, proc: Any) -> None:
+        while True:
+            try:
+                req_id, res = conn.recv()
+            except (EOFError, OSError):
+                break
+            with self._lock:
+                fut = self._pending.pop(req_id, None)
+            if fut is not None and not fut.done():
+                fut.set_result(res)
+        proc.join(2.0)
+        if proc is self.proc and not self._stopping:
+            self.death_reason = f"loop process died (exit code {proc.exitcode})"
+            log.error(self.death_reason)
+        self._fail_pending("loop process died")
+
+    def _fail_pending(self, why: str) -> None:
+        with self._lock:
+            futs, self._pending = list(self._pending.values()), {}
+        for f in futs:
+            if not f.done():
+                f.set_exception(LoopDiedError(why))
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.is_alive() and self.death_reason is None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    def call(self, op: str, payload: Any = None) -> Future:
+        """Send one request; the future resolves to the loop's reply dict (or LoopDiedError)."""
+        fut: Future = Future()
+        if not self.alive or self._send_q is None:
+            fut.set_exception(LoopDiedError(self.death_reason or "loop process is not running"))
+            return fut
+        req_id = next(self._ids)
+        with self._lock:
+            self._pending[req_id] = fut
+        try:
+            self._send_q.put_nowait((req_id, op, payload))
+        except queue.Full:
+            with self._lock:
+                self._pending.pop(req_id, None)
+            fut.set_exception(LoopDiedError("loop process is not taking commands (queue full)"))
+        return fut
+
+    def submit(self, command: dict, source: str) -> Future:
+        return self.call("submit", {"command": command, "source": source})
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Ask the loop to stop (it zeroes the currents in rt.close), kill it if it does not."""
+        proc = self.proc
+        if proc is None:
+            return
+        self._stopping = True
+        if proc.is_alive():
+            with contextlib.suppress(Exception):
+                self.call("stop").result(timeout=min(timeout_s, 2.0))
+            proc.join(timeout_s)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(2.0)
+        if self._send_q is not None:
+            self._send_q.put(None)
+        self._fail_pending("loop process stopped")
+
+    def restart(self) -> None:
+        self.stop()
+        self.start()
+
+    def kill_for_test(self) -> None:
+        """SIGKILL the loop process (tests of the loop-death path)."""
+        if self.proc is not None:
+            self.proc.kill()
+
+    def close(self) -> None:
+        self.stop()
+        if self.ring is not None:
+            self.ring.close()
+            self.ring = None

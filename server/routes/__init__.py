@@ -1,0 +1,1 @@
+"""REST routes split out of server.app by resource."""

@@ -1,0 +1,233 @@
+"""Trial execution for the server: batch trials in worker processes, realtime trials in the loop.
+
+Batch trials (``realtime: false``) run ``control.trials.run_trial`` on a fresh twin in a spawned
+process (so they cannot steal the GIL from the server or touch the live loop); progress and the
+result come back over a ``multiprocessing`` queue and are written to the registry (committed
+before anything is acknowledged).  Realtime trials (``realtime: true``) are started in the loop
+process (``rt.start_trial(TrialDriver(spec, out_dir))``); their progress is read from the
+telemetry frames' ``trial`` field and the result fetched when the driver reports a terminal
+status.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from server.registry import TERMINAL, TrialRegistry
+
+log = logging.getLogger("emns.trials")
+
+
+def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: Any) -> None:
+    """Worker-process entry: run one batch trial, report progress/result on ``q``."""
+    try:
+        from control.config import config_from_dict, deep_merge
+        from control.trials import TrialCancelled, TrialSpec, run_trial
+
+        spec = TrialSpec.model_validate(spec_dict)
+        cfg = config_from_dict(deep_merge(cfg_dict, spec.config_overlay()))
+        last = [0.0, -1.0]
+
+        def progress(frac: float) -> None:
+            now = time.monotonic()
+            if frac >= 1.0 or now - last[0] >= 0.2:
+                last[0] = now
+                q.put(("progress", float(frac)))
+
+        try:
+            result = run_trial(spec, out_dir=out_dir, progress=progress, cancel=cancel, cfg=cfg)
+        except TrialCancelled:
+            q.put(("cancelled", None))
+            return
+        q.put(("done", result))
+    except Exception as exc:
+        q.put(("failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"))
+
+
+class TrialManager:
+    """Queues batch trials onto worker processes and tracks the realtime trial."""
+
+    def __init__(self, registry: TrialRegistry, cfg_dict: dict, trials_dir: Path, workers: int = 1,
+                 on_event: Callable[[str, str, dict], None] | None = None) -> None:
+        self.registry = registry
+        self.cfg_dict = cfg_dict
+        self.trials_dir = Path(trials_dir)
+        self._ctx = mp.get_context("spawn")
+        self._queue: queue.Queue[str | None] = queue.Queue()
+        self._cancel: dict[str, Any] = {}
+        self._procs: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._on_event = on_event or (lambda kind, msg, data: None)
+        self._threads = [threading.Thread(target=self._worker, name=f"trial-worker-{k}", daemon=True)
+                         for k in range(workers)]
+        for t in self._threads:
+            t.start()
+        # realtime trial tracking
+        self.realtime_id: str | None = None
+        self._rt_last_progress = 0.0
+        self._rt_updates: queue.Queue = queue.Queue()
+        threading.Thread(target=self._rt_updater, name="trial-rt-updates", daemon=True).start()
+
+    def out_dir(self, tid: str) -> Path:
+        return self.trials_dir / tid
+
+    # -- batch --
+    def submit_batch(self, tid: str) -> None:
+        with self._lock:
+            self._cancel[tid] = self._ctx.Event()
+        self._queue.put(tid)
+
+    def cancel(self, tid: str) -> bool:
+        """Cancel a queued or running batch trial (True if it was ours to cancel)."""
+        with self._lock:
+            ev = self._cancel.get(tid)
+        if ev is None:
+            return False
+        ev.set()
+        rec = self.registry.get(tid)
+        if rec is not None and rec["status"] == "queued":
+            self.registry.finish(tid, "cancelled", error="cancelled before it started")
+        return True
+
+    def _worker(self) -> None:
+        while True:
+            tid = self._queue.get()
+            if tid is None:
+                return
+            with self._lock:
+                cancel = self._cancel.get(tid)
+            rec = self.registry.get(tid)
+            if rec is None or rec["status"] != "queued" or cancel is None:
+                continue
+            try:
+                self._run_batch(tid, rec, cancel)
+            except Exception as exc:
+                log.exception("batch trial %s", tid)
+                self.registry.finish(tid, "failed", error=f"{type(exc).__name__}: {exc}")
+            finally:
+                with self._lock:
+                    self._cancel.pop(tid, None)
+                    self._procs.pop(tid, None)
+
+    def _run_batch(self, tid: str, rec: dict, cancel: Any) -> None:
+        out_dir = self.out_dir(tid)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.registry.set_out_dir(tid, out_dir)
+        self.registry.start(tid)
+        self._on_event("trial_started", tid, {"name": rec["name"], "realtime": False})
+        q = self._ctx.Queue()
+        proc = self._ctx.Process(target=_batch_main, name=f"emns-trial-{tid}", daemon=True,
+                                 args=(rec["spec"], self.cfg_dict, str(out_dir), q, cancel))
+        proc.start()
+        with self._lock:
+            self._procs[tid] = proc
+        cancel_seen: float | None = None
+        while True:
+            try:
+                kind, payload = q.get(timeout=0.2)
+            except queue.Empty:
+                if cancel.is_set() and cancel_seen is None:
+                    cancel_seen = time.monotonic()
+                if cancel_seen is not None and time.monotonic() - cancel_seen > 10.0:
+                    proc.kill()
+                    self.registry.finish(tid, "cancelled", error="cancelled (worker killed)")
+                    break
+                if not proc.is_alive() and q.empty():
+                    proc.join(1.0)
+                    self.registry.finish(tid, "failed", error=f"trial worker died (exit code {proc.exitcode})")
+                    break
+                continue
+            if kind == "progress":
+                self.registry.progress(tid, payload)
+                continue
+            if kind == "done":
+                self.registry.finish(tid, "done", metrics=payload.get("metrics"), paths=payload.get("paths"))
+            elif kind == "cancelled":
+                self.registry.finish(tid, "cancelled", error="cancelled")
+            else:
+                self.registry.finish(tid, "failed", error=str(payload))
+            break
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.kill()
+        final = self.registry.get(tid)
+        self._on_event("trial_finished", tid, {"status": final["status"] if final else "?"})
+
+    # -- realtime --
+    def realtime_started(self, tid: str) -> None:
+        self.realtime_id = tid
+        self._rt_last_progress = 0.0
+
+    def on_frame(self, frame: dict, fetch_result: Callable[[], dict | None]) -> None:
+        """Track the realtime trial from a telemetry frame (hub thread: never blocks)."""
+        tid = self.realtime_id
+        if tid is None:
+            return
+        tr = frame.get("trial")
+        if tr is None:
+            # the driver is gone from the loop: it finished, was cancelled or the loop reset
+            self.realtime_id = None
+            self._rt_updates.put(("finish", tid, fetch_result))
+            return
+        status = tr.get("status")
+        now = time.monotonic()
+        if status in TERMINAL:
+            self.realtime_id = None
+            self._rt_updates.put(("finish", tid, fetch_result))
+        elif now - self._rt_last_progress >= 0.5:
+            self._rt_last_progress = now
+            self._rt_updates.put(("progress", tid, float(tr.get("progress") or 0.0)))
+
+    def realtime_lost(self, why: str) -> None:
+        tid, self.realtime_id = self.realtime_id, None
+        if tid is not None:
+            self._rt_updates.put(("fail", tid, why))
+
+    def _rt_updater(self) -> None:
+        while True:
+            kind, tid, arg = self._rt_updates.get()
+            try:
+                if kind == "progress":
+                    self.registry.progress(tid, arg)
+                elif kind == "fail":
+                    self.registry.finish(tid, "failed", error=arg)
+                else:
+                    res = None
+                    try:
+                        res = arg()
+                    except Exception as exc:
+                        self.registry.finish(tid, "failed", error=f"could not fetch the trial result: {exc}")
+                        continue
+                    state = (res or {}).get("state")
+                    result = (res or {}).get("result") or {}
+                    if state == "done" and result:
+                        self.registry.finish(tid, "done", metrics=result.get("metrics"), paths=result.get("paths"))
+                    elif state == "cancelled":
+                        self.registry.finish(tid, "cancelled", error="cancelled")
+                    else:
+                        self.registry.finish(tid, "failed",
+                                             error=(res or {}).get("error") or f"trial ended in state {state!r}")
+                    self._on_event("trial_finished", tid, {"status": state})
+            except Exception:
+                log.exception("realtime trial update")
+
+    def close(self) -> None:
+        for _ in self._threads:
+            self._queue.put(None)
+        with self._lock:
+            evs = list(self._cancel.values())
+            procs = list(self._procs.values())
+        for ev in evs:
+            ev.set()
+        for p in procs:
+            p.join(3.0)
+            if p.is_alive():
+                p.kill()
