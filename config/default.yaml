@@ -87,3 +87,22 @@ estimator:                       # delay-aware Kalman filter on (alpha, beta), r
   plant_static_gain_rad_per_nm: 8.3e5   # second_order only: the paper's water fit
   plant_natural_frequency_hz: 2.9
   plant_damping_ratio: 0.40
+
+loop:
+  rate_hz: 100.0                 # the control loop always runs at 100 Hz; pose may arrive at 15 Hz
+  pose_source: images            # images (cameras -> tracker -> registration) | twin_pose (ideal, fast)
+  backend: twin                  # the digital twin; hardware drivers register other backends
+  reference_period_s: 1.3333333  # repetitive-control memory length for live attitude mode (0.75 Hz)
+
+safety:
+  deadman_ms: 250.0              # operator command older than this -> zero torque, advancer stop
+  pose_loss_ms: 100.0            # no valid pose this long while driving -> latched fault, ramp to 0
+  fault_ramp_a_per_s: 900.0      # ramp-down rate after a fault (45 A -> 0 in 50 ms)
+  continuous_current_a: 35.0     # I2t reference: Navion_2_params.yaml max continuous current
+  thermal_time_constant_s: 120.0 # first-order coil heating time constant
+  thermal_derate_start: 0.85     # above this thermal state the current limit is derated
+  overrun_window: 100            # periods
+  overrun_fault_count: 10        # overruns within the window -> fault
+  stall_fault_periods: 5.0       # a gap of this many periods between steps -> fault
+  current_tracking_a: 6.0        # measured current this far from the command ...
+  current_tracking_ms: 150.0     # ... for this long -> fault (stuck coil, lost commands)

@@ -95,6 +95,31 @@ class AllocationConfig(Strict):
     epsilon: float = Field(1e-6, gt=0.0, lt=1.0)
 
 
+class LoopConfig(Strict):
+    """The control loop (``loop:``)."""
+
+    rate_hz: float = Field(100.0, gt=1.0, le=1000.0)
+    pose_source: Literal["images", "twin_pose"] = "images"
+    backend: Literal["twin"] = "twin"
+    reference_period_s: float = Field(4.0 / 3.0, gt=0.0)
+
+
+class SafetyConfig(Strict):
+    """Safety limits and watchdog times (DESIGN §6; used by control/safety.py)."""
+
+    deadman_ms: float = Field(250.0, gt=0.0, le=2000.0)
+    pose_loss_ms: float = Field(100.0, gt=0.0, le=2000.0)
+    fault_ramp_a_per_s: float = Field(900.0, gt=0.0)
+    continuous_current_a: float = Field(35.0, gt=0.0)
+    thermal_time_constant_s: float = Field(120.0, gt=0.0)
+    thermal_derate_start: float = Field(0.85, gt=0.0, lt=1.0)
+    overrun_window: int = Field(100, ge=1)
+    overrun_fault_count: int = Field(10, ge=1)
+    stall_fault_periods: float = Field(5.0, gt=1.0)
+    current_tracking_a: float = Field(6.0, gt=0.0)
+    current_tracking_ms: float = Field(150.0, gt=0.0)
+
+
 class Config(Strict):
     """The whole system."""
 
@@ -103,6 +128,8 @@ class Config(Strict):
     tip: TipConfig = TipConfig()
     holder: HolderConfig = HolderConfig()
     allocation: AllocationConfig = AllocationConfig()
+    loop: LoopConfig = LoopConfig()
+    safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
     sysid: SysidConfig = SysidConfig()
     controllers: ControllersConfig = ControllersConfig()

@@ -13,6 +13,7 @@ from control.config import ConfigError
 COMMANDS = [
     "info",
     "bench",
+    "trial",
     "workspace",
     "sysid",
 ]

@@ -1,0 +1,14 @@
+# Reproduces Fig. fa_vs_torque_summary_075hz (torque half, 15 Hz pose feedback): torque-based allocation at the
+# magnetic stiffness of the 3 mT field-alignment run, k_p = |m| ||b||, same reference and position.
+name: torque_matched_15hz
+environment: vessel
+tip_distance_m: 0.30
+controller: attitude
+allocation: constrained
+current_limit_a: 45
+pose_rate_hz: 15
+reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
+repetitive: {enabled: true, gain: 0.3, lead_ms: 65, window: 17}
+gains: {kp_match_field_mt: 3.0}
+duration_s: 40
+seed: 3

@@ -1,0 +1,483 @@
+"""Scripted trials (DESIGN §7.2): a spec, a driver that runs inside the loop, metrics and outputs.
+
+The same ``TrialDriver`` runs in the batch runner (``run_trial``: a fresh twin built from the
+spec, as fast as possible) and inside the live loop (``Runtime.start_trial``).  Outputs in the
+trial directory: ``metrics.json``, ``timeseries.csv`` (one row per control period),
+``figure.png`` (like the paper's figures: angles vs reference, currents with ±limit and the
+pinv solution, residuals, active-constraint intervals shaded) and ``recording.mcap``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import threading
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from control.config import Config, config_from_dict, deep_merge, load_config_dict
+
+TIMESERIES_COLUMNS = [
+    "t_s", "alpha_deg", "beta_deg", "alpha_ref_deg", "beta_ref_deg",
+    "i0_a", "i1_a", "i2_a", "i0_meas_a", "i1_meas_a", "i2_meas_a", "i0_pinv_a", "i1_pinv_a", "i2_pinv_a",
+    "b_x_t", "b_y_t", "b_z_t", "tau_x_nm", "tau_y_nm", "residual_rel", "clip_residual_rel",
+    "constraint_active", "pinv_violation", "pose_valid", "state",
+    "field_dipole_deg", "force_moment_ratio", "alpha_true_deg", "beta_true_deg", "compute_ms",
+]
+
+
+class TrialCancelled(RuntimeError):  # noqa: N818 - the name the server and CLI catch
+    """Raised by ``run_trial`` when its cancel event was set."""
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class ReferenceSpec(_Spec):
+    """Sinusoidal tip-angle reference ``offset + amplitude sin(2π f t)`` on one axis (the other at its offset)."""
+
+    axis: Literal["alpha", "beta"] = "alpha"
+    amplitude_deg: float = Field(5.0, ge=0.0, le=45.0)
+    offset_deg: float = Field(0.0, ge=-45.0, le=45.0)
+    frequency_hz: float = Field(0.75, gt=0.0, le=10.0)
+    other_offset_deg: float = Field(0.0, ge=-45.0, le=45.0)
+
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    def angles_rad(self, t_s: float) -> tuple[float, float]:
+        v = math.radians(self.offset_deg + self.amplitude_deg * math.sin(2 * math.pi * self.frequency_hz * t_s))
+        o = math.radians(self.other_offset_deg)
+        return (v, o) if self.axis == "alpha" else (o, v)
+
+
+class RepetitiveSpec(_Spec):
+    enabled: bool = True
+    gain: float = Field(0.3, ge=0.0, le=2.0)
+    lead_ms: float = Field(65.0, ge=0.0, le=1000.0)
+    window: int = Field(17, ge=1, le=101)
+
+
+class FieldAlignmentSpec(_Spec):
+    field_mt: float = Field(3.0, gt=0.0, le=50.0)
+
+
+class GainsSpec(_Spec):
+    """Attitude gains; ``kp_match_field_mt`` sets k_p = |m| ‖b‖ (stiffness of a field-alignment run)."""
+
+    kp_nm_per_rad: float | None = Field(None, gt=0.0)
+    kd_nms_per_rad: float | None = Field(None, ge=0.0)
+    kp_match_field_mt: float | None = Field(None, gt=0.0)
+
+
+class TorqueProfileSpec(_Spec):
+    """Open-loop body torque for ``controller: manual`` (β is driven by τ_x, α by τ_y)."""
+
+    shape: Literal["step", "sine", "multisine"] = "step"
+    axis: Literal["alpha", "beta"] = "beta"
+    amplitude_nm: float = Field(1e-7, ge=-1e-4, le=1e-4)
+    frequency_hz: float = Field(1.0, gt=0.0, le=20.0)
+    t0_s: float = Field(0.5, ge=0.0)
+    period_s: float = Field(10.0, gt=0.0)
+    f_max_hz: float = Field(10.0, gt=0.0, le=50.0)
+    seed: int = 0
+
+    def torque_fn(self, dt_s: float):
+        """t → (τx, τy) N m."""
+        k = 1 if self.axis == "alpha" else 0
+        sig = self.multisine(dt_s) if self.shape == "multisine" else None
+        n = 0 if sig is None else sig.size
+
+        def fn(t_s: float) -> np.ndarray:
+            out = np.zeros(2)
+            if t_s < self.t0_s:
+                return out
+            tt = t_s - self.t0_s
+            if self.shape == "step":
+                out[k] = self.amplitude_nm
+            elif self.shape == "sine":
+                out[k] = self.amplitude_nm * math.sin(2 * math.pi * self.frequency_hz * tt)
+            else:
+                out[k] = sig[round(tt / dt_s) % n]
+            return out
+
+        return fn
+
+
+    def multisine(self, dt_s: float) -> np.ndarray:
+        """One period of a random-phase multisine (RMS ``amplitude_nm``, all lines up to ``f_max_hz``)."""
+        from control.sysid.multisine import SysidConfig, excited_lines, multisine_period
+
+        cfg = SysidConfig(dt_s=dt_s, period_s=self.period_s, f_max_hz=min(self.f_max_hz, 0.45 / dt_s),
+                          amplitude_nm=abs(self.amplitude_nm), seed=self.seed, realisations=2)
+        lines = excited_lines(cfg)
+        phases = np.random.default_rng(self.seed).uniform(0.0, 2 * np.pi, lines.size)
+        return multisine_period(cfg.samples_per_period, lines, phases, abs(self.amplitude_nm))
+
+
+class TrialSpec(_Spec):
+    """A scripted trial (DESIGN §7.2; same schema on the CLI and over REST)."""
+
+    name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")
+    description: str = Field("", max_length=2000)
+    environment: str | None = Field(None, max_length=40)  # twin.guidewire preset: air | water | vessel
+    tip_distance_m: float | None = Field(None, gt=0.05, lt=1.0)
+    tip_position_m: tuple[float, float, float] | None = None
+    controller: Literal["attitude", "field_alignment", "manual"] = "attitude"
+    allocation: Literal["constrained", "pinv", "clip"] = "constrained"
+    current_limit_a: float = Field(45.0, gt=0.0, le=60.0)
+    pose_rate_hz: float | None = Field(None, ge=1.0, le=200.0)
+    pose_source: Literal["images", "twin_pose"] | None = None
+    reference: ReferenceSpec = ReferenceSpec()
+    repetitive: RepetitiveSpec = RepetitiveSpec()
+    field_alignment: FieldAlignmentSpec = FieldAlignmentSpec()
+    gains: GainsSpec = GainsSpec()
+    torque_profile: TorqueProfileSpec | None = None
+    duration_s: float = Field(40.0, gt=0.0, le=3600.0)
+    rmse_periods: int = Field(5, ge=1, le=1000)
+    seed: int = Field(1, ge=0)
+    realtime: bool = False
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrialSpec:
+        if self.controller == "manual" and self.torque_profile is None:
+            raise ValueError("controller: manual needs a torque_profile")
+        if self.tip_distance_m is not None and self.tip_position_m is not None:
+            raise ValueError("give tip_distance_m or tip_position_m, not both")
+        return self
+
+    def tip_position_w(self) -> np.ndarray | None:
+        if self.tip_position_m is not None:
+            return np.array(self.tip_position_m, dtype=float)
+        if self.tip_distance_m is not None:
+            return np.array([0.0, 0.0, self.tip_distance_m])
+        return None
+
+    def config_overlay(self) -> dict[str, Any]:
+        """What the spec changes in the system configuration of a batch run."""
+        ov: dict[str, Any] = {
+            "coils": {"current_limit_a": self.current_limit_a},
+            "allocation": {"method": self.allocation},
+            "controllers": {
+                "repetitive": {"enabled": self.repetitive.enabled, "gain": self.repetitive.gain,
+                               "lead_ms": self.repetitive.lead_ms, "window": self.repetitive.window},
+                "field_alignment": {"field_mt": self.field_alignment.field_mt},
+            },
+            "loop": {"reference_period_s": self.reference.period_s()},
+        }
+        if self.pose_rate_hz is not None:
+            ov["cameras"] = {"rate_hz": self.pose_rate_hz}
+        if self.pose_source is not None:
+            ov["loop"]["pose_source"] = self.pose_source
+        att: dict[str, Any] = {}
+        if self.gains.kp_nm_per_rad is not None:
+            att["kp_nm_per_rad"] = self.gains.kp_nm_per_rad
+        if self.gains.kd_nms_per_rad is not None:
+            att["kd_nms_per_rad"] = self.gains.kd_nms_per_rad
+        if att:
+            ov["controllers"]["attitude"] = att
+        return ov
+
+
+def load_spec(path: str | Path) -> TrialSpec:
+    """A trial spec from YAML or JSON."""
+    import yaml
+
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a trial spec must be a mapping")
+    return TrialSpec.model_validate(data)
+
+
+class TrialDriver:
+    """Drives the runtime for one trial and records one row per period."""
+
+    def __init__(self, spec: TrialSpec, out_dir: Path | None = None, recorder=None) -> None:
+        self.spec = spec
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.recorder = recorder
+        self.rows: list[dict] = []
+        self.t0: float | None = None
+        self.state = "queued"
+        self.progress = 0.0
+        self.result: dict | None = None
+        self.error: str | None = None
+
+    # called by Runtime.start_trial
+    def attach(self, rt) -> None:
+        spec = self.spec
+        if spec.realtime:
+            # The live system keeps its own twin environment and placement; what a trial may change live:
+            rt.allocation_method = spec.allocation
+            rt.supervisor.current_limit_a = min(spec.current_limit_a, rt.cfg.coils.current_limit_a)
+        kp = spec.gains.kp_nm_per_rad
+        if spec.gains.kp_match_field_mt is not None:
+            kp = rt.m_abs * spec.gains.kp_match_field_mt * 1e-3
+        if kp is not None:
+            rt.attitude.kp_nm_per_rad = kp
+        if spec.gains.kd_nms_per_rad is not None:
+            from control.controllers.attitude import damping_matrix
+
+            rt.attitude.kd = damping_matrix(spec.gains.kd_nms_per_rad)
+        rt.repetitive_enabled = spec.repetitive.enabled
+        rt.repetitive.gain = spec.repetitive.gain
+        rt.repetitive.set_reference(spec.reference.period_s())
+        rt.field_alignment.field_t = spec.field_alignment.field_mt * 1e-3
+        rt.field_alignment.gain = spec.repetitive.gain if spec.repetitive.enabled else 0.0
+        rt.field_alignment.set_reference(spec.reference.period_s())
+        self.state = "running"
+
+    def before_step(self, rt, t_s: float) -> None:
+        if self.t0 is None:
+            self.t0 = t_s
+            spec = self.spec
+            t0 = self.t0
+            rt.set_mode(spec.controller)  # the controller names are the mode names
+            rt.set_reference(*spec.reference.angles_rad(0.0))
+            rt.repetitive.set_reference(spec.reference.period_s(), t0)
+            rt.field_alignment.set_reference(spec.reference.period_s(), t0)
+            rt.reference_fn = lambda t: spec.reference.angles_rad(t - t0)
+            if spec.torque_profile is not None:
+                fn = spec.torque_profile.torque_fn(rt.period_s)
+                rt.torque_profile_fn = lambda t: fn(t - t0)
+        elapsed = t_s - self.t0
+        self.progress = min(1.0, elapsed / self.spec.duration_s)
+        if elapsed >= self.spec.duration_s - 1e-9 and self.state == "running":
+            self.finish(rt)
+
+    def after_step(self, rt, frame: dict) -> None:
+        if self.state != "running":
+            return
+        self.rows.append(frame_to_row(frame, self.t0 or 0.0))
+        if self.recorder is not None:
+            self.recorder.write("/telemetry", frame)
+
+    def status(self) -> dict:
+        return {"name": self.spec.name, "progress": round(self.progress, 4), "status": self.state}
+
+    def cancel(self, rt) -> None:
+        self.state = "cancelled"
+        rt.end_trial()
+
+    def finish(self, rt, loop_stats: dict | None = None) -> dict:
+        self.state = "done"
+        self.progress = 1.0
+        stats = loop_stats if loop_stats is not None else {"overruns": rt.overruns}
+        self.result = {"metrics": compute_metrics(self.rows, self.spec, stats)}
+        rt.end_trial()
+        if self.out_dir is not None:
+            self.result["paths"] = write_outputs(self.out_dir, self.spec, self.rows, self.result["metrics"])
+        return self.result
+
+
+def frame_to_row(frame: dict, t0: float) -> dict:
+    """One timeseries row (TIMESERIES_COLUMNS) from a telemetry frame."""
+    tip, cur, fld, tq, al = frame["tip"], frame["currents"], frame["field"], frame["torque"], frame["allocation"]
+    truth = frame.get("truth") or {}
+    row = {
+        "t_s": round(frame["t"] - t0, 5),
+        "alpha_deg": tip["alpha_deg"] if tip["alpha_deg"] is not None else float("nan"),
+        "beta_deg": tip["beta_deg"] if tip["beta_deg"] is not None else float("nan"),
+        "alpha_ref_deg": frame["ref"]["alpha_deg"],
+        "beta_ref_deg": frame["ref"]["beta_deg"],
+        "residual_rel": tq["residual_rel"],
+        "clip_residual_rel": tq["clip_residual_rel"],
+        "constraint_active": int(al["active_constraint"]),
+        "pinv_violation": int(al["pinv_violation"]),
+        "pose_valid": int(bool(tip["valid"])),
+        "state": frame["state"],
+        "field_dipole_deg": fld["field_dipole_deg"],
+        "force_moment_ratio": tq["force_moment_ratio"],
+        "alpha_true_deg": truth.get("alpha_deg", float("nan")),
+        "beta_true_deg": truth.get("beta_deg", float("nan")),
+        "compute_ms": frame["timing"]["compute_ms"],
+        "tau_x_nm": tq["cmd_body_nm"][0],
+        "tau_y_nm": tq["cmd_body_nm"][1],
+    }
+    for k in range(3):
+        row[f"i{k}_a"] = cur["cmd"][k]
+        row[f"i{k}_meas_a"] = cur["meas"][k]
+        row[f"i{k}_pinv_a"] = cur["pinv"][k]
+    for k, ax in enumerate("xyz"):
+        row[f"b_{ax}_t"] = fld["b"][k]
+    return row
+
+
+def _series(rows: list[dict], key: str) -> np.ndarray:
+    return np.array([r[key] for r in rows], dtype=float)
+
+
+def compute_metrics(rows: list[dict], spec: TrialSpec, loop: dict) -> dict:
+    """The metrics of DESIGN §7.2 (RMSE over the last ``rmse_periods`` reference periods)."""
+    if not rows:
+        raise ValueError("trial produced no samples")
+    t = _series(rows, "t_s")
+    period = spec.reference.period_s()
+    window = t >= (t[-1] - spec.rmse_periods * period)
+    if spec.controller == "manual":
+        window = np.ones_like(t, dtype=bool)
+    rmse = {}
+    rmse_true = {}
+    for ax in ("alpha", "beta"):
+        e = _series(rows, f"{ax}_deg")[window] - _series(rows, f"{ax}_ref_deg")[window]
+        rmse[ax] = float(np.sqrt(np.nanmean(e**2))) if np.isfinite(e).any() else None
+        et = _series(rows, f"{ax}_true_deg")[window] - _series(rows, f"{ax}_ref_deg")[window]
+        rmse_true[ax] = float(np.sqrt(np.nanmean(et**2))) if np.isfinite(et).any() else None
+    i = np.column_stack([_series(rows, f"i{k}_a") for k in range(3)])
+    i_pinv = np.column_stack([_series(rows, f"i{k}_pinv_a") for k in range(3)])
+    active = _series(rows, "constraint_active") > 0.5
+    res = _series(rows, "residual_rel")
+    clip = _series(rows, "clip_residual_rel")
+    fda = _series(rows, "field_dipole_deg")
+    fmr = _series(rows, "force_moment_ratio")
+    norm = np.linalg.norm(i, axis=1)
+    driving = np.array([r["state"] == "running" for r in rows])
+
+    def stat(fn, a: np.ndarray):
+        return float(fn(a)) if a.size else None
+
+    limit = spec.current_limit_a
+    return {
+        "name": spec.name,
+        "controller": spec.controller,
+        "allocation": spec.allocation,
+        "samples": len(rows),
+        "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+        "rmse_deg": rmse,
+        "rmse_true_deg": rmse_true,
+        "max_abs_current_a": float(np.abs(i).max()),
+        "mean_current_norm_a": float(norm[window].mean()),
+        "constraint_active_fraction": float(active.mean()),
+        "torque_residual_rel_max_active": stat(np.max, res[active]),
+        "torque_residual_rel_median_active": stat(np.median, res[active]),
+        "torque_residual_rel_median_inactive": stat(np.median, res[~active & driving]),
+        "clip_residual_rel_median_active": stat(np.median, clip[active]),
+        "clip_residual_rel_max_active": stat(np.max, clip[active]),
+        "pinv_violation_fraction": float((np.abs(i_pinv).max(axis=1) > limit * (1 + 1e-9))[driving].mean())
+        if driving.any() else 0.0,
+        "field_dipole_deg_min_active": stat(np.min, fda[active]),
+        "field_dipole_deg_median_inactive": stat(np.median, fda[~active & driving]),
+        "force_moment_ratio_max": stat(np.max, fmr[driving]),
+        "force_moment_ratio_median": stat(np.median, fmr[driving]),
+        "pose_valid_fraction": float(_series(rows, "pose_valid").mean()),
+        "running_fraction": float(driving.mean()),
+        "loop": loop,
+    }
+
+
+def write_outputs(out_dir: Path, spec: TrialSpec, rows: list[dict], metrics: dict) -> dict:
+    """metrics.json, timeseries.csv, figure.png in ``out_dir``; returns their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"metrics": out_dir / "metrics.json", "timeseries": out_dir / "timeseries.csv",
+             "figure": out_dir / "figure.png", "spec": out_dir / "spec.json"}
+    paths["metrics"].write_text(json.dumps(metrics, indent=2))
+    paths["spec"].write_text(spec.model_dump_json(indent=2))
+    with paths["timeseries"].open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=TIMESERIES_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in TIMESERIES_COLUMNS})
+    from control.trial_figures import trial_figure
+
+    trial_figure(rows, spec, paths["figure"])
+    if (out_dir / "recording.mcap").exists():
+        paths["recording"] = out_dir / "recording.mcap"
+    return {k: str(v) for k, v in paths.items()}
+
+
+def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
+    """The system configuration a batch run of ``spec`` uses (default ← overlays ← spec)."""
+    data = deep_merge(load_config_dict(overlays), spec.config_overlay())
+    return config_from_dict(data)
+
+
+def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path | str | None = None,
+              progress=None, cancel: threading.Event | None = None, cfg: Config | None = None) -> dict:
+    """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths)."""
+    from control.recording import McapRecorder
+    from control.runtime import BatchRunner, build_runtime
+
+    if cfg is None:
+        cfg = spec_config(spec, cfg_overlays)
+    rt = build_runtime(cfg, seed=spec.seed, realtime=False, preset=spec.environment)
+    p_w = spec.tip_position_w()
+    if p_w is not None:
+        rt.backend.twin.place_tip(p_w)
+    recorder = None
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        recorder = McapRecorder(out_dir / "recording.mcap")
+        recorder.write("/events", {"kind": "trial_start", "message": spec.name,
+                                   "data": json.loads(spec.model_dump_json())})
+    driver = TrialDriver(spec, None, recorder)
+    try:
+        rt.submit({"type": "claim", "owner": "trial"}, source="trial")
+        rt.owner = None  # start_trial takes ownership itself
+        rt.start_trial(driver)
+        runner = BatchRunner(rt)
+        # settle one period for the first pose, then the trial's duration
+        n = round(spec.duration_s / rt.period_s) + 2
+        runner.run(n, progress=progress, cancel=cancel)
+        if cancel is not None and cancel.is_set() and driver.state == "running":
+            driver.cancel(rt)
+            raise TrialCancelled(spec.name)
+        if driver.state == "running":
+            driver.finish(rt, runner.stats())
+        driver.result["metrics"]["loop"] = runner.stats()
+    finally:
+        if recorder is not None:
+            recorder.write("/events", {"kind": "trial_end", "message": driver.state, "data": {}})
+            recorder.close()
+        rt.close()
+    if out_dir is not None:
+        driver.result["paths"] = write_outputs(out_dir, spec, driver.rows, driver.result["metrics"])
+    return driver.result
+
+
+def make_sysid_plant(cfg: Config, env: str, axis: str, seed: int = 0, distance_m: float = 0.30):
+    """A torque → angle plant on the batch twin for ``control.sysid``: ``apply_torque(u)``
+    applies the torque sequence (N m, one sample per control period) about ``axis`` as the
+    manual body-torque command through the normal allocation path and returns the MEASURED tip
+    angle (rad; the newest tracked measurement at each period, not the Kalman estimate, so the
+    identified delay includes the measurement chain).  State carries over between calls."""
+    from control.runtime import BatchRunner, build_runtime
+
+    cfg = config_from_dict(deep_merge(cfg.model_dump(mode="json"), {"loop": {"pose_source": "twin_pose"}}))
+    rt = build_runtime(cfg, seed=seed, realtime=False, preset=env)
+    rt.backend.twin.place_tip(np.array([0.0, 0.0, distance_m]))
+    rt.owner = "trial"
+    rt.set_mode("manual")
+    k_axis = 1 if axis == "alpha" else 0
+    key = "meas_alpha_deg" if axis == "alpha" else "meas_beta_deg"
+    state = {"u": np.zeros(1), "k": 0}
+
+    def profile(_t: float) -> np.ndarray:
+        out = np.zeros(2)
+        k = state["k"]
+        out[k_axis] = state["u"][k] if k < state["u"].size else 0.0
+        return out
+
+    rt.torque_profile_fn = profile
+    # settle: let the first pose arrive and the estimator initialise
+    BatchRunner(rt).run(20)
+
+    def apply_torque(u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        y = np.empty(u.size)
+        state["u"] = u
+        for k in range(u.size):
+            state["k"] = k
+            rt.clock.sleep_until(rt.clock.now() + rt.period_s)
+            frame = rt.step()
+            if frame["state"] != "running":
+                raise RuntimeError(f"sysid plant left the running state: {frame['state']} {frame['faults']}")
+            y[k] = math.radians(frame["tip"][key])
+        return y
+
+    return apply_torque
