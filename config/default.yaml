@@ -106,3 +106,69 @@ safety:
   stall_fault_periods: 5.0       # a gap of this many periods between steps -> fault
   current_tracking_a: 6.0        # measured current this far from the command ...
   current_tracking_ms: 150.0     # ... for this long -> fault (stuck coil, lost commands)
+
+cameras:
+  # Stereo tip tracking cameras (paper Sec. Tracking): driver type twin | opencv | basler.
+  # Calibrations: OpenCV convention, holder -> camera (x_cam = R x_H + t, metres). The shipped
+  # ones are the twin's: two roughly orthogonal views, 0.30/0.32 m from the holder origin.
+  type: twin
+  rate_hz: 100.0                 # 100 Hz, or 15 Hz (clinical fluoroscopy rate)
+  latency_s: 0.015               # capture (mid-exposure) -> frame delivered to the tracker
+  left:
+    width: 1440
+    height: 1080
+    K: [[3000.0, 0.0, 716.3], [0.0, 3000.0, 543.8], [0.0, 0.0, 1.0]]
+    dist: [-0.08, 0.05, 0.0004, -0.0003, 0.0]
+    R: [[-0.998752339, -0.049937617, 0.000000000], [-0.004141955, 0.082839096, 0.996554328], [-0.049765548, 0.995310966, -0.082942580]]
+    t: [-0.000000000, 0.000000000, 0.301413337]
+  right:
+    width: 1440
+    height: 1080
+    K: [[3150.0, 0.0, 724.9], [0.0, 3150.0, 536.2], [0.0, 0.0, 1.0]]
+    dist: [-0.06, 0.03, -0.0002, 0.0005, 0.0]
+    R: [[-0.062378286, 0.998052578, 0.000000000], [0.055943038, 0.003496440, 0.998427840], [0.996483480, 0.062280217, -0.056052196]]
+    t: [-0.000000000, 0.000000000, 0.321129257]
+  render:                        # the twin's image formation (8-bit grey levels, DN)
+    background_dn: 210.0
+    vignetting: 0.12
+    magnet_dn: 35.0
+    read_noise_dn: 1.5
+    shot_noise_gain_dn: 0.04
+    blur_sigma_px: 0.7
+    bubble_prob: 0.05            # per frame and view
+    refraction_prob: 0.05
+    noise_bank: 8
+  opencv:                        # type opencv: device indices or video/image-sequence paths
+    left: 0
+    right: 1
+    background_left: null
+    background_right: null
+  basler:                        # type basler (pypylon, imported lazily): serials, "" = first found
+    serial_left: ""
+    serial_right: ""
+    exposure_us: 1000.0
+    timeout_ms: 1000
+
+tracking:
+  # Segmentation (background subtraction), PCA, triangulation and validity gates.
+  threshold_dn: 40.0             # background - image >= this is foreground
+  min_area_px: 80
+  max_area_px: 40000
+  min_elongation: 4.0            # ratio of the blob's principal standard deviations
+  min_contrast_dn: 80.0          # mean darkening of a blob (rejects faint refraction smudges)
+  border_margin_px: 2
+  search_downsample: 4           # full-frame search on every 4th pixel/row (keep <= magnet width in px)
+  use_roi: true                  # search around the last blob first, full frame when lost
+  roi_margin_px: 48
+  max_reprojection_px: 2.5
+  length_tolerance: 0.35
+  magnet_length_m: 0.009
+  max_jump_m: 0.003              # allowed jump = max_jump_m + max_speed_m_s * dt
+  max_speed_m_s: 0.2
+  max_jump_deg: 15.0
+  max_angular_speed_deg_s: 1500.0
+  jump_reset_frames: 5
+  continuity_timeout_s: 0.5
+  distal_prior_h: [0.0, 0.0, 1.0]
+  detect_frozen: true
+  min_plane_angle_deg: 5.0

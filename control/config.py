@@ -20,6 +20,7 @@ from control.controllers.config import ControllersConfig
 from control.estimation import EstimatorConfig
 from control.frames import RigidTransform
 from control.sysid.multisine import SysidConfig
+from control.tracking.config import CamerasConfig, TrackingConfig
 from server.config import ServerConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -130,6 +131,8 @@ class Config(Strict):
     allocation: AllocationConfig = AllocationConfig()
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
+    cameras: CamerasConfig = CamerasConfig()
+    tracking: TrackingConfig = TrackingConfig()
     server: ServerConfig = ServerConfig()
     sysid: SysidConfig = SysidConfig()
     controllers: ControllersConfig = ControllersConfig()

@@ -16,6 +16,7 @@ COMMANDS = [
     "trial",
     "workspace",
     "sysid",
+    "track",
 ]
 
 

@@ -8,4 +8,5 @@ machine.  Targets are printed beside the figures, never asserted in tests (no fl
 SUITES = [
     "control.benchmarks.magnetics",
     "control.benchmarks.allocation",
+    "control.benchmarks.tracking",
 ]

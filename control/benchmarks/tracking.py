@@ -1,0 +1,101 @@
+"""Stereo tracking benchmark: ms per stereo pair of 1440×1080 frames for full-frame search and
+ROI tracking (window around the last blob, full frame when lost), the twin's rendering time
+per stereo pair, and the accuracy over random poses (position / direction / tip-angle RMS).
+Targets: tracking p99 ≤ 3 ms per pair with ROI tracking on one core; rendering ≤ 2 ms per pair."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from control.config import load_config
+from control.devices import StereoFrame
+from control.frames import angles_from_n, n_from_angles, rotation_angle_deg
+from control.tracking.camera_model import StereoCalibration
+from control.tracking.tracker import StereoTracker
+from control.twin.cameras import StereoRenderer
+
+
+def _ms(samples_s: list[float], target_ms: float | None = None) -> dict:
+    s = np.asarray(samples_s) * 1e3
+    out = {"n": int(s.size), "p50_ms": round(float(np.median(s)), 3), "p99_ms": round(float(np.percentile(s, 99)), 3),
+           "max_ms": round(float(s.max()), 3)}
+    if target_ms is not None:
+        out["target_p99_ms"] = target_ms
+        out["meets_target"] = bool(out["p99_ms"] <= target_ms)
+    return out
+
+
+def _trajectory(n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth tip motion (α, β oscillations at 1.3 / 0.9 Hz, ±30°), lever 10 mm about the origin."""
+    t = np.arange(n) / rate_hz
+    a = np.radians(30.0) * np.sin(2 * np.pi * 1.3 * t)
+    b = np.radians(25.0) * np.sin(2 * np.pi * 0.9 * t + 0.7)
+    ns = np.array([n_from_angles(ai, bi, np.eye(3)) for ai, bi in zip(a, b, strict=True)])
+    return 0.010 * ns + np.array([0.002, -0.001, 0.0]), ns
+
+
+def accuracy(renderer: StereoRenderer, tracker: StereoTracker, n: int, seed: int = 0,
+             max_angle_deg: float = 45.0) -> dict:
+    """Errors over ``n`` random poses (magnet fully visible), each tracked from scratch."""
+    rng = np.random.default_rng(seed)
+    e_p, e_n, e_a, e_b, wrong, invalid = [], [], [], [], 0, 0
+    for k in range(n):
+        a, b = np.radians(rng.uniform(-max_angle_deg, max_angle_deg, 2))
+        nn = n_from_angles(a, b, np.eye(3))
+        p = 0.010 * nn + rng.uniform(-0.01, 0.01, 3)
+        left, right = renderer.render(k, p, nn)
+        tracker.reset()
+        m = tracker.track(StereoFrame(left, right, 0.01 * k, k))
+        if not m.valid:
+            invalid += 1
+            continue
+        wrong += int(m.n_h @ nn < 0)
+        e_p.append(np.linalg.norm(m.p_h_m - p))
+        e_n.append(rotation_angle_deg(m.n_h, nn))
+        am, bm = angles_from_n(m.n_h, np.eye(3))
+        e_a.append(np.degrees(am - a))
+        e_b.append(np.degrees(bm - b))
+
+    def rms(x: list[float]) -> float:
+        return float(np.sqrt(np.mean(np.square(x)))) if x else float("nan")
+
+    return {"poses": n, "invalid": invalid, "wrong_sign": wrong,
+            "position_rms_mm": round(rms(e_p) * 1e3, 5), "position_max_mm": round(float(np.max(e_p)) * 1e3, 5),
+            "direction_rms_deg": round(rms(e_n), 5), "direction_max_deg": round(float(np.max(e_n)), 5),
+            "alpha_rms_deg": round(rms(e_a), 5), "beta_rms_deg": round(rms(e_b), 5),
+            "targets": "position ≤ 0.1 mm, direction ≤ 0.1°, α/β ≤ 0.1° RMS"}
+
+
+def run(quick: bool = False, config_overlays: list | None = None) -> dict:
+    cv2.setNumThreads(1)       # one core, as in the target
+    cfg = load_config(config_overlays or [])
+    calib = StereoCalibration.from_config(cfg.cameras)
+    renderer = StereoRenderer(calib, cfg.cameras.render, seed=1)
+    n = 150 if quick else 1000
+    p, ns = _trajectory(n, cfg.cameras.rate_hz)
+    frames = []
+    t_render = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        left, right = renderer.render(k, p[k], ns[k])
+        t_render.append(time.perf_counter() - t0)
+        frames.append(StereoFrame(left, right, k / cfg.cameras.rate_hz, k))
+    out: dict = {"frame": f"{calib.left.width}x{calib.left.height} x2", "render_per_pair": _ms(t_render, 2.0)}
+    for name, use_roi in (("track_full_frame", False), ("track_roi", True)):
+        tracker = StereoTracker(calib, cfg.tracking.model_copy(update={"use_roi": use_roi}))
+        tracker.set_background(*renderer.background())
+        times, valid = [], 0
+        for f in frames:
+            t0 = time.perf_counter()
+            m = tracker.track(f)
+            times.append(time.perf_counter() - t0)
+            valid += int(m.valid)
+        out[name] = {**_ms(times, 3.0 if use_roi else None), "valid_fraction": round(valid / n, 4)}
+    tracker = StereoTracker(calib, cfg.tracking)
+    tracker.set_background(*renderer.background())
+    out["accuracy"] = accuracy(renderer, tracker, 60 if quick else 300)
+    cv2.setNumThreads(-1)
+    return out
