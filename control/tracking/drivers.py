@@ -3,11 +3,11 @@ device indices, video files or image sequences such as ``left_%05d.png`` — wit
 frames as the background reference, so recorded stereo video can be tracked offline) and
 ``basler`` (two Basler cameras through pypylon, imported lazily).
 
-pypylon is not a required dependency: ``pip install pypylon`` (or ``pip install
-emns-console[basler]``).  It has been exercised here with pylon's camera emulation
-(``PYLON_CAMEMU=2``: two emulated cameras serving test patterns or image files); it has not
-been run against physical acA1440 cameras.  Hardware triggering of the pair is configured in
-the cameras (pylon Viewer / user set), not here: this driver grabs the newest image of each.
+pypylon is not a required dependency: ``pip install pypylon`` into the venv.  It has been
+exercised here (pypylon 26.10) with pylon's camera emulation (``PYLON_CAMEMU=2``: two emulated
+cameras serving test patterns or image files); it has not been run against physical acA1440
+cameras.  Hardware triggering of the pair is configured in the cameras (pylon Viewer / user
+set), not here: this driver grabs the newest image of each.
 Times on the backend clock (s); a live frame's capture time is the grab time minus
 ``latency_s``.
 """
@@ -166,8 +166,7 @@ def _import_pylon():  # type: ignore[no-untyped-def]
     try:
         from pypylon import pylon
     except ImportError as exc:  # pragma: no branch - depends on the environment
-        raise ImportError("the basler camera driver needs pypylon: pip install pypylon "
-                          "(or emns-console[basler])") from exc
+        raise ImportError("the basler camera driver needs pypylon: pip install pypylon") from exc
     return pylon
 
 
