@@ -28,11 +28,12 @@ def _ms(samples_s: list[float], target_ms: float | None = None) -> dict:
     return out
 
 
-def _trajectory(n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """A smooth tip motion (α, β oscillations at 1.3 / 0.9 Hz, ±30°), lever 10 mm about the origin."""
-    t = np.arange(n) / rate_hz
-    a = np.radians(30.0) * np.sin(2 * np.pi * 1.3 * t)
-    b = np.radians(25.0) * np.sin(2 * np.pi * 0.9 * t + 0.7)
+def _trajectory(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth tip motion periodic over ``n`` frames (α ±30° once, β ±25° twice per period),
+    lever 10 mm about the origin, so the frames can be replayed cyclically."""
+    ph = 2 * np.pi * np.arange(n) / n
+    a = np.radians(30.0) * np.sin(ph)
+    b = np.radians(25.0) * np.sin(2 * ph + 0.7)
     ns = np.array([n_from_angles(ai, bi, np.eye(3)) for ai, bi in zip(a, b, strict=True)])
     return 0.010 * ns + np.array([0.002, -0.001, 0.0]), ns
 
@@ -74,23 +75,25 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     cfg = load_config(config_overlays or [])
     calib = StereoCalibration.from_config(cfg.cameras)
     renderer = StereoRenderer(calib, cfg.cameras.render, seed=1)
-    n = 150 if quick else 1000
-    p, ns = _trajectory(n, cfg.cameras.rate_hz)
-    frames = []
+    n_frames, n = 60, (200 if quick else 1500)    # 60 distinct pairs (≈ 190 MB), replayed cyclically
+    p, ns = _trajectory(n_frames)
+    images = []
     t_render = []
     for k in range(n):
         t0 = time.perf_counter()
-        left, right = renderer.render(k, p[k], ns[k])
+        left, right = renderer.render(k, p[k % n_frames], ns[k % n_frames])
         t_render.append(time.perf_counter() - t0)
-        frames.append(StereoFrame(left, right, k / cfg.cameras.rate_hz, k))
+        if k < n_frames:
+            images.append((left, right))
     out: dict = {"frame": f"{calib.left.width}x{calib.left.height} x2", "render_per_pair": _ms(t_render, 2.0)}
     for name, use_roi in (("track_full_frame", False), ("track_roi", True)):
         tracker = StereoTracker(calib, cfg.tracking.model_copy(update={"use_roi": use_roi}))
         tracker.set_background(*renderer.background())
         times, valid = [], 0
-        for f in frames:
+        for k in range(n):
+            frame = StereoFrame(*images[k % n_frames], k / cfg.cameras.rate_hz, k)
             t0 = time.perf_counter()
-            m = tracker.track(f)
+            m = tracker.track(frame)
             times.append(time.perf_counter() - t0)
             valid += int(m.valid)
         out[name] = {**_ms(times, 3.0 if use_roi else None), "valid_fraction": round(valid / n, 4)}
