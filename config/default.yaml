@@ -172,3 +172,75 @@ tracking:
   distal_prior_h: [0.0, 0.0, 1.0]
   detect_frozen: true
   min_plane_angle_deg: 5.0
+
+twin:
+  # The digital twin (DESIGN §3; control/twin/). Its true field model is independent of
+  # magnetics.model_file (the controller's), so model mismatch can be studied.
+  truth_model_file: navion/Navion_2_Calibration_24-02-2020.yaml
+  substep_s: 0.001               # fixed physics substep
+  history_s: 2.0                 # true-pose ring buffer (cameras render past capture times)
+  field_cache_tol_m: 0.0005      # re-evaluate the per-ampere field when the magnet moved this far
+  amplifier:
+    # Second-order current loop (damping 1/sqrt 2): -3 dB at 24.5 Hz for small signals (5 A);
+    # di/dt limited by the bus voltage through the coil (L di/dt = v - R i), so the bandwidth
+    # drops above ~15 A amplitude; equivalent low-frequency delay 2 zeta / omega_n = 9.2 ms.
+    bandwidth_hz: 24.5
+    damping_ratio: 0.7071067811865476
+    inductance_h: 0.15
+    bus_voltage_v: 400.0
+    output_limit_a: 45.0
+    noise_rms_a: 0.02            # measurement noise of the current readback
+    watchdog_ms: 50.0            # no command for longer -> setpoints ramp to 0
+    watchdog_ramp_a_per_s: 200.0
+    # Field gain saturation per coil: identity up to the knee, then knee + w tanh((|i|-knee)/w):
+    # 45 A acts like 43.6 A (-3.1 %).
+    saturation_knee_a: 40.0
+    saturation_width_a: 4.5
+    command_latency_s: null      # null: from the preset's delay budget (control/twin/system.py)
+  guidewire:
+    preset: water                # air | water | vessel
+    # G(s) = exp(-s T_d) K w0^2 / (s^2 + 2 D w0 s + w0^2) (paper Fig. sysid_beta); the twin uses
+    # k = 1/K, J = k / w0^2, c = 2 D w0 J and a rest direction rotated by rest_alpha/beta_deg
+    # from the local centreline tangent.
+    presets:
+      air:    {K_rad_per_nm: 9.8e5, f0_hz: 4.8, damping: 0.035, delay_s: 0.048}
+      water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015}
+      # In the fluid-filled vascular model (paper Figs. allocation_limit, max_distance). The free
+      # wire needs ~0.1 uN m for 5 deg, the pseudoinverse realises ~2.3 uN m (alpha, 437 mm) and
+      # ~3.6 uN m (beta, 549 mm). Walls stiffen the wire 20x (K = 4.1e4, same inertia as in water:
+      # f0 = 13 Hz) and hold it at alpha = -0.25 deg, beta = 2.5 deg: tracking alpha = 5 deg sin
+      # (0.75 Hz) at 437 mm and beta = 5.5 deg sin at 549 mm (about the holder axis) then needs
+      # up to ~47 A with the pseudoinverse for ~10 % of each cycle, while the nullspace keeps
+      # every coil below ~43 A (tests/control/twin/test_vessel_preset.py).
+      vessel: {K_rad_per_nm: 4.1e4, f0_hz: 13.0, damping: 0.5, delay_s: 0.015,
+               rest_alpha_deg: -0.25, rest_beta_deg: 2.5}
+  cameras:
+    enabled: true
+    rate_hz: null                # null: cameras.rate_hz
+    latency_s: null              # null: from the preset's delay budget
+  mocap:
+    markers_h_m: [[0.03, 0.02, -0.20], [-0.03, 0.025, -0.18], [0.0, -0.035, -0.16],
+                  [0.025, -0.01, -0.12], [-0.02, 0.0, -0.14]]
+    noise_m: 1.0e-4
+  advancer:
+    max_speed_mm_s: 10.0
+    max_accel_mm_s2: 50.0
+    initial_insertion_mm: 120.0  # pivot at (0, 0, -10) mm in H: the magnet at the holder origin
+  vessel:
+    tangent_window_mm: 3.0
+    # Centreline tree in the holder frame (mm); each child starts at its parent's last point.
+    branches:
+      - {name: root, points_h_mm: [[0, 0, -130], [0, 0, 20]], radius_mm: 3.0}
+      - {name: left, parent: root, points_h_mm: [[0, 0, 20], [6, -3, 35], [14, -6, 50], [20, -8, 62]], radius_mm: 2.5}
+      - {name: right, parent: root, points_h_mm: [[0, 0, 20], [-6, 4, 35], [-13, 9, 50], [-18, 14, 62]], radius_mm: 2.5}
+      - {name: left_a, parent: left, points_h_mm: [[20, -8, 62], [30, -8, 70], [40, -6, 75]], radius_mm: 2.0}
+      - {name: left_b, parent: left, points_h_mm: [[20, -8, 62], [22, -16, 75], [24, -24, 85]], radius_mm: 2.0}
+  faults:                        # active from the start; at run time: system.faults.set(...)
+    camera_dropout: false
+    camera_freeze: false
+    pose_outlier_prob: 0.0
+    pose_outlier_offset_m: 0.01
+    amplifier_fault_coil: null
+    stuck_coil: null
+    command_loss: false
+    loop_stall_s: 0.0

@@ -21,6 +21,7 @@ from control.estimation import EstimatorConfig
 from control.frames import RigidTransform
 from control.sysid.multisine import SysidConfig
 from control.tracking.config import CamerasConfig, TrackingConfig
+from control.twin.config import TwinConfig
 from server.config import ServerConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -137,6 +138,7 @@ class Config(Strict):
     sysid: SysidConfig = SysidConfig()
     controllers: ControllersConfig = ControllersConfig()
     estimator: EstimatorConfig = EstimatorConfig()
+    twin: TwinConfig = TwinConfig()
 
     base_dir: Path = CONFIG_DIR
 

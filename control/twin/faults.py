@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from control.config import Strict
+from pydantic import BaseModel, ConfigDict
+
+
+class Strict(BaseModel):
+    """Same settings as ``control.config.Strict``; local so that ``control/config.py`` can import
+    the twin's config models (``control.twin.config``) without an import cycle."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 @dataclass

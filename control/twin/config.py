@@ -1,0 +1,226 @@
+"""Config models of the ``twin:`` section (the digital twin, DESIGN §3).
+
+``control/config.py`` imports this module while it builds ``Config``; to avoid an import cycle
+the models derive from a local base with exactly the settings of ``control.config.Strict``
+(unknown keys and non-finite numbers are errors, frozen).  Units in the field names.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from control.twin.faults import FaultsConfig
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class GuidewirePreset(_Strict):
+    """Identified torque → angle dynamics ``G(s) = e^{−sT_d} K ω0² / (s² + 2Dω0 s + ω0²)``
+    (paper Eq. guidewire_identified_model) and the rest deflection the environment imposes.
+
+    The twin derives stiffness ``k = 1/K`` (N m/rad), inertia ``J = k/ω0²`` (kg m²) and viscous
+    damping ``c = 2 D ω0 J`` (N m s/rad); ``delay_s`` is the total delay of the chain
+    (command hold + amplifier + command transport + camera), see ``control.twin.system``.
+    ``rest_alpha_deg``/``rest_beta_deg`` rotate the rest direction away from the local
+    centreline tangent (the tip angles' convention, DESIGN §2)."""
+
+    K_rad_per_nm: float = Field(gt=0.0)
+    f0_hz: float = Field(gt=0.0, le=200.0)
+    damping: float = Field(gt=0.0, le=10.0)
+    delay_s: float = Field(ge=0.0, le=1.0)
+    rest_alpha_deg: float = Field(0.0, ge=-45.0, le=45.0)
+    rest_beta_deg: float = Field(0.0, ge=-45.0, le=45.0)
+
+    @property
+    def stiffness_nm_per_rad(self) -> float:
+        return 1.0 / self.K_rad_per_nm
+
+    @property
+    def omega0_rad_s(self) -> float:
+        return 2.0 * math.pi * self.f0_hz
+
+    @property
+    def inertia_kg_m2(self) -> float:
+        return self.stiffness_nm_per_rad / self.omega0_rad_s**2
+
+    @property
+    def damping_nms_per_rad(self) -> float:
+        return 2.0 * self.damping * self.omega0_rad_s * self.inertia_kg_m2
+
+
+def _default_presets() -> dict[str, GuidewirePreset]:
+    return {
+        # Paper Fig. sysid_beta (beta direction).
+        "air": GuidewirePreset(K_rad_per_nm=9.8e5, f0_hz=4.8, damping=0.035, delay_s=0.048),
+        "water": GuidewirePreset(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015),
+        # In the fluid-filled vascular model: walls stiffen the effective restoring torque
+        # (K = water / 20.2, same inertia: f0 = 2.9 Hz * sqrt(20.2) = 13 Hz) and hold a rest
+        # deflection; chosen so that the 437 mm alpha and 549 mm beta trials need > 45 A with the
+        # pseudoinverse in part of each cycle while the nullspace still realises them (see
+        # config/default.yaml and tests/control/twin/test_vessel_preset.py).
+        "vessel": GuidewirePreset(
+            K_rad_per_nm=4.1e4, f0_hz=13.0, damping=0.5, delay_s=0.015, rest_alpha_deg=-0.25, rest_beta_deg=2.5
+        ),
+    }
+
+
+class GuidewireConfig(_Strict):
+    """The tip's mechanical model: which preset is active and the presets by name."""
+
+    preset: str = "water"
+    presets: dict[str, GuidewirePreset] = Field(default_factory=_default_presets)
+
+    @model_validator(mode="after")
+    def _check_preset(self) -> GuidewireConfig:
+        if self.preset not in self.presets:
+            raise ValueError(f"preset {self.preset!r} is not among presets {sorted(self.presets)}")
+        return self
+
+
+class AmplifierConfig(_Strict):
+    """Current amplifiers (Elmo Gold Drum HV on 7.5 Ω coils, paper Sec. Electromagnetic Navigation System).
+
+    A second-order closed current loop (natural frequency = ``bandwidth_hz``, damping ratio
+    1/√2: −3 dB exactly at ``bandwidth_hz`` for small signals), the current's rate of change
+    limited by the bus voltage through the coil, ``L di/dt = v − R i``, ``|v| ≤ bus_voltage_v``
+    (so the bandwidth drops at large amplitudes), an output current limit and measurement noise.
+    Gain saturation of the magnetic field above ``saturation_knee_a`` (see
+    ``control.twin.amplifier.effective_current_a``)."""
+
+    bandwidth_hz: float = Field(24.5, gt=0.0, le=1000.0)
+    damping_ratio: float = Field(1.0 / math.sqrt(2.0), gt=0.0, le=5.0)
+    inductance_h: float = Field(0.15, gt=0.0)
+    bus_voltage_v: float = Field(400.0, gt=0.0)
+    output_limit_a: float = Field(45.0, gt=0.0)
+    noise_rms_a: float = Field(0.02, ge=0.0)
+    watchdog_ms: float = Field(50.0, gt=0.0)
+    watchdog_ramp_a_per_s: float = Field(200.0, gt=0.0)
+    saturation_knee_a: float = Field(40.0, gt=0.0)
+    saturation_width_a: float = Field(4.5, gt=0.0)
+    # Command transport latency (s); None: the remainder of the preset's delay budget below one
+    # loop period (control.twin.system.delay_budget).
+    command_latency_s: float | None = Field(None, ge=0.0, le=1.0)
+
+
+class TwinCamerasConfig(_Strict):
+    """The twin's stereo cameras (the calibrations and renderer live in ``cameras:``)."""
+
+    enabled: bool = True
+    rate_hz: float | None = Field(None, gt=0.0, le=1000.0)   # None: cameras.rate_hz (100 Hz)
+    latency_s: float | None = Field(None, ge=0.0, le=1.0)    # None: from the preset's delay budget
+
+
+def _default_markers() -> list[tuple[float, float, float]]:
+    return [
+        (0.03, 0.02, -0.20), (-0.03, 0.025, -0.18), (0.0, -0.035, -0.16), (0.025, -0.01, -0.12), (-0.02, 0.0, -0.14),
+    ]
+
+
+class MocapConfig(_Strict):
+    """Motion-capture markers rigidly attached to the holder (holder frame, m) and their noise."""
+
+    markers_h_m: list[tuple[float, float, float]] = Field(default_factory=_default_markers)
+    noise_m: float = Field(1e-4, ge=0.0)
+
+    @field_validator("markers_h_m")
+    @classmethod
+    def _check_markers(cls, v: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+        m = np.asarray(v, dtype=float)
+        if m.shape[0] < 4:
+            raise ValueError("need at least 4 markers")
+        if np.linalg.matrix_rank(m - m.mean(axis=0), tol=1e-6) < 3:
+            raise ValueError("markers must not be coplanar")
+        return v
+
+
+class AdvancerConfig(_Strict):
+    """Motorised advancer: insertion length (mm of wire past the vessel entry) from the speed command."""
+
+    max_speed_mm_s: float = Field(10.0, gt=0.0)
+    max_accel_mm_s2: float = Field(50.0, gt=0.0)
+    initial_insertion_mm: float = Field(120.0, ge=0.0)
+
+
+class VesselBranch(_Strict):
+    """One branch of the vessel centreline: a polyline in the holder frame (mm)."""
+
+    name: str
+    parent: str | None = None
+    points_h_mm: list[tuple[float, float, float]]
+    radius_mm: float = Field(2.5, gt=0.0)
+
+    @field_validator("points_h_mm")
+    @classmethod
+    def _check_points(cls, v: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+        p = np.asarray(v, dtype=float)
+        if p.shape[0] < 2:
+            raise ValueError("a branch needs at least 2 points")
+        if np.any(np.linalg.norm(np.diff(p, axis=0), axis=1) < 1e-6):
+            raise ValueError("consecutive branch points must differ")
+        return v
+
+
+def _default_branches() -> list[VesselBranch]:
+    # A small ventricle-like tree.  The root runs along e_Hz through the holder origin so that at
+    # the initial insertion (120 mm) the pivot is at (0, 0, -10) mm and the magnet (lever 10 mm)
+    # at the holder origin; bifurcations at z = 20 mm and at the end of "left".
+    def br(name: str, parent: str | None, pts: list[tuple[float, float, float]], r: float) -> VesselBranch:
+        return VesselBranch(name=name, parent=parent, points_h_mm=pts, radius_mm=r)
+
+    return [
+        br("root", None, [(0.0, 0.0, -130.0), (0.0, 0.0, 20.0)], 3.0),
+        br("left", "root", [(0.0, 0.0, 20.0), (6.0, -3.0, 35.0), (14.0, -6.0, 50.0), (20.0, -8.0, 62.0)], 2.5),
+        br("right", "root", [(0.0, 0.0, 20.0), (-6.0, 4.0, 35.0), (-13.0, 9.0, 50.0), (-18.0, 14.0, 62.0)], 2.5),
+        br("left_a", "left", [(20.0, -8.0, 62.0), (30.0, -8.0, 70.0), (40.0, -6.0, 75.0)], 2.0),
+        br("left_b", "left", [(20.0, -8.0, 62.0), (22.0, -16.0, 75.0), (24.0, -24.0, 85.0)], 2.0),
+    ]
+
+
+class VesselConfig(_Strict):
+    """The vessel phantom: a tree of centreline polylines (holder frame); each child starts at
+    its parent's last point."""
+
+    branches: list[VesselBranch] = Field(default_factory=_default_branches)
+    tangent_window_mm: float = Field(3.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check_tree(self) -> VesselConfig:
+        names = [b.name for b in self.branches]
+        if len(set(names)) != len(names):
+            raise ValueError("vessel branch names must be unique")
+        roots = [b for b in self.branches if b.parent is None]
+        if len(roots) != 1:
+            raise ValueError("the vessel needs exactly one root branch (parent: null)")
+        by_name = {b.name: b for b in self.branches}
+        for b in self.branches:
+            if b.parent is None:
+                continue
+            if b.parent not in by_name:
+                raise ValueError(f"branch {b.name!r}: unknown parent {b.parent!r}")
+            if not np.allclose(by_name[b.parent].points_h_mm[-1], b.points_h_mm[0], atol=1e-6):
+                raise ValueError(f"branch {b.name!r} must start at the last point of {b.parent!r}")
+        return self
+
+
+class TwinConfig(_Strict):
+    """The digital twin (DESIGN §3)."""
+
+    # The twin's true field: independent of magnetics.model_file (the controller's model).
+    truth_model_file: Path = Path("navion/Navion_2_Calibration_24-02-2020.yaml")
+    substep_s: float = Field(0.001, gt=0.0, le=0.005)
+    history_s: float = Field(2.0, gt=0.1, le=60.0)
+    # The cached per-ampere field at the magnet is re-evaluated when the magnet moved this far.
+    field_cache_tol_m: float = Field(5e-4, gt=0.0, le=0.01)
+    amplifier: AmplifierConfig = AmplifierConfig()
+    guidewire: GuidewireConfig = GuidewireConfig()
+    cameras: TwinCamerasConfig = TwinCamerasConfig()
+    mocap: MocapConfig = MocapConfig()
+    advancer: AdvancerConfig = AdvancerConfig()
+    vessel: VesselConfig = VesselConfig()
+    faults: FaultsConfig = FaultsConfig()

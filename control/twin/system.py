@@ -1,0 +1,519 @@
+"""The digital twin (DESIGN §3): amplifiers, true field, guidewire tip, advancer, vessel phantom,
+motion capture and (if available) the rendered stereo cameras, advanced on a fixed substep.
+
+``TwinSystem(cfg, seed, preset)`` holds all physical state.  Its devices (``coils``, ``cameras``,
+``mocap``, ``advancer``; also through ``make_device(kind, "twin", twin=system)``) call
+``sync(t_s)`` with the backend clock's time on every read/write, so the same twin runs in real
+time (``MonotonicClock``) or as fast as possible (``SimClock``).  Physics time is an integer
+number of substeps (no drift); events (command arrival) act at the nearest substep boundary.
+
+Field evaluation: the true per-ampere field and gradient at the magnet (truth MPEM model,
+rotated into H) are cached and re-evaluated when the magnet has moved more than
+``twin.field_cache_tol_m`` (0.5 mm); in between, b per ampere is extrapolated to first order
+with the cached gradient at the start of every 10-substep chunk, the gradient held.  At 437 mm
+from the cover (|∇b|/|b| ≈ 5 /m) this errs by < 1e-5 relative in b and < 0.3 % in the
+gradient, i.e. < 0.03 % of τ_c (the force moment is 2–8 % of it).
+
+Delay budget (``delay_budget``), for the 100 Hz loop sampling frames on its tick grid:
+``T_d = T/2 (command hold) + 2ζ/ωn (amplifier, 9.2 ms) + command transport + camera frame age
+− dt/2 (integrator lead)``.  The camera frame age is the largest multiple of the loop period
+that fits; the sub-period remainder is the command transport latency (rounded to the substep),
+because a frame latency between ticks would only be seen at the next tick.  The camera's
+delivery latency is the frame age minus 0.5 ms (so a frame is ready at the tick, not a float
+rounding after it).  air: 30 ms age + 4 ms transport; water and vessel: 0 ms + 1 ms.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.config import Config
+from control.devices import Clock
+from control.frames import RigidTransform, n_from_angles
+from control.magnetics import load_mpem
+from control.magnetics.wrench import effective_torque
+from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
+from control.twin.clock import SimClock
+from control.twin.devices import TwinAdvancer, TwinCameraDevice, TwinCoilDriver, TwinMotionCapture
+from control.twin.physics import TipParams, amplifier_chunk, make_amp_params, tip_chunk
+from control.twin.vessel import VesselPath, VesselTree, rotation_between
+
+CHUNK_STEPS = 10
+_FRAME_MARGIN_S = 5e-4
+
+
+@dataclass(frozen=True)
+class DelayBudget:
+    """Contributions (s) to the commanded-torque → measured-angle delay at the loop."""
+
+    total_s: float
+    hold_s: float
+    amplifier_s: float
+    command_s: float
+    frame_age_s: float
+    camera_latency_s: float
+    integrator_s: float
+
+    @property
+    def realised_s(self) -> float:
+        return self.hold_s + self.amplifier_s + self.command_s + self.frame_age_s + self.integrator_s
+
+
+def delay_budget(
+    delay_s: float, loop_period_s: float, amplifier_delay_s: float, substep_s: float,
+    camera_latency_s: float | None = None, command_latency_s: float | None = None,
+) -> DelayBudget:
+    """Split a preset's total delay over the chain (see the module docstring); floors at 0."""
+    hold = 0.5 * loop_period_s
+    lead = -0.5 * substep_s
+    rem = max(delay_s - hold - amplifier_delay_s - lead, 0.0)
+    if camera_latency_s is None:
+        age = math.floor(rem / loop_period_s + 1e-9) * loop_period_s
+        cam = max(age - _FRAME_MARGIN_S, 0.0)
+    else:
+        cam = camera_latency_s
+        age = math.ceil(cam / loop_period_s - 1e-9) * loop_period_s
+    cmd = command_latency_s if command_latency_s is not None else max(rem - age, 0.0)
+    cmd = round(cmd / substep_s) * substep_s
+    return DelayBudget(delay_s, hold, amplifier_delay_s, cmd, age, cam, lead)
+
+
+@dataclass(frozen=True)
+class PoseFrame:
+    """A delivered pose measurement (noise-free twin pose path): capture time, magnet centre (m)
+    and axis in H."""
+
+    t_capture_s: float
+    p_h_m: np.ndarray
+    n_h: np.ndarray
+    index: int
+
+
+class TwinSystem:
+    """All physics of the twin; see the module docstring."""
+
+    def __init__(
+        self, cfg: Config, seed: int = 0, preset: str | None = None, clock: Clock | None = None,
+        cameras: bool | None = None,
+    ) -> None:
+        tw = cfg.twin
+        self.cfg = cfg
+        self.clock: Clock = clock if clock is not None else SimClock()
+        self.faults = tw.faults.knobs()
+        self.preset_name = preset if preset is not None else tw.guidewire.preset
+        if self.preset_name not in tw.guidewire.presets:
+            raise ValueError(f"unknown guidewire preset {self.preset_name!r}; known: {sorted(tw.guidewire.presets)}")
+        self.preset = tw.guidewire.presets[self.preset_name]
+        self.truth = load_mpem(cfg.resolve(tw.truth_model_file))
+        self.n_coils = self.truth.n_coils
+        if self.n_coils != cfg.coils.n_coils:
+            raise ValueError(f"truth model has {self.n_coils} coils, coils.n_coils is {cfg.coils.n_coils}")
+        self.dt_s = tw.substep_s
+        self._k = 0
+        seeds = np.random.SeedSequence(seed).spawn(4)
+        self._rng_coils = np.random.default_rng(seeds[0])
+        self._rng_mocap = np.random.default_rng(seeds[1])
+        self._rng_pose = np.random.default_rng(seeds[2])
+        self._camera_seed = int(seeds[3].generate_state(1)[0])
+
+        # Amplifiers.
+        amp = tw.amplifier
+        phi, gamma = loop_discretisation(amp.bandwidth_hz, amp.damping_ratio, self.dt_s)
+        self._amp = make_amp_params(
+            phi, gamma, amp.inductance_h, cfg.coils.resistance_ohm, amp.bus_voltage_v, amp.output_limit_a,
+            amp.watchdog_ramp_a_per_s, self.dt_s, CHUNK_STEPS,
+        )
+        self.current_limit_a = min(cfg.coils.current_limit_a, amp.output_limit_a)
+        self._i = [0.0] * self.n_coils
+        self._w = [0.0] * self.n_coils
+        self._u = [0.0] * self.n_coils
+        self._pending: list[tuple[int, list[float]]] = []
+        self._last_cmd_k: int | None = None
+        self._sat_knee_a = amp.saturation_knee_a
+        self._sat_width_a = amp.saturation_width_a
+
+        # Tip.
+        p = self.preset
+        self._tip = TipParams(
+            cfg.tip.m_abs_am2, cfg.tip.lever_m, p.stiffness_nm_per_rad, p.inertia_kg_m2, p.damping_nms_per_rad,
+            self.dt_s,
+        )
+        self._rest_local = n_from_angles(math.radians(p.rest_alpha_deg), math.radians(p.rest_beta_deg), np.eye(3))
+
+        # Frames.
+        self._mpem_to_world = cfg.mpem_to_world
+        self._world_from_holder = cfg.world_from_holder
+        self._cache_p_h: np.ndarray | None = None
+
+        # Vessel and advancer.
+        self.vessel = VesselTree.from_config(tw.vessel)
+        self._path = VesselPath(self.vessel)
+        adv = tw.advancer
+        self._s_m = self._path.update(adv.initial_insertion_mm * 1e-3, np.array([0.0, 0.0, 1.0]))
+        self._v_m_s = 0.0
+        self._v_target_m_s = 0.0
+        self._update_pivot()
+        self._n = self._rest_h.tolist()
+        self._omega = [0.0, 0.0, 0.0]
+        self._tau_h: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+        # History ring (k, magnet centre (3), axis (3)) in H.
+        self._hist_len = round(tw.history_s / self.dt_s) + 2 * CHUNK_STEPS
+        self._hist = np.zeros((self._hist_len, 7))
+        self._hist_count = 0
+        self._record([(self._k, *self.magnet_position_h().tolist(), *self._n)])
+
+        # Delays.
+        rate = getattr(getattr(cfg, "loop", None), "rate_hz", 100.0)
+        self.loop_period_s = 1.0 / rate
+        self.delays = delay_budget(
+            p.delay_s, self.loop_period_s, loop_equivalent_delay_s(amp.bandwidth_hz, amp.damping_ratio), self.dt_s,
+            tw.cameras.latency_s, amp.command_latency_s,
+        )
+        cams_cfg = getattr(cfg, "cameras", None)
+        self.camera_rate_hz = tw.cameras.rate_hz or getattr(cams_cfg, "rate_hz", 100.0)
+        self._pose_frame_last: PoseFrame | None = None
+
+        # Devices.
+        self.coils = TwinCoilDriver(self)
+        self.mocap = TwinMotionCapture(self, np.asarray(tw.mocap.markers_h_m, dtype=float), tw.mocap.noise_m)
+        self.advancer = TwinAdvancer(self, adv.max_speed_mm_s, adv.max_accel_mm_s2)
+        self.cameras: TwinCameraDevice | None = None
+        want = tw.cameras.enabled if cameras is None else cameras
+        if want:
+            self.cameras = self._make_cameras(cams_cfg)
+
+    # --- cameras --------------------------------------------------------------------------------
+
+    @staticmethod
+    def cameras_available() -> bool:
+        return importlib.util.find_spec("control.twin.cameras") is not None
+
+    def _make_cameras(self, cams_cfg: object) -> TwinCameraDevice | None:
+        if not self.cameras_available() or cams_cfg is None:
+            return None
+        from control.twin import cameras as cam_mod
+        from control.twin.devices import register_twin_drivers
+
+        register_twin_drivers()  # the system owns its camera device (see control.twin.devices)
+        inner = cam_mod.TwinStereoCamera(
+            cams_cfg, cams_cfg.render, self.true_tip_pose_holder, self.faults, self._camera_seed,
+            self.camera_rate_hz, self.delays.camera_latency_s,
+        )
+        return TwinCameraDevice(self, inner)
+
+    # --- time -----------------------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """Physics time (s): substeps done × substep."""
+        return self._k * self.dt_s
+
+    def _step_of(self, t_s: float) -> int:
+        return math.floor(t_s / self.dt_s + 1e-6)
+
+    def sync(self, t_s: float) -> None:
+        """Advance the physics to ``t_s`` (to the substep at or just before it); never backwards."""
+        if not math.isfinite(t_s):
+            raise ValueError(f"sync time must be finite, got {t_s}")
+        k_target = self._step_of(t_s)
+        while self._k < k_target:
+            self._apply_due_command()
+            k = self._k
+            n = min(k_target - k, CHUNK_STEPS)
+            trip = None if self._last_cmd_k is None else self._last_cmd_k + self._watchdog_steps() + 1
+            ramp = trip is not None and k >= trip
+            if trip is not None and k < trip:
+                n = min(n, trip - k)
+            switch = None
+            if self._pending and self._pending[0][0] < k + n:
+                k_sw, u_sw = self._pending.pop(0)
+                switch = (k_sw - k, u_sw)
+                if self._pending:
+                    n = min(n, self._pending[0][0] - k)
+            self._chunk(n, ramp, switch)
+            if switch is not None:
+                self._last_cmd_k = k + switch[0]
+        self._apply_due_command()
+
+    def _apply_due_command(self) -> None:
+        while self._pending and self._pending[0][0] <= self._k:
+            self._u = list(self._pending.pop(0)[1])
+            self._last_cmd_k = self._k
+
+    def _watchdog_steps(self) -> int:
+        return math.floor(self.cfg.twin.amplifier.watchdog_ms * 1e-3 / self.dt_s + 1e-9)
+
+    def watchdog_tripped(self) -> bool:
+        return self._last_cmd_k is not None and self._k > self._last_cmd_k + self._watchdog_steps()
+
+    # --- one chunk of substeps --------------------------------------------------------------------
+
+    def _coil_fault_indices(self) -> tuple[int | None, int | None]:
+        f, s = self.faults.amplifier_fault_coil, self.faults.stuck_coil
+        for name, v in (("amplifier_fault_coil", f), ("stuck_coil", s)):
+            if v is not None and not (0 <= int(v) < self.n_coils):
+                raise ValueError(f"fault knob {name} = {v} is not a coil index (0..{self.n_coils - 1})")
+        return (None if f is None else int(f)), (None if s is None else int(s))
+
+    def _field_per_amp_h(self, p_h: np.ndarray) -> None:
+        """Evaluate and cache the truth model's per-ampere field/gradient and offset at p (H)."""
+        r_hw = self._world_from_holder.rotation.T
+        r_hm = r_hw @ self._mpem_to_world.rotation
+        p_w = self._world_from_holder.apply(p_h)
+        p_m = self._mpem_to_world.inverse().apply(p_w)
+        b_m, g_m = self.truth.field_gradient_per_amp(p_m)
+        b0_m, g0_m = self.truth.offset_field(p_m)
+        g_h = np.einsum("ij,cjk,lk->cil", r_hm, g_m, r_hm)            # (C, 3, 3)
+        g0_h = r_hm @ g0_m @ r_hm.T
+        self._cache_p_h = p_h.copy()
+        self._cache_g = g_h
+        self._cache_g0 = g0_h
+        rows, cols = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
+        # Per-ampere rows [b (3), g_xx, g_xy, g_xz, g_yy, g_yz, g_zz] (C, 9) and the offset (9,).
+        self._cache_f = np.concatenate([b_m @ r_hm.T, g_h[:, rows, cols]], axis=1)
+        self._cache_f0 = np.concatenate([r_hm @ b0_m, g0_h[rows, cols]])
+        # First-order extrapolation of b: d(rows)/dp (C, 9, 3), gradient rows held.
+        self._cache_df = np.concatenate([g_h, np.zeros((g_h.shape[0], 6, 3))], axis=1)
+        self._cache_df0 = np.concatenate([g0_h, np.zeros((6, 3))], axis=0)
+
+    def _chunk(self, n: int, ramp: bool, switch: tuple[int, list[float]] | None) -> None:
+        fault, stuck = self._coil_fault_indices()
+        lev = self._tip.lever_m
+        piv = self._pivot_list
+        nx, ny, nz = self._n
+        p_h = [piv[0] + lev * nx, piv[1] + lev * ny, piv[2] + lev * nz]
+        c = self._cache_p_h
+        if c is None or math.dist(p_h, c) > self.cfg.twin.field_cache_tol_m:
+            self._field_per_amp_h(np.asarray(p_h))
+        dp = np.asarray(p_h) - self._cache_p_h
+        f_c = self._cache_f + self._cache_df @ dp                     # (C, 9) per ampere at p
+        f_0 = self._cache_f0 + self._cache_df0 @ dp
+
+        cur = amplifier_chunk(self._amp, self._i, self._w, self._u, n, ramp, fault, stuck, switch)
+        if float(np.abs(cur).max()) > self._sat_knee_a:
+            cur = effective_current_a(cur, self._sat_knee_a, self._sat_width_a)
+        field_rows = (cur @ f_c + f_0).tolist()
+        rows, tau = tip_chunk(self._tip, self._n, self._omega, self._rest_list, field_rows, piv, self._k)
+        self._tau_h = tau
+        self._k += n
+        self._record(rows)
+        if self._v_m_s != 0.0 or self._v_target_m_s != 0.0:
+            self._advance_advancer(n * self.dt_s)
+
+    # --- advancer / vessel ----------------------------------------------------------------------
+
+    def _update_pivot(self) -> None:
+        self._pivot_h = self._path.point_at(self._s_m)
+        self._pivot_list = self._pivot_h.tolist()
+        tangent = self._path.tangent_at(self._s_m)
+        self._rest_h = rotation_between(np.array([0.0, 0.0, 1.0]), tangent) @ self._rest_local
+        self._rest_list = self._rest_h.tolist()
+
+    def _advance_advancer(self, h: float) -> None:
+        a = self.cfg.twin.advancer.max_accel_mm_s2 * 1e-3
+        v0, vt = self._v_m_s, self._v_target_m_s
+        dv = vt - v0
+        if abs(dv) <= a * h:
+            t1 = abs(dv) / a
+            ds = v0 * t1 + 0.5 * math.copysign(a, dv) * t1 * t1 + vt * (h - t1)
+            v1 = vt
+        else:
+            ds = v0 * h + 0.5 * math.copysign(a, dv) * h * h
+            v1 = v0 + math.copysign(a * h, dv)
+        s_new = self._s_m + ds
+        s_cl = self._path.update(s_new, np.asarray(self._n))
+        if s_cl != s_new:
+            v1 = 0.0
+            if self._v_target_m_s * (s_new - s_cl) > 0:
+                self._v_target_m_s = 0.0
+        self._s_m, self._v_m_s = s_cl, v1
+        self._update_pivot()
+
+    def set_advancer_speed(self, speed_m_s: float) -> None:
+        self._v_target_m_s = float(speed_m_s)
+
+    # --- history --------------------------------------------------------------------------------
+
+    def _record(self, rows: list[tuple[float, ...]]) -> None:
+        idx = (self._hist_count + np.arange(len(rows))) % self._hist_len
+        self._hist[idx] = rows
+        self._hist_count += len(rows)
+
+    def true_tip_pose_holder(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """TRUE magnet centre (3,) m and axis (3,) in H at a past time ``t_s`` (linear
+        interpolation between substeps, axis renormalised).  Times up to one substep after the
+        physics time give the current state; older than the history → ValueError."""
+        x = t_s / self.dt_s
+        k_new = int(self._hist[(self._hist_count - 1) % self._hist_len, 0])
+        k_old = int(self._hist[max(self._hist_count - self._hist_len, 0) % self._hist_len, 0])
+        if x > k_new + 1.0 + 1e-6:
+            raise ValueError(f"pose at t = {t_s:.6f} s requested, physics is at {self.t_s:.6f} s (sync first)")
+        x = min(x, float(k_new))
+        if x < k_old - 1e-9:
+            raise ValueError(f"pose at t = {t_s:.6f} s is older than the history ({k_old * self.dt_s:.6f} s)")
+        k0 = min(math.floor(x), k_new)
+        u = x - k0
+        r0 = self._hist[k0 % self._hist_len] if self._hist_count > 1 else self._hist[0]
+        if u < 1e-9 or k0 == k_new:
+            return r0[1:4].copy(), r0[4:7].copy()
+        r1 = self._hist[(k0 + 1) % self._hist_len]
+        p = (1 - u) * r0[1:4] + u * r1[1:4]
+        nn = (1 - u) * r0[4:7] + u * r1[4:7]
+        return p, nn / np.linalg.norm(nn)
+
+    # --- pose path without images -----------------------------------------------------------------
+
+    def pose_frame(self, t_s: float) -> PoseFrame | None:
+        """The newest capture delivered by ``t_s`` on the camera grid (k / rate, delivered after
+        the budget's camera latency): the true pose then, noise-free — the ``twin_pose`` path.
+        Honours camera_dropout (None), camera_freeze (the previous frame) and pose outliers."""
+        self.sync(t_s)
+        if self.faults.camera_dropout:
+            return None
+        if self.faults.camera_freeze and self._pose_frame_last is not None:
+            return self._pose_frame_last
+        k = math.floor((t_s - self.delays.camera_latency_s) * self.camera_rate_hz + 1e-6)
+        if k < 0:
+            return None
+        t_cap = k / self.camera_rate_hz
+        try:
+            p, n = self.true_tip_pose_holder(t_cap)
+        except ValueError:
+            return None
+        if self.faults.pose_outlier_prob > 0 and self._rng_pose.random() < self.faults.pose_outlier_prob:
+            d = self._rng_pose.normal(size=3)
+            p = p + self.faults.pose_outlier_offset_m * d / np.linalg.norm(d)
+        self._pose_frame_last = PoseFrame(t_cap, p, n, k)
+        return self._pose_frame_last
+
+    # --- placement ------------------------------------------------------------------------------
+
+    @property
+    def world_from_holder(self) -> RigidTransform:
+        """The TRUE holder pose (what motion capture sees)."""
+        return self._world_from_holder
+
+    def set_world_from_holder(self, t: RigidTransform) -> None:
+        self._world_from_holder = t
+        self._cache_p_h = None
+
+    def place_tip(self, p_w: np.ndarray) -> None:
+        """Translate the holder so that the magnet, with the tip along the holder axis (α = β = 0),
+        sits at ``p_w`` (m, W); the holder's rotation is kept."""
+        p_w = np.asarray(p_w, dtype=float)
+        if p_w.shape != (3,) or not np.all(np.isfinite(p_w)):
+            raise ValueError("place_tip needs a finite position (3,) in metres")
+        r = self._world_from_holder.rotation
+        ref_h = self._pivot_h + self._tip.lever_m * np.array([0.0, 0.0, 1.0])
+        self.set_world_from_holder(RigidTransform(r, p_w - r @ ref_h))
+
+    def place_tip_at_distance(self, distance_m: float) -> None:
+        """The magnet (at α = β = 0) at ``distance_m`` from the coil cover, on the W z axis."""
+        self.place_tip(np.array([0.0, 0.0, float(distance_m)]))
+
+    def set_tip_state(self, n_h: np.ndarray, omega_h: np.ndarray | None = None) -> None:
+        """Set the tip direction (and angular velocity, projected ⟂ n), holder frame."""
+        n = np.asarray(n_h, dtype=float)
+        n = n / np.linalg.norm(n)
+        w = np.zeros(3) if omega_h is None else np.asarray(omega_h, dtype=float)
+        self._n = n.tolist()
+        self._omega = (w - (w @ n) * n).tolist()
+
+    # --- commands from the devices ----------------------------------------------------------------
+
+    def command_currents(self, currents_a: np.ndarray, t_s: float) -> None:
+        """Queue a coil setpoint arriving at the amplifiers after the command latency."""
+        k_apply = math.floor((t_s + self.delays.command_s) / self.dt_s + 0.5)
+        k_apply = max(k_apply, self._k)
+        self._pending = [e for e in self._pending if e[0] < k_apply]
+        self._pending.append((k_apply, [float(x) for x in currents_a]))
+        if k_apply <= self._k:
+            self.sync(t_s)
+
+    def stall(self, dt_s: float) -> None:
+        """A loop stall: block ``dt_s`` of real time or advance the simulated clock."""
+        adv = getattr(self.clock, "advance", None)
+        if adv is not None:
+            adv(dt_s)
+        else:
+            self.clock.sleep_until(self.clock.now() + dt_s)
+
+    # --- truth accessors ------------------------------------------------------------------------
+
+    def magnet_position_h(self) -> np.ndarray:
+        return self._pivot_h + self._tip.lever_m * np.asarray(self._n)
+
+    def true_tip_pose_w(self) -> tuple[np.ndarray, np.ndarray]:
+        """Magnet centre (3,) m and dipole axis n (3,) in W, now."""
+        t = self._world_from_holder
+        return t.apply(self.magnet_position_h()), t.apply_vector(np.asarray(self._n))
+
+    def true_tip_angles_rad(self) -> tuple[float, float]:
+        """(α, β) of the true axis with respect to the holder (DESIGN §2)."""
+        nx, ny, nz = self._n
+        return math.atan2(nx, nz), math.asin(max(-1.0, min(1.0, -ny)))
+
+    def true_currents_a(self) -> np.ndarray:
+        """The amplifiers' true output currents (A), without measurement noise or saturation."""
+        return np.asarray(self._i, dtype=float)
+
+    def setpoint_currents_a(self) -> np.ndarray:
+        """The setpoint the current loops follow now (after the watchdog ramp)."""
+        return np.asarray(self._u, dtype=float)
+
+    def true_field_at_tip(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact true field b (3,) T and gradient 5-vector g (5,) T/m at the magnet, in W
+        (truth model at the effective currents, offset included)."""
+        p_w, _ = self.true_tip_pose_w()
+        t = self._mpem_to_world
+        p_m = t.inverse().apply(p_w)
+        amp = self.cfg.twin.amplifier
+        eff = effective_current_a(self.true_currents_a(), amp.saturation_knee_a, amp.saturation_width_a)
+        b_m, g_m = self.truth.field(p_m, eff)
+        r = t.rotation
+        g_w = r @ g_m @ r.T
+        return r @ b_m, np.array([g_w[0, 0], g_w[0, 1], g_w[0, 2], g_w[1, 1], g_w[1, 2]])
+
+    def true_torque_w(self) -> np.ndarray:
+        """Effective torque τ_c = m × b + ℓ n × f (N m, W) at the current state, exact."""
+        _, n_w = self.true_tip_pose_w()
+        b, g = self.true_field_at_tip()
+        tau_c, _, _ = effective_torque(n_w, self._tip.m_abs_am2, self._tip.lever_m, b, g)
+        return tau_c
+
+    def applied_torque_w(self) -> np.ndarray:
+        """τ_c the integrator applied in its last substep (cached field), N m in W."""
+        return self._world_from_holder.apply_vector(np.asarray(self._tau_h))
+
+    def rest_direction_h(self) -> np.ndarray:
+        return self._rest_h.copy()
+
+    def pivot_h(self) -> np.ndarray:
+        return self._pivot_h.copy()
+
+    @property
+    def insertion_mm(self) -> float:
+        return self._s_m * 1e3
+
+    @property
+    def advancer_speed_mm_s(self) -> float:
+        return self._v_m_s * 1e3
+
+    @property
+    def vessel_branches(self) -> tuple[str, ...]:
+        """The branches the wire occupies, root first."""
+        return tuple(self._path.branches)
+
+    def vessel_mesh_w(self) -> tuple[np.ndarray, np.ndarray]:
+        """The phantom's tube mesh: vertices (V, 3) m in W, faces (F, 3)."""
+        v, f = self.vessel.tube_mesh()
+        return self._world_from_holder.apply(v), f
+
+    def markers_w(self) -> np.ndarray:
+        """True marker positions (K, 3) m in W."""
+        return self._world_from_holder.apply(self.mocap.markers_h_m)
