@@ -58,6 +58,8 @@ class TwinCoilDriver(CoilDriver):
     def _faults(self) -> tuple[str, ...]:
         f = self._twin.faults.amplifier_fault_coil
         wd = self._twin.watchdog_tripped()
+        if f is None and not wd:
+            return ("",) * self.n_coils
         out = []
         for c in range(self.n_coils):
             if f is not None and c == int(f):
@@ -69,8 +71,13 @@ class TwinCoilDriver(CoilDriver):
         return tuple(out)
 
     def status(self) -> DeviceStatus:
-        bad = [f"coil {c}: {m}" for c, m in enumerate(self._faults()) if m]
-        return DeviceStatus(Status.ERROR, "; ".join(bad)) if bad else _OK
+        return self._status(self._faults())
+
+    @staticmethod
+    def _status(faults: tuple[str, ...]) -> DeviceStatus:
+        if not any(faults):
+            return _OK
+        return DeviceStatus(Status.ERROR, "; ".join(f"coil {c}: {m}" for c, m in enumerate(faults) if m))
 
     def write(self, currents_a: np.ndarray, t_s: float) -> CoilWrite:
         i = np.asarray(currents_a, dtype=float)
@@ -97,7 +104,7 @@ class TwinCoilDriver(CoilDriver):
         noise = twin.cfg.twin.amplifier.noise_rms_a
         measured = twin.true_currents_a() + noise * twin._rng_coils.standard_normal(self.n_coils)
         faults = self._faults()
-        return CoilReadout(measured, t_s, self.status(), faults)
+        return CoilReadout(measured, t_s, self._status(faults), faults)
 
 
 class TwinMotionCapture(MotionCapture):

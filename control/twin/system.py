@@ -340,9 +340,13 @@ class TwinSystem:
     # --- history --------------------------------------------------------------------------------
 
     def _record(self, rows: list[tuple[float, ...]]) -> None:
-        idx = (self._hist_count + np.arange(len(rows))) % self._hist_len
-        self._hist[idx] = rows
-        self._hist_count += len(rows)
+        i0 = self._hist_count % self._hist_len
+        n = len(rows)
+        if i0 + n <= self._hist_len:
+            self._hist[i0 : i0 + n] = rows
+        else:
+            self._hist[(self._hist_count + np.arange(n)) % self._hist_len] = rows
+        self._hist_count += n
 
     def true_tip_pose_holder(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """TRUE magnet centre (3,) m and axis (3,) in H at a past time ``t_s`` (linear

@@ -20,9 +20,10 @@ def _expected_torque_w(system: TwinSystem, truth: MpemModel, eff_a: np.ndarray) 
     m_m = cfg.tip.m_abs_am2 * n_m
     b_m, _ = truth.field(p_m, eff_a)
     h = 1e-5
-    f_m = np.array([
-        (m_m @ truth.field(p_m + h * e, eff_a)[0] - m_m @ truth.field(p_m - h * e, eff_a)[0]) / (2 * h) for e in np.eye(3)
-    ])
+    def energy(p: np.ndarray) -> float:
+        return float(m_m @ truth.field(p, eff_a)[0])
+
+    f_m = np.array([(energy(p_m + h * e) - energy(p_m - h * e)) / (2 * h) for e in np.eye(3)])
     tau_m = np.cross(m_m, b_m) + cfg.tip.lever_m * np.cross(n_m, f_m)
     return t.rotation @ tau_m
 

@@ -1,0 +1,66 @@
+"""Twin benchmark: wall-clock µs per simulated 10 ms loop period (one coil write, one coil read,
+one pose) in batch mode, without rendering (target ≤ 50 µs: ≥ 200× real time) and with both
+cameras rendered at 100 Hz (target ≤ 2000 µs: ≥ 5× real time)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.benchmarks.timing import summary_us
+from control.config import load_config
+from control.twin.system import TwinSystem
+
+
+def _period_times_us(system: TwinSystem, n: int, render: bool) -> np.ndarray:
+    import time
+
+    rng = np.random.default_rng(0)
+    currents = rng.uniform(-5.0, 5.0, (n, system.n_coils))
+    period = system.loop_period_s
+    out = np.empty(n)
+    t = system.t_s
+    if render and system.cameras is not None:
+        system.cameras.connect()
+    for k in range(n):
+        t = round(t + period, 9)
+        t0 = time.perf_counter_ns()
+        if render and system.cameras is not None:
+            system.cameras.grab(t)
+        else:
+            system.pose_frame(t)
+        system.coils.read(t)
+        system.coils.write(currents[k], t)
+        out[k] = (time.perf_counter_ns() - t0) * 1e-3
+    return out
+
+
+def run(quick: bool = False, config_overlays: list | None = None) -> dict:
+    cfg = load_config(config_overlays)
+    n = 300 if quick else 3000
+    out: dict = {}
+    s = TwinSystem(cfg, seed=0, cameras=False)
+    _period_times_us(s, 50, render=False)
+    no_render = _period_times_us(s, n, render=False)
+    out["step_10ms_no_render"] = summary_us(no_render)
+    out["step_10ms_no_render"]["target_median_us"] = 50.0
+    out["step_10ms_no_render"]["realtime_factor"] = round(1e4 / float(np.median(no_render)), 1)
+    s.coils.write(np.zeros(s.n_coils), s.t_s)
+    sync_only = []
+    import time
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        s.sync(s.t_s + 0.01)
+        sync_only.append((time.perf_counter_ns() - t0) * 1e-3)
+    out["sync_10ms_physics_only"] = summary_us(np.array(sync_only))
+    if TwinSystem.cameras_available():
+        sc = TwinSystem(cfg, seed=0)
+        if sc.cameras is not None:
+            m = 30 if quick else 300
+            _period_times_us(sc, 5, render=True)
+            rendered = _period_times_us(sc, m, render=True)
+            out["step_10ms_two_cameras_100hz"] = summary_us(rendered)
+            out["step_10ms_two_cameras_100hz"]["target_median_us"] = 2000.0
+            out["step_10ms_two_cameras_100hz"]["realtime_factor"] = round(1e4 / float(np.median(rendered)), 1)
+    else:
+        out["step_10ms_two_cameras_100hz"] = "control.twin.cameras not available"
+    return out
