@@ -23,7 +23,7 @@ chromium:
 	fi
 
 run: $(STAMP)
-	$(BIN)/emns info
+	$(BIN)/emns serve
 
 test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q

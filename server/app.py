@@ -423,11 +423,11 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
     # -- reads --
     @app.get("/api/health", response_model=Health)
     async def health() -> Health:
-        state, reason = st.state_now()
         stats = None
         if st.loop.alive:
             with contextlib.suppress(HTTPException):
                 stats = (await st.call("stats", timeout_s=0.5)).get("stats")
+        state, reason = st.state_now()
         ring = st.loop.ring
         hb = None
         if ring is not None and st.loop.alive:
@@ -435,7 +435,7 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
             hb = age if age != float("inf") else None
         c = st.claims.current
         return Health(
-            status="ok" if st.loop.alive else "fault", state=state, reason=reason,
+            status="fault" if state == "fault" and reason else "ok", state=state, reason=reason,
             uptime_s=time.time() - st.t_start,
             loop=LoopHealth(alive=st.loop.alive, pid=st.loop.pid, starts=st.loop.starts, heartbeat_age_s=hb,
                             stats=stats),
@@ -474,6 +474,8 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
         except ClaimError as exc:
             raise HTTPException(exc.status, exc.message) from None
         if st.loop.alive:
+            f0 = st.hub.latest_frame()
+            seq0 = f0.get("seq", -1) if f0 else -1
             try:
                 ack = await st.submit({"type": "claim", "owner": "operator"}, "server")
             except HTTPException:
@@ -485,6 +487,13 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
             if st.trials.realtime_id is not None:
                 st.claims.force_release()
                 raise HTTPException(409, "a realtime trial holds the system; cancel it first")
+            # the loop applies the claim at its next period: return once a later frame shows it (≤ 3 s)
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end:
+                f = st.hub.latest_frame()
+                if f is not None and f.get("seq", -1) > seq0 + 1 and f.get("owner") == "operator":
+                    break
+                await asyncio.sleep(0.005)
         st.event("claim", f"operator {name!r}")
         return ClaimResponse(token=c.token, name=c.name, claim_timeout_s=st.claims.claim_timeout_s)
 

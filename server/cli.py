@@ -17,6 +17,8 @@ COMMANDS = [
     "workspace",
     "sysid",
     "track",
+    "serve",
+    "export",
 ]
 
 

@@ -28,6 +28,7 @@ log = logging.getLogger("emns.trials")
 
 def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: Any) -> None:
     """Worker-process entry: run one batch trial, report progress/result on ``q``."""
+    _exit_with_parent()
     try:
         from control.config import config_from_dict, deep_merge
         from control.trials import TrialCancelled, TrialSpec, run_trial
@@ -50,6 +51,20 @@ def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: A
         q.put(("done", result))
     except Exception as exc:
         q.put(("failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"))
+
+
+def _exit_with_parent() -> None:
+    """A batch worker must not outlive a killed server: exit when the parent process is gone."""
+    import os
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 class TrialManager:

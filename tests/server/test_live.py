@@ -1,0 +1,327 @@
+"""The live console against a real server (uvicorn subprocess, loop process, twin), real clients.
+
+Oracles: the loop's own telemetry (owner, state, currents, torque command, the operator
+command's age in loop time) and the contracts of DESIGN §6/§7 — never the server's word alone.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+from websockets.sync.client import connect
+
+from tests.server.conftest import ServerProc, auth
+
+TAU = [2.0e-6, -1.0e-6]
+
+
+class Telemetry:
+    """A /ws/telemetry client that acks every frame and keeps them all (its own thread)."""
+
+    def __init__(self, server: ServerProc, credit: int = 4) -> None:
+        self.ws = connect(f"{server.ws}/ws/telemetry?credit={credit}")
+        self.frames: list[dict] = []
+        self.recv_t: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                raw = self.ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+            f = json.loads(raw)
+            if f.get("type") == "telemetry":
+                self.frames.append(f)
+                self.recv_t.append(time.time())
+                self.ws.send(json.dumps({"type": "ack", "seq": f["seq"]}))
+
+    def since(self, t_wall: float) -> list[dict]:
+        return [f for f in self.frames if f["loop_wall_t"] >= t_wall]
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ws.close()
+        self._t.join(2)
+
+
+def operator_ws(server: ServerProc, token: str):
+    ws = connect(f"{server.ws}/ws/operator?token={token}")
+    hello = json.loads(ws.recv(timeout=5))
+    assert hello["type"] == "hello"
+    return ws
+
+
+def send(ws, msg: dict | str) -> dict:
+    ws.send(msg if isinstance(msg, str) else json.dumps(msg))
+    return json.loads(ws.recv(timeout=5))
+
+
+def test_read_endpoints_and_openapi(server: ServerProc) -> None:
+    paths = server.http.get("/openapi.json").json()["paths"]
+    for p in ("/api/health", "/api/state", "/api/config", "/api/operator/claim", "/api/operator/release",
+              "/api/mode", "/api/setpoint", "/api/command", "/api/estop", "/api/reset", "/api/trials",
+              "/api/trials/{tid}", "/api/trials/{tid}/timeseries", "/api/trials/{tid}/recording",
+              "/api/trials/{tid}/cancel"):
+        assert p in paths, p
+    h = server.http.get("/api/health").json()
+    assert h["status"] == "ok" and h["loop"]["alive"] and h["loop"]["stats"]["periods"] > 0
+    f = server.state()
+    for key in ("seq", "t", "state", "mode", "owner", "faults", "tip", "ref", "currents", "field", "torque",
+                "allocation", "advancer", "thermal", "timing", "operator"):
+        assert key in f, key
+    assert f["currents"]["limit"] == 45.0
+    assert server.http.get("/api/config").json()["server"]["host"] == "127.0.0.1"
+    assert server.http.get("/").status_code == 200            # the web console
+
+
+def test_rest_rejections_change_nothing(server: ServerProc) -> None:
+    h = server.http
+    assert h.put("/api/mode", json={"mode": "manual"}).status_code == 401
+    assert h.put("/api/mode", json={"mode": "manual"}, headers=auth("nope")).status_code == 403
+    token = server.claim()
+    try:
+        assert h.post("/api/operator/claim", json={"name": "other"}).status_code == 409
+        hd = auth(token)
+        assert h.put("/api/setpoint", json={"alpha_deg": 1.5, "beta_deg": -0.5}, headers=hd).status_code == 200
+        ref0 = server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 1.5) < 1e-6)["ref"]
+        bad = [
+            (b'{"alpha_deg": NaN, "beta_deg": 0}', 400),
+            (b'{"alpha_deg": Infinity, "beta_deg": 0}', 400),
+            (b'{"alpha_deg": 1e999, "beta_deg": 0}', 422),
+            (b'{"alpha_deg": 5, "beta_deg": 0, "gamma": 1}', 422),
+            (b'{"alpha_deg": 500, "beta_deg": 0}', 422),
+            (b'{"alpha_deg": "x", "beta_deg": 0}', 422),
+            (b'{"alpha_deg": 5,', 400),
+            (b'{"alpha_deg": 5, "beta_deg": 0, "pad": "' + b"x" * 70000 + b'"}', 413),
+        ]
+        for body, code in bad:
+            r = h.put("/api/setpoint", content=body, headers={**hd, "content-type": "application/json"})
+            assert r.status_code == code, (body[:60], r.status_code, r.text[:200])
+            assert r.json()["detail"]
+        r = h.put("/api/command", json={"torque_body_nm": [1.0, 0.0]}, headers=hd)
+        assert r.status_code == 422 and "torque" in r.text
+        assert h.put("/api/mode", json={"mode": "warp"}, headers=hd).status_code == 422
+        assert h.get("/api/trials/doesnotexist").status_code == 404
+        time.sleep(0.1)
+        f = server.state()
+        assert f["ref"] == ref0 and f["owner"] == "operator"
+    finally:
+        server.release(token)
+    server.wait_state(lambda f: f["owner"] is None)
+
+
+def test_manual_torque_deadman_and_enable_release(server: ServerProc) -> None:
+    tele = Telemetry(server)
+    token = server.claim()
+    ws = operator_ws(server, token)
+    try:
+        ack = send(ws, {"type": "mode", "mode": "manual", "seq": 7})
+        assert ack == {**ack, "type": "ack", "seq": 7, "ok": True}
+        for seq in range(1, 60):                           # ~50 Hz for ~1.2 s
+            ack = send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
+            assert ack["ok"] and ack["seq"] == seq, ack
+            time.sleep(0.02)
+        t_stop = time.time()
+        time.sleep(0.6)
+        driving = [f for f in tele.frames if f["state"] == "running" and f["operator"]["seq"] >= 5]
+        assert driving, "no running frames"
+        f = driving[-1]
+        assert f["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6)
+        assert max(abs(x) for x in f["currents"]["cmd"]) > 0.1
+        # deadman: after the last command, torque is zero once its age exceeds 250 ms (+ one period)
+        after = [g for g in tele.frames if g["loop_wall_t"] >= t_stop - 0.05 and g["operator"]["seq"] == 59]
+        nonzero = [g for g in after if any(abs(x) > 0 for x in g["torque"]["cmd_body_nm"])]
+        zero = [g for g in after if all(x == 0 for x in g["torque"]["cmd_body_nm"])]
+        assert zero, "torque never returned to zero after the commands stopped"
+        # no torque on any period whose command is older than 250 ms; torque on every younger one
+        # (the first zero period is the first period past 250 ms: ≤ 250 ms + one period when the loop
+        # keeps its rate; the loop's own clock is the oracle, so skipped periods on a loaded machine
+        # do not blur it)
+        assert all(g["operator"]["cmd_age_ms"] <= 250.0 + 1e-6 for g in nonzero)
+        assert all(all(x == 0 for x in g["torque"]["cmd_body_nm"]) for g in after if g["operator"]["cmd_age_ms"] > 250)
+        assert zero[0]["state"] in ("hold", "fault"), zero[0]["faults"]   # fault only on a stalled, overloaded machine
+        # enable released: zero immediately (the first frame that has applied that command)
+        for seq in range(100, 120):
+            send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
+            time.sleep(0.02)
+        assert send(ws, {"type": "command", "seq": 120, "enable": False, "torque_body_nm": TAU})["ok"]
+        time.sleep(0.3)
+        rel = [g for g in tele.frames if g["operator"]["seq"] == 120]
+        assert rel and all(x == 0 for x in rel[0]["torque"]["cmd_body_nm"]) and rel[0]["operator"]["enable"] is False
+        prev = [g for g in tele.frames if g["operator"]["seq"] == 119]
+        assert prev and prev[-1]["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6)
+    finally:
+        ws.close()
+        tele.close()
+        server.release(token)
+
+
+def test_operator_ws_junk_is_rejected_and_connection_survives(server: ServerProc) -> None:
+    # wrong token: closed with an error
+    bad = connect(f"{server.ws}/ws/operator?token=wrong")
+    assert "wrong" in json.loads(bad.recv(timeout=5))["error"]
+    bad.close()
+    token = server.claim()
+    # token in the first message instead of the query
+    ws = connect(f"{server.ws}/ws/operator")
+    ws.send(json.dumps({"type": "auth", "token": token}))
+    assert json.loads(ws.recv(timeout=5))["type"] == "hello"
+    try:
+        ack = send(ws, {"type": "setpoint", "alpha_deg": 2.0, "beta_deg": 1.0, "seq": 1})
+        assert ack["ok"], ack
+        ref0 = server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 2.0) < 1e-6)["ref"]
+        junk = [
+            "not json",
+            "[1, 2]",
+            '{"type": "setpoint", "alpha_deg": NaN, "beta_deg": 0}',
+            '{"type": "setpoint", "alpha_deg": 1e999, "beta_deg": 0}',
+            '{"type": "setpoint", "alpha_deg": 200, "beta_deg": 0}',
+            '{"type": "setpoint", "alpha_deg": 1, "beta_deg": 0, "extra": 1}',
+            '{"type": "warp"}',
+            '{"type": "claim", "owner": "trial"}',
+            '{"type": "command", "enable": true, "torque_body_nm": [Infinity, 0]}',
+            '{"type": "mode", "mode": "manual", "seq": -3}',
+        ]
+        for j in junk:
+            r = send(ws, j)
+            assert r["type"] == "ack" and r["ok"] is False and r["error"], (j, r)
+        pong = send(ws, {"type": "ping", "seq": 5})
+        assert pong["type"] == "pong" and pong["seq"] == 5
+        time.sleep(0.1)
+        f = server.state()
+        assert f["ref"] == ref0 and f["owner"] == "operator" and f["mode"] == "idle"
+    finally:
+        ws.close()
+        server.release(token)
+
+
+def test_estop_latched_until_reset_with_token(server: ServerProc) -> None:
+    token = server.claim()
+    hd = auth(token)
+    try:
+        assert server.http.put("/api/mode", json={"mode": "manual"}, headers=hd).status_code == 200
+        assert server.http.post("/api/estop", json={"reason": "test"}).status_code == 200   # no token needed
+        f = server.wait_state(lambda f: f["state"] == "estop")
+        assert all(x == 0 for x in f["currents"]["cmd"])
+        assert server.http.put("/api/mode", json={"mode": "manual"}, headers=hd).status_code == 409
+        time.sleep(0.3)
+        assert server.state()["state"] == "estop"                           # latched
+        assert server.http.post("/api/reset").status_code == 401            # reset needs the token
+        assert server.state()["state"] == "estop"
+        assert server.http.post("/api/reset", headers=hd).status_code == 200
+        server.wait_state(lambda f: f["state"] != "estop")
+    finally:
+        server.release(token)
+
+
+def test_pose_loss_fault_latched(server: ServerProc) -> None:
+    token = server.claim()
+    hd = auth(token)
+    ws = operator_ws(server, token)
+    stop = threading.Event()
+
+    def hold_enable() -> None:                 # the operator keeps the deadman pressed
+        seq = 1000
+        while not stop.is_set():
+            seq += 1
+            send(ws, {"type": "command", "seq": seq, "enable": True, "torque_norm": [0.0, 0.0]})
+            time.sleep(0.04)
+
+    th = threading.Thread(target=hold_enable, daemon=True)
+    try:
+        assert send(ws, {"type": "mode", "mode": "attitude"})["ok"]
+        th.start()
+        server.wait_state(lambda f: f["state"] == "running")
+        r = server.http.post("/api/debug/fault_knobs", json={"set": {"camera_dropout": True}})
+        assert r.status_code == 200, r.text
+        f = server.wait_state(lambda f: f["state"] == "fault" and any(
+            "pose" in (x["code"] + x["message"]).lower() for x in f["faults"]), timeout_s=3)
+        assert not f["tip"]["valid"]
+        server.http.post("/api/debug/fault_knobs", json={"clear": True})
+        time.sleep(0.4)
+        f = server.state()
+        assert f["state"] == "fault" and f["tip"]["valid"]                   # pose back, fault latched
+        stop.set()
+        th.join(2)
+        assert server.http.post("/api/reset", headers=hd).status_code == 200
+        server.wait_state(lambda f: f["state"] != "fault")
+    finally:
+        stop.set()
+        th.join(2) if th.is_alive() else None
+        ws.close()
+        server.http.post("/api/debug/fault_knobs", json={"clear": True})
+        server.release(token)
+
+
+def test_claim_timeout_releases(server: ServerProc) -> None:
+    token = server.claim("vanishing")
+    server.wait_state(lambda f: f["owner"] == "operator")
+    time.sleep(5.6)                                      # claim_timeout_s = 5 in the test overlay
+    assert server.http.get("/api/health").json()["operator"]["claimed"] is False
+    server.wait_state(lambda f: f["owner"] is None)
+    assert server.http.put("/api/mode", json={"mode": "manual"}, headers=auth(token)).status_code == 403
+
+
+def test_realtime_trial_refused_while_operator_holds(server: ServerProc) -> None:
+    token = server.claim()
+    try:
+        r = server.http.post("/api/trials", json={"name": "rt", "duration_s": 1.0, "realtime": True})
+        assert r.status_code == 409 and "operator" in r.json()["detail"]
+    finally:
+        server.release(token)
+
+
+def test_batch_trial_to_metrics(server: ServerProc) -> None:
+    spec = {"name": "short_alpha", "tip_distance_m": 0.437, "duration_s": 2.0, "pose_source": "twin_pose",
+            "reference": {"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75}, "realtime": False}
+    r = server.http.post("/api/trials", json=spec)
+    assert r.status_code == 200, r.text
+    tid = r.json()["id"]
+    t_end = time.monotonic() + 90
+    rec = server.http.get(f"/api/trials/{tid}").json()
+    while rec["status"] in ("queued", "running") and time.monotonic() < t_end:
+        time.sleep(0.3)
+        rec = server.http.get(f"/api/trials/{tid}").json()
+    assert rec["status"] == "done", rec
+    assert rec["progress"] == 1.0 and rec["metrics"]["rmse_deg"]["alpha"] is not None
+    assert rec["metrics"]["samples"] >= 190
+    ts = server.http.get(f"/api/trials/{tid}/timeseries")
+    assert ts.status_code == 200 and ts.text.splitlines()[0].startswith("t_s,alpha_deg")
+    assert len(ts.text.splitlines()) == rec["metrics"]["samples"] + 1
+    mc = server.http.get(f"/api/trials/{tid}/recording")
+    assert mc.status_code == 200 and mc.content[:8] == b"\x89MCAP0\r\n"
+    assert any(t["id"] == tid for t in server.http.get("/api/trials").json())
+    assert server.http.post(f"/api/trials/{tid}/cancel").status_code == 409     # already done
+    # the live loop was not touched by the batch trial
+    assert server.state()["trial"] is None
+
+
+def test_loop_death_reported_and_reset_restarts(server: ServerProc) -> None:
+    token = server.claim()
+    try:
+        seq0 = server.state()["seq"]
+        assert server.http.post("/api/debug/kill_loop").status_code == 200
+        t_end = time.monotonic() + 5
+        h = server.http.get("/api/health").json()
+        while h["loop"]["alive"] and time.monotonic() < t_end:
+            time.sleep(0.05)
+            h = server.http.get("/api/health").json()
+        assert h["status"] == "fault" and h["state"] == "fault" and "loop process died" in h["reason"]
+        assert server.state()["state"] == "fault"
+        r = server.http.put("/api/mode", json={"mode": "manual"}, headers=auth(token))
+        assert r.status_code == 409 and "loop" in r.json()["detail"]
+        assert server.http.post("/api/reset", headers=auth(token)).status_code == 200
+        h = server.http.get("/api/health").json()
+        assert h["status"] == "ok" and h["loop"]["starts"] == 2
+        f = server.wait_state(lambda f: f["seq"] < seq0 or f["owner"] == "operator", timeout_s=5)
+        assert f["owner"] == "operator"                      # the claim was handed to the new loop
+    finally:
+        server.release(token)
