@@ -30,12 +30,12 @@ class ServerProc:
     """``python -m server.cli serve`` with an overlay; ``url``, ``ws``, ``http``; kill/stop."""
 
     def __init__(self, tmp: Path, server_overlay: dict | None = None, extra_overlay: dict | None = None,
-                 viser: bool = False) -> None:
+                 viser: bool = False, record_dir: Path | None = None) -> None:
         self.tmp = tmp
         tmp.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
         self.viser_port = free_port()
-        self.record_dir = tmp / "rec"
+        self.record_dir = record_dir or tmp / "rec"
         ov = {"server": {"allow_fault_injection": True, "claim_timeout_s": 5.0, "viser_enabled": viser,
                          **(server_overlay or {})}}
         # the twin's pose sensor (no image rendering/tracking) keeps the loop light on small CI machines
