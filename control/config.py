@@ -120,6 +120,7 @@ class SafetyConfig(Strict):
     stall_fault_periods: float = Field(5.0, gt=1.0)
     current_tracking_a: float = Field(6.0, gt=0.0)
     current_tracking_ms: float = Field(150.0, gt=0.0)
+    arm_delay_s: float = Field(1.0, ge=0.0, le=30.0)
 
 
 class Config(Strict):

@@ -190,3 +190,10 @@ def make_device(kind: str, type_name: str, **kwargs: Any) -> Device:
         known = sorted(t for k, t in {**REGISTRY.factories, **REGISTRY.lazy} if k == kind)
         raise ValueError(f"no {kind} driver of type {type_name!r}; known: {known}")
     return REGISTRY.factories[key](**kwargs)
+
+
+# Drivers that register themselves when their module is imported (vendor SDKs stay lazy).
+for _kind in KINDS:
+    register_lazy(_kind, "twin", "control.twin.devices")
+register_lazy("cameras", "opencv", "control.tracking.drivers")
+register_lazy("cameras", "basler", "control.tracking.drivers")

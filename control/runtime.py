@@ -158,6 +158,11 @@ class Runtime:
         self._currents_cmd = np.zeros(cfg.coils.n_coils)
         self._meas_angles = (0.0, 0.0)
         self._driving_since: float | None = None
+        self._rejected = 0
+        self._tau_body_prev = np.zeros(2)
+        self._claim_changed = False
+        self._t_first: float | None = None
+        self.last_trial = None
 
     # --- commands ---------------------------------------------------------------------------
     def submit(self, cmd: dict | BaseModel, source: str = "operator") -> dict:
@@ -173,6 +178,11 @@ class Runtime:
             return {"ok": False, "error": err, "seq": seq}
         t = self.clock.now()
         with self._lock:
+            if isinstance(msg, ClaimCommand):
+                # Ownership takes effect at once, so the new owner's next command is accepted;
+                # its side effects (operator state cleared, mode idle) follow at the next period.
+                self._claim_changed = self._claim_changed or msg.owner != self.owner
+                self.owner = msg.owner
             self._inbox.append((msg, source, t))
         return {"ok": True, "error": None, "seq": seq}
 
@@ -198,8 +208,8 @@ class Runtime:
             self.set_mode("idle")
             self._event("reset", f"cleared {cleared}")
         elif isinstance(msg, ClaimCommand):
-            if msg.owner != self.owner:
-                self.owner = msg.owner
+            if self._claim_changed:
+                self._claim_changed = False
                 self.operator = OperatorState()
                 self.set_mode("idle")
                 self._event("claim", f"owner {msg.owner}")
@@ -273,11 +283,18 @@ class Runtime:
         if self.trial is not None:
             self.trial.before_step(self, t)
         sup = self.supervisor
-        sup.note_period(gap > 1.5 * self.period_s, gap, t)
+        if self._t_first is None:
+            self._t_first = t
+        # Start-up: while idle during the first arm_delay_s, slow first periods (imports, first
+        # renders, caches) and the amplifier watchdog they trip are not faults; nothing is driven.
+        arming = self.mode == "idle" and t - self._t_first < self.cfg.safety.arm_delay_s
+        if not arming:
+            sup.note_period(gap > 1.5 * self.period_s, gap, t)
 
         # read
         coil = self.backend.coils.read(t)
-        sup.check_amplifiers(coil.status.ok, coil.status.message, coil.coil_faults, t)
+        if not arming:
+            sup.check_amplifiers(coil.status.ok, coil.status.message, coil.coil_faults, t)
         sup.note_measured(coil.measured_a, t)
         sup.check_current_tracking(coil.measured_a, t)
         adv = self.backend.advancer.read(t)
@@ -285,6 +302,8 @@ class Runtime:
 
         # track
         meas = self.backend.pose.poll(t)
+        if meas is not None and meas.valid:
+            meas = self._gate(meas)
         if meas is not None:
             self.last_meas = meas
             if meas.world_from_holder is not None:
@@ -301,7 +320,8 @@ class Runtime:
             self._meas_angles = (a_m, b_m)
             est.update(a_m, b_m, meas.t_capture_s)
         if est.initialized:
-            est.predict_to(t)
+            # input since the previous period: (τ_α, τ_β) = (τ_By, τ_Bx), used by the second-order model
+            est.predict_to(t, u=np.array([self._tau_body_prev[1], self._tau_body_prev[0]]))
             alpha, beta, alpha_rate, beta_rate = est.estimate(t)
         else:
             alpha = beta = alpha_rate = beta_rate = 0.0
@@ -342,6 +362,7 @@ class Runtime:
         r_wb = body_rotation(alpha, beta, self.r_wh)
         tau_body = np.zeros(2) if out is None or out.tau_body_nm is None else out.tau_body_nm
         tau_w = r_wb @ np.array([tau_body[0], tau_body[1], 0.0])
+        self._tau_body_prev = tau_body
         alloc = None
         lam = None
         a_mat = None
@@ -383,6 +404,27 @@ class Runtime:
         self.seq += 1
         self.last_frame = frame
         return frame
+
+    def _gate(self, meas: PoseMeasurement) -> PoseMeasurement:
+        """Reject a pose that jumps further than the tip can move since the last valid one
+        (outliers: bubbles, refraction, a wrong blob).  After ``jump_reset_frames`` consecutive
+        rejections the new pose is accepted (the tip really is there)."""
+        last = self.last_valid
+        if last is None:
+            return meas
+        trk = self.cfg.tracking
+        dt = max(meas.t_capture_s - last.t_capture_s, 0.0)
+        jump = float(np.linalg.norm(meas.p_w_m - last.p_w_m))
+        if jump <= trk.max_jump_m + trk.max_speed_m_s * dt:
+            self._rejected = 0
+            return meas
+        self._rejected += 1
+        if self._rejected >= trk.jump_reset_frames:
+            self._rejected = 0
+            self._event("pose_reacquired", f"accepted a {jump * 1e3:.1f} mm jump after repeated rejections")
+            return meas
+        return PoseMeasurement(meas.p_w_m, meas.n_w, meas.t_capture_s, False,
+                               f"jump too large ({jump * 1e3:.1f} mm)", meas.reprojection_px, meas.world_from_holder)
 
     def _control(self, cs: ControlState) -> ControlOutput:
         if self.mode == "manual":
@@ -445,7 +487,9 @@ class Runtime:
                 "p": _r(p_w, 6), "n": _r(n_w, 6),
                 "alpha_deg": round(math.degrees(alpha), 4) if have_pose else None,
                 "beta_deg": round(math.degrees(beta), 4) if have_pose else None,
-                "valid": bool(meas.valid) if meas is not None else (pose_age < 2 * self.period_s),
+                # the pose in use is a valid measurement no older than the pose-loss limit
+                "valid": bool(have_pose and pose_age <= self.cfg.safety.pose_loss_ms * 1e-3
+                              and (meas is None or meas.valid)),
                 "age_ms": round(pose_age * 1e3, 2) if math.isfinite(pose_age) else None,
                 "reason": "" if meas is None or meas.valid else meas.reason,
                 "reprojection_px": round(float(meas.reprojection_px), 3) if meas is not None else None,
@@ -496,7 +540,15 @@ class Runtime:
             raise ValueError(f"system is in {self.state()}: reset first")
         self.owner = "trial"
         self.trial = driver
+        self.last_trial = driver
         driver.attach(self)
+
+    def trial_result(self) -> dict | None:
+        """The last trial's state, result (metrics, paths) and error, or None if none ran."""
+        d = self.last_trial
+        if d is None:
+            return None
+        return {"name": d.spec.name, "state": d.state, "result": d.result, "error": d.error}
 
     def cancel_trial(self) -> None:
         if self.trial is not None:
@@ -642,9 +694,7 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
         from control.tracking.registration import HolderRegistration
         from control.tracking.tracker import StereoTracker
 
-        cams = twin.cameras
-        if cams is None:
-            raise RuntimeError("loop.pose_source is 'images' but the twin has no cameras")
+        cams = make_device("cameras", "twin", twin=twin)
         cams.connect()
         mocap = make_device("mocap", "twin", twin=twin)
         mocap.connect()

@@ -138,6 +138,7 @@ class TrialSpec(_Spec):
     field_alignment: FieldAlignmentSpec = FieldAlignmentSpec()
     gains: GainsSpec = GainsSpec()
     torque_profile: TorqueProfileSpec | None = None
+    estimator_model: Literal["constant_velocity", "constant_acceleration", "second_order"] | None = None
     duration_s: float = Field(40.0, gt=0.0, le=3600.0)
     rmse_periods: int = Field(5, ge=1, le=1000)
     seed: int = Field(1, ge=0)
@@ -174,6 +175,8 @@ class TrialSpec(_Spec):
             ov["cameras"] = {"rate_hz": self.pose_rate_hz}
         if self.pose_source is not None:
             ov["loop"]["pose_source"] = self.pose_source
+        if self.estimator_model is not None:
+            ov["estimator"] = {"model": self.estimator_model}
         att: dict[str, Any] = {}
         if self.gains.kp_nm_per_rad is not None:
             att["kp_nm_per_rad"] = self.gains.kp_nm_per_rad
@@ -397,8 +400,10 @@ def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
 
 
 def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path | str | None = None,
-              progress=None, cancel: threading.Event | None = None, cfg: Config | None = None) -> dict:
-    """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths)."""
+              progress=None, cancel: threading.Event | None = None, cfg: Config | None = None,
+              keep_rows: bool = False) -> dict:
+    """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths,
+    and with ``keep_rows`` the per-period rows)."""
     from control.recording import McapRecorder
     from control.runtime import BatchRunner, build_runtime
 
@@ -437,6 +442,8 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
         rt.close()
     if out_dir is not None:
         driver.result["paths"] = write_outputs(out_dir, spec, driver.rows, driver.result["metrics"])
+    if keep_rows:
+        driver.result["rows"] = driver.rows
     return driver.result
 
 

@@ -14,6 +14,7 @@ COMMANDS = [
     "info",
     "bench",
     "trial",
+    "report",
     "workspace",
     "sysid",
     "track",

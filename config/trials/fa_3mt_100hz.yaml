@@ -2,7 +2,7 @@
 # alignment with a prescribed 3 mT field, i = A_b(p)^+ b_SP, with a learned field-direction
 # correction; compare with torque_matched_100hz.yaml (same reference and position).
 name: fa_3mt_100hz
-environment: vessel
+environment: water
 tip_distance_m: 0.30
 controller: field_alignment
 allocation: constrained

@@ -1,7 +1,7 @@
 # Reproduces Fig. fa_vs_torque_summary_075hz (torque half, 15 Hz pose feedback): torque-based allocation at the
 # magnetic stiffness of the 3 mT field-alignment run, k_p = |m| ||b||, same reference and position.
 name: torque_matched_15hz
-environment: vessel
+environment: water
 tip_distance_m: 0.30
 controller: attitude
 allocation: constrained

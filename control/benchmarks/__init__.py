@@ -8,6 +8,7 @@ machine.  Targets are printed beside the figures, never asserted in tests (no fl
 SUITES = [
     "control.benchmarks.magnetics",
     "control.benchmarks.allocation",
+    "control.benchmarks.runtime",
     "control.benchmarks.tracking",
     "control.benchmarks.twin",
 ]

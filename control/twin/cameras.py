@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from control.devices import DeviceStatus, Status, StereoCamera, StereoFrame, register_driver
+from control.devices import DeviceStatus, Status, StereoCamera, StereoFrame
 from control.tracking.camera_model import PinholeCamera, StereoCalibration
 from control.tracking.config import CamerasConfig, TwinRenderConfig
 from control.twin.faults import FaultKnobs
@@ -226,7 +226,6 @@ class StereoRenderer:
         sub[:] = np.clip(sub.astype(np.float32) - amount, 0, 255).astype(np.uint8)
 
 
-@register_driver("cameras", "twin")
 class TwinStereoCamera(StereoCamera):
     """The twin's stereo camera device.
 
