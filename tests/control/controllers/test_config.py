@@ -19,8 +19,10 @@ def test_default_sections(config):
     assert c.attitude.kd_nms_per_rad == 0.0
     assert (c.repetitive.enabled, c.repetitive.lead_ms, c.repetitive.window) == (True, 65.0, 17)
     assert c.field_alignment.field_mt == 3.0
-    assert config.estimator.model == "constant_acceleration"
-    assert DelayAwareKalman.from_config(config.estimator).model == "constant_acceleration"
+    # constant velocity in the loop by default (the constant-acceleration predictor destabilises the
+    # matched-gain water loop in the twin); trials on the stiff in-vessel wire select it per spec.
+    assert config.estimator.model == "constant_velocity"
+    assert DelayAwareKalman.from_config(config.estimator).model == "constant_velocity"
 
 
 @pytest.mark.parametrize("extra", [
