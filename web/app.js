@@ -56,6 +56,7 @@ const S = {
 window.__emns = {
   get frames() { return tel.frames; },
   get renders() { return plots.renders; },
+  get drawMs() { return plots.drawMs; },
   get samples() { return plots.length; },
   get sent() { return S.op ? S.op.sent : 0; },
   get rttMs() { return S.op ? S.op.rttMs : NaN; },
@@ -118,23 +119,22 @@ async function loadConfig() {
 }
 
 let viserUrl;
+let viserShown;
 function setupViser(url) {
-  if (url === viserUrl) return;
+  const show = $("view3d").checked;
+  if (url === viserUrl && show === viserShown) return;
   viserUrl = url;
-  $("viser").hidden = !url;
-  $("viser-none").hidden = Boolean(url);
+  viserShown = show;
+  $("viser-none").textContent = url ? "3D view hidden." : "3D view not available.";
+  $("viser").hidden = !(url && show);
+  $("viser-none").hidden = Boolean(url && show);
   $("viser-link").hidden = !url;
-  if (url) {
-    // the server publishes the URL it bound (e.g. http://127.0.0.1:8080): keep the page's host
-    const u = new URL(url, location.href);
-    if (u.hostname === "127.0.0.1" || u.hostname === "localhost" || u.hostname === "0.0.0.0") {
-      u.hostname = location.hostname;
-    }
-    $("viser").src = u.href;
-    $("viser-link").href = u.href;
-  } else {
-    $("viser").removeAttribute("src");
-  }
+  if (!url) { $("viser").removeAttribute("src"); return; }
+  // the server publishes the URL it bound (e.g. http://127.0.0.1:8080): keep the page's host
+  const u = new URL(url, location.href);
+  if (["127.0.0.1", "localhost", "0.0.0.0"].includes(u.hostname)) u.hostname = location.hostname;
+  $("viser-link").href = u.href;
+  if (show) { if ($("viser").src !== u.href) $("viser").src = u.href; } else $("viser").removeAttribute("src");
 }
 
 /** /api/health every 2 s: who holds the seat, the viser URL, whether the loop is alive. */
@@ -414,6 +414,7 @@ function stopCommands() {
   S.commandTimer = null;
 }
 
+let lastStickKey = "";
 function renderTeleop() {
   const cmd = S.lastCmd;
   const w = S.lastWire;
@@ -422,17 +423,25 @@ function renderTeleop() {
   $("pad-status").className = `pill ${S.padIndex != null ? "pill-on" : "pill-off"}`;
   const dm = $("deadman");
   const live = w.enable;
-  setText("deadman", live ? "enabled" : cmd.enable ? (S.isOperator ? "held" : "held — claim first") : "released");
-  dm.classList.toggle("on", live);
+  const latched = S.frame && (S.frame.state === "estop" || S.frame.state === "fault");
+  let dmText = "released";
+  if (live) dmText = latched ? `ignored — ${S.frame.state === "estop" ? "E-stop" : "fault"}` : "enabled";
+  else if (cmd.enable) dmText = S.isOperator ? "held" : "held — claim first";
+  setText("deadman", dmText);
+  dm.classList.toggle("on", live && !latched);
+  dm.classList.toggle("warn", (live && latched) || (cmd.enable && !live));
   setText("tx-sent", (w.torque_body_nm[0] * 1e6).toFixed(2));
   setText("ty-sent", (w.torque_body_nm[1] * 1e6).toFixed(2));
   setText("adv-sent", w.advancer_mm_s.toFixed(1));
   const raw = cmd.stick ? [cmd.stick[0], -cmd.stick[1]] : [0, 0];
-  drawStick($("stick"), {
+  const st = {
     raw, deadzone: S.padIndex != null ? S.settings.deadzone : 0,
     sent: [w.torque_body_nm[0] / S.maxTorqueNm, w.torque_body_nm[1] / S.maxTorqueNm],
     enable: live, adv: S.maxAdvancerMmS > 0 ? w.advancer_mm_s / S.maxAdvancerMmS : 0,
-  });
+  };
+  const key = `${raw[0].toFixed(3)},${raw[1].toFixed(3)},${st.sent[0].toFixed(3)},${st.sent[1].toFixed(3)},`
+    + `${st.deadzone},${live},${st.adv.toFixed(3)}`;
+  if (key !== lastStickKey) { lastStickKey = key; drawStick($("stick"), st); }
 }
 
 function padLabel() {
@@ -448,10 +457,19 @@ const plots = new LivePlots({
 });
 
 let lastPadDraw = 0;
+let lastFrameKey = "";
+let lastStatusDraw = 0;
 function frameLoop(now) {
   if (S.frameDirty && S.frame) {
-    S.frameDirty = false;
-    renderStatus(S.frame);
+    // state, mode, owner and faults show at once; the numbers (loop timing, torque) at 5 Hz
+    const f = S.frame;
+    const key = `${f.state}|${f.mode}|${f.owner}|${f.hold_reason}|${(f.faults ?? []).length}`;
+    if (key !== lastFrameKey || now - lastStatusDraw > 200) {
+      lastFrameKey = key;
+      lastStatusDraw = now;
+      S.frameDirty = false;
+      renderStatus(f);
+    }
   }
   if (plots.draw()) S.drawCount++;
   renderTeleop();
@@ -484,7 +502,7 @@ setInterval(() => {
   S.drawCount = 0;
   setText("tel-rate", String(S.telRate));
   setText("fps", String(S.drawRate));
-  if (S.isOperator && S.op?.open && !S.sending && performance.now() - S.lastPing > 2000) {
+  if (S.isOperator && S.op?.open && !S.sending && !document.hidden && performance.now() - S.lastPing > 2000) {
     // keeps the claim alive (the server releases it after claim_timeout_s of silence); pong → RTT
     S.lastPing = performance.now();
     S.op.send({ type: "ping" });
@@ -550,6 +568,11 @@ $("att-pad").addEventListener("click", (e) => {
 $("field-mt").addEventListener("input", (e) => { $("field-out").textContent = `${Number(e.target.value).toFixed(1)} mT`; });
 $("repetitive").addEventListener("change", (e) => {
   if (!sendOp({ type: "repetitive", enabled: e.target.checked })) e.target.checked = !e.target.checked;
+});
+$("view3d").checked = localStorage.getItem("emns.view3d") !== "off";
+$("view3d").addEventListener("change", (e) => {
+  localStorage.setItem("emns.view3d", e.target.checked ? "on" : "off");
+  setupViser(viserUrl);
 });
 $("sensitivity").value = String(Math.round(S.settings.sensitivity * 100));
 $("deadzone").value = String(Math.round(S.settings.deadzone * 100));

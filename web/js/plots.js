@@ -13,7 +13,9 @@ export const COLUMNS = [
 ];
 
 const C = {
-  alpha: "#4fc3f7", beta: "#ffb74d", ref: "#9e9e9e",
+  // solid lines only: dashed strokes are expensive to rasterise on machines without a GPU
+  alpha: "#4fc3f7", beta: "#ffb74d", alphaRef: "rgba(79, 195, 247, 0.45)", betaRef: "rgba(255, 183, 77, 0.45)",
+  pinv: ["rgba(239, 83, 80, 0.4)", "rgba(102, 187, 106, 0.4)", "rgba(66, 165, 245, 0.4)"],
   coil: ["#ef5350", "#66bb6a", "#42a5f5"], limit: "#ff1744", residual: "#ce93d8",
   field: "#80cbc4", angle: "#fff176", axis: "#b0bec5", grid: "rgba(255,255,255,0.08)",
   band: "rgba(255, 82, 82, 0.16)",
@@ -102,6 +104,7 @@ export class LivePlots {
     this.windowS = windowS;
     this.dirty = false;
     this.renders = 0;         // chart redraws that drew new data
+    this.drawMs = 0;          // time spent in them (ms, for the diagnostics)
     this.lastT = -Infinity;
     this.els = els;
     const opts = (title, series, scales, axes, plugins = []) => ({
@@ -113,14 +116,14 @@ export class LivePlots {
     this.charts = [
       mk(els.angles, opts("Tip angles (°)", [
         line("α", C.alpha), line("β", C.beta),
-        line("α ref", C.alpha, { dash: [6, 4], width: 1 }), line("β ref", C.beta, { dash: [6, 4], width: 1 }),
+        line("α ref", C.alphaRef, { width: 1 }), line("β ref", C.betaRef, { width: 1 }),
       ], {}, [axis("deg")]), ["t", "alpha", "beta", "alpha_ref", "beta_ref"]),
       mk(els.currents, opts("Coil currents (A)", [
         line("i0", C.coil[0]), line("i1", C.coil[1]), line("i2", C.coil[2]),
-        line("i0 pinv", C.coil[0], { dash: [3, 3], width: 1 }),
-        line("i1 pinv", C.coil[1], { dash: [3, 3], width: 1 }),
-        line("i2 pinv", C.coil[2], { dash: [3, 3], width: 1 }),
-        line("+limit", C.limit, { width: 1, dash: [8, 4] }), line("−limit", C.limit, { width: 1, dash: [8, 4] }),
+        line("i0 pinv", C.pinv[0], { width: 1 }),
+        line("i1 pinv", C.pinv[1], { width: 1 }),
+        line("i2 pinv", C.pinv[2], { width: 1 }),
+        line("+limit", C.limit, { width: 1 }), line("−limit", C.limit, { width: 1 }),
       ], {}, [axis("A")], [bandsPlugin(this.ring)]),
       ["t", "i0", "i1", "i2", "p0", "p1", "p2", "lim_hi", "lim_lo"]),
       // log scale drawn as log10 on a linear axis (robust ticks): 1e-9 … 1e0
@@ -132,7 +135,7 @@ export class LivePlots {
         })]), ["t", "residual"]),
       mk(els.field, opts("Field |b| (mT) and field–dipole angle (°)", [
         line("|b| mT", C.field), line("∠(b, n) °", C.angle, { scale: "deg" }),
-      ], { deg: { range: [0, 180] } }, [axis("mT"), axis("deg", { scale: "deg", side: 1, grid: { show: false } })]),
+      ], { y: { range: (u, lo, hi) => [0, Math.max(1, (hi || 0) * 1.1)] }, deg: { range: [0, 180] } }, [axis("mT"), axis("deg", { scale: "deg", side: 1, grid: { show: false } })]),
       ["t", "b_mt", "angle_deg"]),
     ];
     let pending = false;
@@ -168,6 +171,7 @@ export class LivePlots {
   draw() {
     if (!this.dirty) return false;
     this.dirty = false;
+    const t0 = performance.now();
     const r = this.ring;
     // only the last windowS seconds
     const t = r.view("t");
@@ -178,6 +182,7 @@ export class LivePlots {
       c.u.setData(c.cols.map((name) => r.view(name).subarray(i0)));
     }
     this.renders++;
+    this.drawMs += performance.now() - t0;
     return true;
   }
 

@@ -196,5 +196,6 @@ export class Trials {
       parts.push(el("p", {}, ...links.flatMap((a, i) => (i ? [" · ", a] : [a]))));
     }
     box.replaceChildren(...parts);
+    box.scrollIntoView({ block: "nearest" });
   }
 }
