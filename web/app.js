@@ -16,12 +16,12 @@ const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
 const STATES = ["idle", "running", "hold", "fault", "estop"];
 const MODE_DESC = {
   idle: "Idle — coil currents are zero; nothing is commanded. Stick input is ignored.",
-  manual: "Manual — the left stick commands the body torque (τx, τy) directly while the deadman is held; "
-    + "the allocator turns it into coil currents. Releasing the deadman commands zero torque.",
+  manual: "Manual — hold the deadman (RB / Shift): the left stick commands the body torque (τx, τy) "
+    + "directly and the allocator turns it into coil currents. Release = zero torque (hold).",
   attitude: "Attitude — the reduced-attitude controller holds the tip at the setpoint (α, β): use the sliders "
-    + "or click the pad. The stick's torque is not used; the advancer still follows the right stick.",
+    + "or click the pad. Hold the deadman to run; the stick's torque is not used, the advancer follows the right stick.",
   field_alignment: "Field alignment — conventional control: a field of the set magnitude points along the "
-    + "setpoint (α, β) and the tip aligns with it. Needs more current than torque control.",
+    + "setpoint (α, β) and the tip aligns with it; needs more current than torque control. Hold the deadman to run.",
 };
 
 const api = new Api();
@@ -201,6 +201,11 @@ function renderStatus(f) {
   $("btn-reset").disabled = !(latched && S.isOperator);
   $("btn-reset").title = S.isOperator ? "clear latched faults and E-STOP (mode returns to idle)"
     : "claim the operator seat to reset";
+  // the setpoint controls start from the server's reference
+  if (!S.setpointSynced && f.ref && Number.isFinite(f.ref.alpha_deg) && Number.isFinite(f.ref.beta_deg)) {
+    S.setpointSynced = true;
+    setSetpoint(f.ref.alpha_deg, f.ref.beta_deg, false);
+  }
   // mode radios follow the server (unless a switch is in flight)
   if (!S.pendingMode && f.mode) {
     const r = document.querySelector(`input[name=mode][value="${f.mode}"]`);
@@ -527,9 +532,10 @@ window.addEventListener("keydown", (ev) => {
   }
   if (isTextField(ev.target)) return;
   if (DRIVE_CODES.has(ev.code)) {
+    const onControl = ev.target?.type === "range" || ev.target?.type === "radio" || ev.target?.tagName === "SELECT";
+    if (ev.code.startsWith("Arrow") && onControl) return;   // arrows move the focused slider / radio
     S.keys.add(ev.code);
-    // arrows would also move sliders / scroll: keep them for driving
-    if (ev.code.startsWith("Arrow") && ev.target?.type !== "range") ev.preventDefault();
+    if (ev.code.startsWith("Arrow")) ev.preventDefault();   // no page scrolling while driving
   }
 });
 window.addEventListener("keyup", (ev) => { S.keys.delete(ev.code); });

@@ -15,7 +15,7 @@ export const COLUMNS = [
 const C = {
   // solid lines only: dashed strokes are expensive to rasterise on machines without a GPU
   alpha: "#4fc3f7", beta: "#ffb74d", alphaRef: "rgba(79, 195, 247, 0.45)", betaRef: "rgba(255, 183, 77, 0.45)",
-  pinv: ["rgba(239, 83, 80, 0.4)", "rgba(102, 187, 106, 0.4)", "rgba(66, 165, 245, 0.4)"],
+  pinv: ["rgba(239, 83, 80, 0.55)", "rgba(102, 187, 106, 0.55)", "rgba(66, 165, 245, 0.55)"],
   coil: ["#ef5350", "#66bb6a", "#42a5f5"], limit: "#ff1744", residual: "#ce93d8",
   field: "#80cbc4", angle: "#fff176", axis: "#b0bec5", grid: "rgba(255,255,255,0.08)",
   band: "rgba(255, 82, 82, 0.16)",

@@ -1,0 +1,353 @@
+"""The operator console in Chromium against a real ``emns serve`` on the twin (DESIGN §6, §7.3–§7.5).
+
+The oracle for the teleoperation tests is the contract itself: the radial deadzone and scaling of
+§7.5 computed here in Python from the stick position, compared with the torque the server's
+loop reports (``/api/state`` → ``torque.cmd_body_nm``); the timing of the zero on release is
+read from the messages the page actually put on the ``/ws/operator`` socket.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import pytest
+
+from tests.web.conftest import Console, Server, open_console
+
+pytestmark = pytest.mark.browser
+
+DEADZONE = 0.12          # the console's default radial deadzone
+COMMAND_PERIOD_MS = 20.0  # the console sends at 50 Hz while enabled
+
+
+def expected_torque(max_nm: float, lx: float, ly: float, dz: float = DEADZONE, sens: float = 1.0) -> list[float]:
+    """§7.5: left stick → (τx, τy); the stick's y axis is down-positive, up = +τy; radial deadzone."""
+    x, y = lx, -ly
+    r = math.hypot(x, y)
+    if r <= dz:
+        return [0.0, 0.0]
+    s = min(1.0, (r - dz) / (1 - dz)) * sens
+    return [x / r * s * max_nm, y / r * s * max_nm]
+
+
+def max_torque(server: Server) -> float:
+    return float(server.get("/api/config")["controllers"]["manual"]["max_torque_nm"])
+
+
+def close(a: list[float], b: list[float], tol: float = 2e-12) -> bool:
+    return all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
+
+
+def commands(log: list[dict]) -> list[dict]:
+    return [e for e in log if e["msg"].get("type") == "command"]
+
+
+def enter_manual(con: Console) -> None:
+    con.claim()
+    con.page.get_by_role("radio", name="Manual").check()
+    con.server.wait_state(lambda f: f["mode"] == "manual", what="mode manual")
+
+
+def hold(con: Console, lx: float, ly: float, ry: float = 0.0) -> None:
+    con.page.evaluate(f"__pad.axes = [{lx}, {ly}, 0, {ry}]; __pad.buttons[5] = 1")
+
+
+def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
+    page = console.page
+    tmax = max_torque(server)
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    page.wait_for_function("document.getElementById('pad-status').textContent.includes('standard')")
+    lx, ly = 0.6, -0.3   # right and up
+    want = expected_torque(tmax, lx, ly)
+    hold(console, lx, ly)
+    f = server.wait_state(lambda f: f["state"] == "running" and close(f["torque"]["cmd_body_nm"], want),
+                          what=f"torque {want}")
+    assert f["operator"]["enable"] is True
+    assert f["torque"]["cmd_body_nm"][0] > 0 and f["torque"]["cmd_body_nm"][1] > 0   # right → +τx, up → +τy
+    page.wait_for_function("document.getElementById('deadman').textContent === 'enabled'")
+    shown = float(page.locator("#tx-sent").text_content())
+    assert abs(shown - want[0] * 1e6) < 0.006
+
+    # command rate while held
+    t0 = console.now_ms()
+    time.sleep(1.0)
+    held = commands(console.op_log(t0))
+    rate_hz = len(held) / ((held[-1]["t"] - held[0]["t"]) / 1e3) if len(held) > 1 else 0.0
+    print(f"\n[web] operator command rate while the deadman is held: {rate_hz:.1f} Hz")
+    assert rate_hz >= 30.0
+    assert all(e["msg"]["enable"] is True for e in held)
+
+    # release → an explicit zero, then silence
+    t_rel = page.evaluate("(() => { const t = performance.now(); __pad.buttons[5] = 0; return t; })()")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
+                      timeout_s=2.0, what="zero torque after release")
+    time.sleep(0.3)
+    after = commands(console.op_log(t_rel))
+    assert len(after) == 1, f"expected exactly one (zero) command after release, got {after}"
+    z = after[0]
+    assert z["msg"]["enable"] is False and z["msg"]["torque_body_nm"] == [0, 0] and z["msg"]["advancer_mm_s"] == 0
+    dt_ms = z["t"] - t_rel
+    print(f"[web] release → zero command sent after {dt_ms:.1f} ms (command period {COMMAND_PERIOD_MS:.0f} ms)")
+    assert dt_ms <= 2 * COMMAND_PERIOD_MS
+    assert server.state()["state"] == "hold"   # manual, deadman released
+
+
+def test_gamepad_disconnect_zeroes(console: Console, server: Server) -> None:
+    page = console.page
+    tmax = max_torque(server)
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    want = expected_torque(tmax, -0.5, 0.5)   # left and down
+    hold(console, -0.5, 0.5)
+    server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], want), what=f"torque {want}")
+    t_disc = page.evaluate("(() => { const t = performance.now(); __padDisconnect(); return t; })()")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
+                      timeout_s=2.0, what="zero torque after pad disconnect")
+    time.sleep(0.2)
+    after = commands(console.op_log(t_disc))
+    assert len(after) == 1 and after[0]["msg"]["enable"] is False, after
+    assert after[0]["t"] - t_disc <= COMMAND_PERIOD_MS
+    page.wait_for_function("document.getElementById('pad-status').textContent.includes('keyboard')")
+
+
+def test_hidden_tab_sends_zero_once_then_nothing(console: Console, server: Server) -> None:
+    page = console.page
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    hold(console, 0.0, -0.8)
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"][1] > 0, what="torque up")
+    t_hide = page.evaluate("""(() => {
+        const t = performance.now();
+        Object.defineProperty(document, 'hidden', { value: true, configurable: true });
+        Object.defineProperty(document, 'visibilityState', { value: 'hidden', configurable: true });
+        document.dispatchEvent(new Event('visibilitychange'));
+        return t;
+    })()""")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0], timeout_s=2.0, what="zero when hidden")
+    time.sleep(0.5)   # the deadman button is still held on the pad
+    after = console.op_log(t_hide)
+    assert len(after) == 1 and after[0]["msg"]["type"] == "command" and after[0]["msg"]["enable"] is False, after
+    # visible again: driving resumes while the button is held
+    page.evaluate("""(() => {
+        Object.defineProperty(document, 'hidden', { value: false, configurable: true });
+        Object.defineProperty(document, 'visibilityState', { value: 'visible', configurable: true });
+        document.dispatchEvent(new Event('visibilitychange'));
+    })()""")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"][1] > 0, what="torque after visible again")
+
+
+def test_keyboard_fallback(console: Console, server: Server) -> None:
+    page = console.page
+    tmax = max_torque(server)
+    enter_manual(console)
+    page.locator("body").click(position={"x": 5, "y": 900})   # focus the page, not a control
+    page.keyboard.down("Shift")
+    page.keyboard.down("KeyD")
+    page.keyboard.down("KeyR")
+    f = server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [tmax, 0.0]), what="keyboard τx = max")
+    assert f["advancer"]["cmd_mm_s"] > 0
+    page.keyboard.up("KeyD")
+    page.keyboard.down("KeyW")
+    server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [0.0, tmax]), what="keyboard τy = max")
+    page.keyboard.up("Shift")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["advancer"]["cmd_mm_s"] == 0.0,
+                      timeout_s=2.0, what="zero after Shift released")
+    page.keyboard.up("KeyW")
+    page.keyboard.up("KeyR")
+
+
+def test_estop_button_space_and_pad(console: Console, server: Server) -> None:
+    page = console.page
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    hold(console, 0.7, 0.0)
+    server.wait_state(lambda f: f["state"] == "running" and max(map(abs, f["currents"]["cmd"])) > 0,
+                      what="running with currents")
+    page.get_by_role("button", name="E-STOP").click()
+    f = server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (button)")
+    server.wait_state(lambda f: f["currents"]["cmd"] == [0.0, 0.0, 0.0], timeout_s=2.0, what="currents zero")
+    assert any(x["code"] == "estop" for x in f["faults"])
+    page.wait_for_function("document.getElementById('state').classList.contains('state-estop')")
+    page.wait_for_function("document.getElementById('fault-list').textContent.includes('estop')")
+    time.sleep(0.5)
+    console.screenshot("console_estop")
+    reset = page.get_by_role("button", name="Reset")
+    assert reset.is_enabled()
+    page.evaluate("__pad.buttons[5] = 0")
+    reset.click()
+    server.wait_state(lambda f: f["state"] == "idle" and f["mode"] == "idle", what="idle after reset")
+    page.wait_for_function("document.getElementById('state').classList.contains('state-idle')")
+
+    page.locator("body").click(position={"x": 5, "y": 900})
+    page.keyboard.press("Space")
+    server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (Space)")
+    reset.click()
+    server.wait_state(lambda f: f["state"] == "idle", what="idle after reset")
+
+    page.evaluate("__pad.buttons[1] = 1")   # B
+    server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (pad B)")
+    page.evaluate("__pad.buttons[1] = 0")
+    reset.click()
+    server.wait_state(lambda f: f["state"] == "idle", what="idle after reset")
+
+
+def test_modes_and_setpoint_reach_the_server(console: Console, server: Server) -> None:
+    page = console.page
+    # read-only until claimed
+    assert page.get_by_role("radio", name="Attitude").is_disabled()
+    console.claim()
+    for name, mode in (("Manual", "manual"), ("Attitude", "attitude"), ("Field alignment", "field_alignment"),
+                       ("Idle", "idle")):
+        page.get_by_role("radio", name=name).check()
+        server.wait_state(lambda f, m=mode: f["mode"] == m, what=f"mode {mode}")
+        shown = json.dumps(mode.replace("_", " "))
+        page.wait_for_function(f"document.getElementById('mode-now').textContent === {shown}")
+        desc = page.locator("#mode-desc").text_content()
+        assert desc.startswith(name.split()[0]), desc
+    page.get_by_role("radio", name="Attitude").check()
+    server.wait_state(lambda f: f["mode"] == "attitude", what="mode attitude")
+    page.get_by_label("alpha setpoint (degrees)").fill("4")
+    page.get_by_label("beta setpoint (degrees)").fill("-2.5")
+    server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 4.0) < 1e-6 and abs(f["ref"]["beta_deg"] + 2.5) < 1e-6,
+                      what="setpoint (4, -2.5) from the sliders")
+    # a click on the α–β pad: up-left quadrant → α > 0, β < 0
+    box = page.locator("#att-pad").bounding_box()
+    page.locator("#att-pad").click(position={"x": box["width"] * 0.25, "y": box["height"] * 0.25})
+    f = server.wait_state(lambda f: f["ref"]["alpha_deg"] > 5 and f["ref"]["beta_deg"] < -5, what="pad setpoint")
+    assert abs(f["ref"]["alpha_deg"] - float(page.locator("#alpha-out").text_content().rstrip("°"))) < 1e-6
+    # the repetitive-controller toggle goes over /ws/operator and the loop logs it
+    box = page.get_by_label("Repetitive control")
+    want = "off" if box.is_checked() else "on"
+    box.click()
+    server.wait_state(lambda f: any(e["code"] == "repetitive" and e["message"] == want for e in f["events"]),
+                      what=f"repetitive {want}")
+    page.get_by_role("radio", name="Idle").check()
+    server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
+
+
+def test_plots_update_and_running_screenshots(console: Console, server: Server, browser) -> None:
+    page = console.page
+    console.screenshot("console_idle")
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    page.evaluate("""(() => {   // sweep the stick in a slow circle with the deadman held
+        const t0 = performance.now();
+        window.__sweep = setInterval(() => {
+            const t = (performance.now() - t0) / 1000;
+            __pad.axes = [0.3 * Math.cos(2 * Math.PI * 0.5 * t), 0.3 * Math.sin(2 * Math.PI * 0.5 * t), 0, 0];
+        }, 10);
+        __pad.buttons[5] = 1;
+    })()""")
+    server.wait_state(lambda f: f["state"] == "running", what="running")
+    n0 = page.evaluate("__emns.samples")
+    img0 = page.locator("#plot-currents canvas").screenshot()
+    time.sleep(1.5)
+    n1 = page.evaluate("__emns.samples")
+    img1 = page.locator("#plot-currents canvas").screenshot()
+    assert n1 > n0 + 30, (n0, n1)
+    assert img0 != img1, "the currents plot did not change while driving"
+    # uPlot holds the new data: the last x of the angle chart advanced
+    console.screenshot("console_running_manual")
+    ctx2, lap = open_console(browser, server, 1366, 768)
+    try:
+        time.sleep(1.5)
+        lap.screenshot("console_running_laptop_1366x768")
+        assert not lap.errors, lap.errors
+    finally:
+        ctx2.close()
+    page.evaluate("clearInterval(window.__sweep); __pad.buttons[5] = 0")
+
+
+def test_fault_shown_and_reset(console: Console, server: Server) -> None:
+    page = console.page
+    enter_manual(console)
+    page.evaluate("__padConnect()")
+    hold(console, 0.5, 0.0)
+    server.wait_state(lambda f: f["state"] == "running", what="running")
+    server.post("/api/debug/fault_knobs", {"set": {"amplifier_fault_coil": 1}})
+    try:
+        f = server.wait_state(lambda f: f["state"] == "fault", timeout_s=3.0, what="fault")
+        codes = [x["code"] for x in f["faults"]]
+        page.wait_for_function("document.getElementById('state').classList.contains('state-fault')")
+        page.wait_for_function(f"document.getElementById('fault-list').textContent.includes({json.dumps(codes[0])})")
+        assert page.locator("#faultbar").evaluate("e => e.classList.contains('active')")
+        time.sleep(0.4)
+        console.screenshot("console_fault")
+    finally:
+        server.post("/api/debug/fault_knobs", {"clear": True})
+    page.evaluate("__pad.buttons[5] = 0")
+    page.get_by_role("button", name="Reset").click()
+    server.wait_state(lambda f: f["state"] == "idle" and not f["faults"], timeout_s=3.0, what="idle, no faults")
+    page.wait_for_function("document.getElementById('fault-list').textContent === 'none'")
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1366, 768)])
+def test_layout_and_accessible_names(browser, server: Server, size: tuple[int, int]) -> None:
+    ctx, con = open_console(browser, server, *size)
+    try:
+        page = con.page
+        w, h = size
+        for role, name in (("button", "E-STOP"), ("button", "Claim"), ("button", "Release"), ("button", "Reset"),
+                           ("radio", "Idle"), ("radio", "Manual"), ("radio", "Attitude"),
+                           ("radio", "Field alignment")):
+            loc = page.get_by_role(role, name=name, exact=True)
+            assert loc.count() == 1, (role, name)
+            box = loc.bounding_box()
+            assert box is not None and box["x"] >= 0 and box["y"] >= 0, (name, box)
+            assert box["x"] + box["width"] <= w and box["y"] + box["height"] <= h, (name, box, size)
+        estop = page.get_by_role("button", name="E-STOP").bounding_box()
+        assert estop["width"] >= 90 and estop["height"] >= 40, estop
+        assert page.evaluate("document.documentElement.scrollWidth") <= w
+        # every plot is on screen without scrolling the page
+        for pid in ("plot-angles", "plot-currents", "plot-residual", "plot-field"):
+            b = page.locator(f"#{pid}").bounding_box()
+            assert b["y"] + b["height"] <= h + 1 and b["height"] >= 100, (pid, b)
+        assert not con.errors, con.errors
+    finally:
+        ctx.close()
+
+
+def test_viser_view_embedded(browser, server: Server) -> None:
+    ctx, con = open_console(browser, server, storage={"emns.view3d": "on"})
+    try:
+        page = con.page
+        url = server.get("/api/health")["viser_url"]
+        assert url and url.endswith(f":{server.viser_port}")
+        page.wait_for_function(f"document.getElementById('viser').src.startsWith({json.dumps(url)})")
+        assert page.locator("#viser-link").get_attribute("href").startswith(url)
+        frame = page.frame_locator("#viser")
+        frame.locator("canvas").first.wait_for(timeout=20000)
+        page.get_by_label("show").uncheck()   # hide it again: the iframe is unloaded
+        page.wait_for_function("!document.getElementById('viser').getAttribute('src')")
+        errors = [e for e in con.errors if "WebGL" not in e]   # software-rendering notices from viser
+        assert not errors, errors
+    finally:
+        ctx.close()
+
+
+def test_trial_from_spec_results_and_recording(console: Console, server: Server) -> None:
+    page = console.page
+    spec = (
+        "# batch trial on a separate twin\nname: web_step_beta\nenvironment: water\ntip_distance_m: 0.30\n"
+        "controller: manual\nallocation: constrained\ncurrent_limit_a: 45\npose_rate_hz: 100\n"
+        "torque_profile: {shape: step, axis: beta, amplitude_nm: 5.0e-8, t0_s: 0.5}\nduration_s: 2\nseed: 5\n")
+    page.locator("details", has_text="Start from a spec").locator("summary").click()
+    page.get_by_label("trial spec (JSON or YAML)").fill(spec)
+    page.get_by_role("button", name="Start from spec").click()
+    row = page.locator("#trial-rows tr", has_text="web_step_beta")
+    row.wait_for(timeout=10000)
+    row.locator("td", has_text="done").wait_for(timeout=90000)
+    detail = page.locator("#trial-detail")
+    detail.locator("table").wait_for(timeout=10000)
+    text = detail.text_content()
+    assert "max_abs_current_a" in text and "rmse_deg" in text, text[:500]
+    img = detail.locator("img")
+    img.wait_for()
+    page.wait_for_function("document.querySelector('#trial-detail img').naturalWidth > 100")
+    href = detail.get_by_role("link", name="download recording").get_attribute("href")
+    r = page.request.get(server.url + href)
+    assert r.status == 200 and len(r.body()) > 100
+    console.screenshot("console_trial_results")
