@@ -431,10 +431,11 @@ function renderTeleop() {
   const latched = S.frame && (S.frame.state === "estop" || S.frame.state === "fault");
   let dmText = "released";
   if (live) dmText = latched ? `ignored — ${S.frame.state === "estop" ? "E-stop" : "fault"}` : "enabled";
-  else if (cmd.enable) dmText = S.isOperator ? "held" : "held — claim first";
+  else if (cmd.enable) dmText = !S.isOperator ? "held — claim first" : S.op?.open ? "held" : "held — no link";
+  else if (S.isOperator && !S.op?.open) dmText = "no operator link";
   setText("deadman", dmText);
   dm.classList.toggle("on", live && !latched);
-  dm.classList.toggle("warn", (live && latched) || (cmd.enable && !live));
+  dm.classList.toggle("warn", (live && latched) || (cmd.enable && !live) || (S.isOperator && !S.op?.open));
   setText("tx-sent", (w.torque_body_nm[0] * 1e6).toFixed(2));
   setText("ty-sent", (w.torque_body_nm[1] * 1e6).toFixed(2));
   setText("adv-sent", w.advancer_mm_s.toFixed(1));

@@ -320,6 +320,8 @@ def test_viser_view_embedded(browser, server: Server) -> None:
         assert page.locator("#viser-link").get_attribute("href").startswith(url)
         frame = page.frame_locator("#viser")
         frame.locator("canvas").first.wait_for(timeout=20000)
+        time.sleep(1.0)
+        con.screenshot("console_3d_view")
         page.get_by_label("show").uncheck()   # hide it again: the iframe is unloaded
         page.wait_for_function("!document.getElementById('viser').getAttribute('src')")
         errors = [e for e in con.errors if "WebGL" not in e]   # software-rendering notices from viser
@@ -351,3 +353,47 @@ def test_trial_from_spec_results_and_recording(console: Console, server: Server)
     r = page.request.get(server.url + href)
     assert r.status == 200 and len(r.body()) > 100
     console.screenshot("console_trial_results")
+
+
+def test_mapping_functions_match_the_contract(console: Console) -> None:
+    """The page's own input mapping (web/js/mapping.js) against the Python oracle on a grid of
+    stick positions, deadzones and sensitivities; the keyboard map on every key combination."""
+    grid = [(x / 4, y / 4) for x in range(-4, 5) for y in range(-4, 5)]
+    got = console.page.evaluate("""async (grid) => {
+        const m = await import('/js/mapping.js');
+        const out = [];
+        for (const dz of [0, 0.12, 0.3]) for (const sens of [1, 0.5]) for (const [x, y] of grid) {
+            const c = m.padToCommand([x, y, 0, -0.5], [0, 0, 0, 0, 0, { pressed: true, value: 1 }],
+                                     { deadzone: dz, sensitivity: sens });
+            out.push([dz, sens, x, y, c.torque_norm, c.enable, c.advancer_norm]);
+        }
+        return out;
+    }""", grid)
+    assert len(got) == 3 * 2 * len(grid)
+    for dz, sens, x, y, tn, enable, adv in got:
+        want = expected_torque(1.0, x, y, dz, sens)
+        assert abs(tn[0] - want[0]) < 1e-12 and abs(tn[1] - want[1]) < 1e-12, (dz, sens, x, y, tn, want)
+        assert math.hypot(*tn) <= sens + 1e-12
+        assert enable is True
+        assert abs(adv - max(0.0, (0.5 - dz) / (1 - dz))) < 1e-12   # right stick up 0.5 → advance
+    keys = console.page.evaluate("""async () => {
+        const m = await import('/js/mapping.js');
+        const k = (...codes) => m.keysToCommand(new Set(codes));
+        return [k(), k('ShiftLeft', 'KeyD'), k('ShiftRight', 'KeyW', 'KeyD'), k('ArrowLeft', 'ArrowDown'),
+                k('ShiftLeft', 'KeyR'), k('KeyF'), k('KeyA', 'KeyD')];
+    }""")
+    r = 1 / math.sqrt(2)
+    want_keys = [(False, [0, 0], 0), (True, [1, 0], 0), (True, [r, r], 0), (False, [-r, -r], 0),
+                 (True, [0, 0], 1), (False, [0, 0], -1), (False, [0, 0], 0)]
+    for k, (en, tn, adv) in zip(keys, want_keys, strict=True):
+        assert k["enable"] is en and abs(k["torque_norm"][0] - tn[0]) < 1e-12
+        assert abs(k["torque_norm"][1] - tn[1]) < 1e-12 and k["advancer_norm"] == adv
+    # and toWire: released → an explicit zero whatever the stick says
+    wire = console.page.evaluate("""async () => {
+        const m = await import('/js/mapping.js');
+        return [m.toWire({ enable: false, torque_norm: [1, 1], advancer_norm: 1 }, 1e-5, 10),
+                m.toWire({ enable: true, torque_norm: [0.5, -0.25], advancer_norm: -1 }, 1e-5, 10)];
+    }""")
+    assert wire[0] == {"enable": False, "torque_body_nm": [0, 0], "advancer_mm_s": 0}
+    assert wire[1]["enable"] is True and wire[1]["advancer_mm_s"] == -10
+    assert abs(wire[1]["torque_body_nm"][0] - 5e-6) < 1e-18 and abs(wire[1]["torque_body_nm"][1] + 2.5e-6) < 1e-18
