@@ -415,6 +415,7 @@ function startCommands() {
 }
 function stopCommands() {
   zeroOnce();
+  S.keys.clear();   // key-ups are not seen while hidden: never resume on a stale key
   clearInterval(S.commandTimer);
   S.commandTimer = null;
 }

@@ -54,11 +54,13 @@ const wsUrl = (path) => `${location.protocol === "https:" ? "wss:" : "ws:"}//${l
 
 /**
  * Telemetry stream with credit-based flow control.  `onFrame(frame)` per frame; the client
- * grants `batch` frames at a time when its outstanding credit drops to half, so a slow page
- * never has more than `batch` frames in flight and the server always sends the newest.
+ * tops its credit up to `batch` whenever it drops to half, so at most `batch` frames are ever in
+ * flight (8 frames = 133 ms at 60 Hz: the worst-case lag of a slow page) and the server always
+ * sends the newest.  The window also bounds the rate to ~batch/2 per round trip, so it must not
+ * be much smaller: 4–8 frames per ~50 ms round trip on a loaded machine still passes 60 Hz.
  */
 export class TelemetryClient {
-  constructor({ onFrame, onStatus, batch = 4 }) {
+  constructor({ onFrame, onStatus, batch = 8 }) {
     this.onFrame = onFrame;
     this.onStatus = onStatus;
     this.batch = batch;
@@ -71,7 +73,8 @@ export class TelemetryClient {
 
   start() {
     this.closed = false;
-    const ws = new WebSocket(wsUrl("/ws/telemetry"));
+    // credit=0: the server starts with none, so the local count is exact
+    const ws = new WebSocket(wsUrl("/ws/telemetry?credit=0"));
     this.ws = ws;
     ws.onopen = () => {
       this.backoffMs = 250;
