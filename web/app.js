@@ -174,6 +174,7 @@ function renderStatus(f) {
   setText("loop-period", Number.isFinite(tm.period_ms) ? tm.period_ms.toFixed(2) : "—");
   setText("loop-compute", Number.isFinite(tm.compute_ms) ? tm.compute_ms.toFixed(2) : "—");
   setText("loop-overruns", tm.overruns != null ? String(tm.overruns) : "—");
+  $("loop").classList.toggle("bad", Number.isFinite(tm.compute_ms) && tm.compute_ms > (tm.period_ms ?? 10));
   // faults
   const faults = Array.isArray(f.faults) ? f.faults : [];
   const key = JSON.stringify(faults);
@@ -228,6 +229,8 @@ function renderHolder(owner, name = null) {
   else text = "operator: free";
   setText("holder", text);
   el.classList.toggle("me", S.isOperator);
+  // a seat held by someone else (or a trial) cannot be claimed: no doomed request
+  $("btn-claim").disabled = S.isOperator || owner === "operator" || owner === "trial";
 }
 
 function renderConn(ok) {
