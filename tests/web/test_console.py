@@ -353,6 +353,15 @@ def test_trial_from_spec_results_and_recording(console: Console, server: Server)
     r = page.request.get(server.url + href)
     assert r.status == 200 and len(r.body()) > 100
     console.screenshot("console_trial_results")
+    # a preset from config/trials/ (listed by the server), started from the drop-down
+    presets = server.get("/api/trials/presets")
+    step = next(p for p in presets if p["name"] == "step_beta_manual")
+    page.get_by_label("trial preset").select_option(step["name"])
+    page.get_by_role("button", name="Start trial").click()
+    rows = page.locator("#trial-rows tr", has_text="step_beta_manual")
+    rows.first.wait_for(timeout=10000)
+    rows.first.locator("td", has_text="done").wait_for(timeout=90000)
+    page.locator("#trial-detail h2", has_text="step_beta_manual").wait_for(timeout=10000)
 
 
 def test_mapping_functions_match_the_contract(console: Console) -> None:
