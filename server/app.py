@@ -59,6 +59,33 @@ class Body(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+class ErrorBody(Body):
+    """Every error response: what was wrong, in words."""
+
+    detail: str
+
+
+class ValidationErrorBody(Body):
+    """422: the request does not match its model; ``errors`` lists each offending field."""
+
+    detail: str
+    errors: list[dict[str, Any]] = Field(default_factory=list)
+
+
+# Documented on every operation (OpenAPI), so that clients and the schema fuzzer know them.
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "Malformed body: invalid JSON or a NaN/Infinity literal"},
+    401: {"model": ErrorBody, "description": "Missing operator token or API key"},
+    403: {"model": ErrorBody, "description": "Wrong or expired operator token, or wrong API key"},
+    404: {"model": ErrorBody, "description": "No such trial or output, or a disabled test-only endpoint"},
+    409: {"model": ErrorBody, "description": "Refused in the present state (claimed, latched, loop not running)"},
+    413: {"model": ErrorBody, "description": "Request body larger than server.max_body_bytes"},
+    415: {"model": ErrorBody, "description": "Request body is not application/json"},
+    422: {"model": ValidationErrorBody, "description": "Request does not match its model (names the fields)"},
+    504: {"model": ErrorBody, "description": "The control loop did not answer in time"},
+}
+
+
 class Ack(Body):
     ok: bool
     error: str | None = None
@@ -166,8 +193,12 @@ def _reject_constant(name: str) -> Any:
 
 
 def strict_json_loads(data: bytes | str) -> Any:
-    """``json.loads`` that rejects ``NaN``/``Infinity``/``-Infinity`` literals."""
-    return json.loads(data, parse_constant=_reject_constant)
+    """``json.loads`` that rejects ``NaN``/``Infinity``/``-Infinity`` literals and JSON nested
+    too deeply for the parser (``RecursionError`` → ``ValueError``, never a 500)."""
+    try:
+        return json.loads(data, parse_constant=_reject_constant)
+    except RecursionError:
+        raise ValueError("JSON nested too deeply") from None
 
 
 class BodyGuard:
@@ -288,6 +319,7 @@ class ServerState:
     def on_frame_bytes(self, idx: int, wall_t: float, data: bytes) -> None:
         if self.recorder is not None:
             self.recorder.write("/telemetry", data, int(wall_t * 1e9))
+        self.trials.on_frame_bytes(wall_t, data)
 
     def on_frame(self, frame: dict) -> None:
         for ev in frame.get("events") or ():
@@ -410,7 +442,7 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
                 st.recorder.close()
             st.registry.close()
 
-    app = FastAPI(title="emns-console", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="emns-console", version="0.1.0", lifespan=lifespan, responses=ERROR_RESPONSES,
                   description="REST and WebSocket API of the eMNS micro-guidewire console (DESIGN §7).")
     app.state.st = st
     app.add_middleware(BodyGuard, max_bytes=scfg.max_body_bytes)
@@ -473,6 +505,10 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
             c = st.claims.claim(name, x_api_key)
         except ClaimError as exc:
             raise HTTPException(exc.status, exc.message) from None
+        if st.trials.realtime_id is not None:
+            # checked before the loop is told anything: a claim would take the currents from the trial
+            st.claims.force_release()
+            raise HTTPException(409, f"realtime trial {st.trials.realtime_id} holds the system; cancel it first")
         if st.loop.alive:
             f0 = st.hub.latest_frame()
             seq0 = f0.get("seq", -1) if f0 else -1
@@ -484,9 +520,6 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
             if not ack.get("ok"):
                 st.claims.force_release()
                 raise HTTPException(409, ack.get("error") or "the loop refused the claim")
-            if st.trials.realtime_id is not None:
-                st.claims.force_release()
-                raise HTTPException(409, "a realtime trial holds the system; cancel it first")
             # the loop applies the claim at its next period: return once a later frame shows it (≤ 3 s)
             t_end = time.monotonic() + 3.0
             while time.monotonic() < t_end:
@@ -579,7 +612,13 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
         task = asyncio.create_task(st.hub.sender(c, send))
         try:
             while True:
-                raw = await ws.receive_text()
+                frame = await ws.receive()
+                if frame["type"] == "websocket.disconnect":
+                    break
+                raw = frame.get("text")
+                if raw is None:
+                    await send(json.dumps({"type": "error", "error": "binary messages are not accepted"}))
+                    continue
                 try:
                     msg = strict_json_loads(raw)
                     if not isinstance(msg, dict):
@@ -666,9 +705,11 @@ async def _operator_session(st: ServerState, ws: WebSocket) -> None:
     token = ws.query_params.get("token")
     try:
         if token is None:
-            raw = await asyncio.wait_for(ws.receive_text(), WS_AUTH_TIMEOUT_S)
+            frame = await asyncio.wait_for(ws.receive(), WS_AUTH_TIMEOUT_S)
+            if frame["type"] == "websocket.disconnect":
+                return
             try:
-                first = strict_json_loads(raw)
+                first = strict_json_loads(frame["text"]) if frame.get("text") is not None else None
             except ValueError:
                 first = None
             if not isinstance(first, dict) or first.get("type") != "auth" or not isinstance(first.get("token"), str):

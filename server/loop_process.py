@@ -17,6 +17,10 @@ thread.  Exchanges:
   back up; readers take the newest frame (newest wins) or, when they keep up, every frame
   since their last read (the recorder does).
 
+The loop process (and every batch-trial worker) starts with single-threaded BLAS
+(``OPENBLAS_NUM_THREADS=1`` etc.): the loop's matrices are tiny, and a BLAS thread pool on a
+loaded machine turns a 4×4 ``expm`` from 0.2 ms into 10–20 ms (threads spinning for cores).
+
 If the loop process dies, the pipes hit EOF, every pending call fails with "loop process
 died", ``LoopProcess.alive`` turns false, and the server reports it; the twin lives in the
 loop process and dies with it (its currents are gone with it; on hardware the amplifier
@@ -47,6 +51,26 @@ log = logging.getLogger("emns.loop")
 _MAGIC = 0x454D4E53  # "EMNS"
 _HDR = struct.Struct("<IIIIQdd")         # magic, n_slots, slot_bytes, pid, write_count, hb_wall, hb_mono
 _SLOT = struct.Struct("<QIId")           # version, length, reserved, wall time of the write
+
+
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def single_threaded_blas() -> Any:
+    """Environment for spawning a child process whose numpy/scipy use one BLAS thread
+    (variables already set by the user are kept)."""
+    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARS}
+    for k in BLAS_THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class LoopDiedError(RuntimeError):
@@ -214,6 +238,9 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     from control.config import config_from_dict
     from control.runtime import RealTimeRunner, build_runtime
 
+    # imported here, not on the first trial: an import inside the loop thread stalls the loop
+    from control.trials import TrialDriver, TrialSpec
+
     replies: queue.SimpleQueue = queue.SimpleQueue()
 
     def reply_sender() -> None:
@@ -244,12 +271,9 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
 
     def loop_op(op: str, payload: Any) -> dict:
         if op == "start_trial":
-            from pathlib import Path
-
-            from control.trials import TrialDriver, TrialSpec
-
-            spec = TrialSpec.model_validate(payload["spec"])
-            driver = TrialDriver(spec, Path(payload["out_dir"]) if payload.get("out_dir") else None)
+            # No out_dir: the outputs (CSV, figure) are written by the server from the rows
+            # (``trial_result``), never in the loop thread (a figure takes ~1 s to render).
+            driver = TrialDriver(TrialSpec.model_validate(payload["spec"]), None)
             rt.start_trial(driver)
             driver_box[0] = driver
             return {"ok": True, "error": None}
@@ -260,7 +284,8 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
             d = driver_box[0]
             if d is None:
                 return {"ok": False, "error": "no trial has run in this loop"}
-            return {"ok": True, "error": d.error, "state": d.state, "result": _finite(d.result)}
+            return {"ok": True, "error": d.error, "state": d.state, "result": _finite(d.result),
+                    "spec": d.spec.model_dump(mode="json"), "rows": d.rows if d.state == "done" else None}
         if op == "fault_knobs":
             if not allow_fault_injection:
                 return {"ok": False, "error": "fault injection is disabled (server.allow_fault_injection)"}
@@ -276,6 +301,17 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
 
     def on_frame(frame: dict) -> None:
+        d = driver_box[0]
+        if d is not None and rt.trial is d and frame.get("state") in ("fault", "estop"):
+            # a fault or e-stop zeroes the currents: the trial's data would be meaningless
+            faults = "; ".join(f"{f.get('code')}: {f.get('message')}" for f in frame.get("faults") or ())
+            d.error = f"the system went to {frame['state']} during the trial ({faults or 'e-stop'})"
+            d.state = "failed"
+            rt.end_trial()
+            frame = {**frame, "trial": d.status()}
+        if runner.period_errors_ms:
+            # this period's start relative to its deadline (the runner appends it before on_frame)
+            frame["timing"]["period_error_ms"] = round(runner.period_errors_ms[-1], 4)
         ring.write(encode_frame(frame))
         while True:
             try:
@@ -350,7 +386,8 @@ class LoopProcess:
         rep_r, rep_w = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(target=_loop_main, name="emns-loop", daemon=True,
                                  args=(self._cfg_dict, ring.name, req_r, rep_w, self._seed, self._allow_faults))
-        proc.start()
+        with single_threaded_blas():
+            proc.start()
         req_r.close()
         rep_w.close()
         if not rep_r.poll(self._start_timeout_s):

@@ -6,7 +6,9 @@ result come back over a ``multiprocessing`` queue and are written to the registr
 before anything is acknowledged).  Realtime trials (``realtime: true``) are started in the loop
 process (``rt.start_trial(TrialDriver(spec, out_dir))``); their progress is read from the
 telemetry frames' ``trial`` field and the result fetched when the driver reports a terminal
-status.
+status; the server records the trial's telemetry frames to its ``recording.mcap`` and writes
+``metrics.json``, ``timeseries.csv`` and ``figure.png`` from the rows the loop hands back (never
+in the loop thread).  A fault or e-stop during a realtime trial ends it as failed.
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ class TrialManager:
         # realtime trial tracking
         self.realtime_id: str | None = None
         self._rt_last_progress = 0.0
+        self._rt_recorder: Any = None
         self._rt_updates: queue.Queue = queue.Queue()
         threading.Thread(target=self._rt_updater, name="trial-rt-updates", daemon=True).start()
 
@@ -141,7 +144,10 @@ class TrialManager:
         q = self._ctx.Queue()
         proc = self._ctx.Process(target=_batch_main, name=f"emns-trial-{tid}", daemon=True,
                                  args=(rec["spec"], self.cfg_dict, str(out_dir), q, cancel))
-        proc.start()
+        from server.loop_process import single_threaded_blas
+
+        with single_threaded_blas():
+            proc.start()
         with self._lock:
             self._procs[tid] = proc
         cancel_seen: float | None = None
@@ -178,8 +184,25 @@ class TrialManager:
 
     # -- realtime --
     def realtime_started(self, tid: str) -> None:
+        from control.recording import McapRecorder
+
+        self._rt_recorder = McapRecorder(self.out_dir(tid) / "recording.mcap",
+                                         metadata={"kind": "realtime_trial", "trial_id": tid})
         self.realtime_id = tid
         self._rt_last_progress = 0.0
+
+    def on_frame_bytes(self, wall_t: float, data: bytes) -> None:
+        """Every telemetry frame (hub thread): recorded while a realtime trial runs."""
+        rec = self._rt_recorder
+        if rec is not None and self.realtime_id is not None:
+            rec.write("/telemetry", data, int(wall_t * 1e9))
+
+    def _close_rt_recorder(self) -> str | None:
+        rec, self._rt_recorder = self._rt_recorder, None
+        if rec is None:
+            return None
+        rec.close()
+        return str(rec.path)
 
     def on_frame(self, frame: dict, fetch_result: Callable[[], dict | None]) -> None:
         """Track the realtime trial from a telemetry frame (hub thread: never blocks)."""
@@ -213,9 +236,11 @@ class TrialManager:
                 if kind == "progress":
                     self.registry.progress(tid, arg)
                 elif kind == "fail":
+                    self._close_rt_recorder()
                     self.registry.finish(tid, "failed", error=arg)
                 else:
                     res = None
+                    recording = self._close_rt_recorder()
                     try:
                         res = arg()
                     except Exception as exc:
@@ -224,7 +249,10 @@ class TrialManager:
                     state = (res or {}).get("state")
                     result = (res or {}).get("result") or {}
                     if state == "done" and result:
-                        self.registry.finish(tid, "done", metrics=result.get("metrics"), paths=result.get("paths"))
+                        paths = self._write_rt_outputs(tid, res, result.get("metrics") or {})
+                        if recording is not None:
+                            paths["recording"] = recording
+                        self.registry.finish(tid, "done", metrics=result.get("metrics"), paths=paths)
                     elif state == "cancelled":
                         self.registry.finish(tid, "cancelled", error="cancelled")
                     else:
@@ -234,7 +262,18 @@ class TrialManager:
             except Exception:
                 log.exception("realtime trial update")
 
+    def _write_rt_outputs(self, tid: str, res: dict, metrics: dict) -> dict[str, str]:
+        """metrics.json, timeseries.csv, figure.png (and spec.json) of a realtime trial."""
+        from control.trials import TrialSpec, write_outputs
+
+        rows = res.get("rows")
+        if not rows:
+            return {}
+        spec = TrialSpec.model_validate(res["spec"])
+        return write_outputs(self.out_dir(tid), spec, rows, metrics)
+
     def close(self) -> None:
+        self._close_rt_recorder()
         for _ in self._threads:
             self._queue.put(None)
         with self._lock:

@@ -11,4 +11,5 @@ SUITES = [
     "control.benchmarks.runtime",
     "control.benchmarks.tracking",
     "control.benchmarks.twin",
+    "server.benchmarks_load",
 ]

@@ -1,16 +1,56 @@
-"""``/api/trials``: submit (batch or realtime), list, inspect, download outputs, cancel."""
+"""``/api/trials``: submit (batch or realtime), list, inspect, download outputs, cancel; and
+``/api/trials/presets``, the specs in ``config/trials/``."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
+import yaml
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import FileResponse
+from pydantic import ValidationError
 
 from control.trials import TrialSpec
-from server.app import Ack, ApiKey, ServerState, TrialCreated, TrialRecord
+from server.app import Ack, ApiKey, Body, ServerState, TrialCreated, TrialRecord
 from server.registry import TERMINAL
+
+
+class TrialPreset(Body):
+    """One spec file of ``config/trials/``: its ``name``, the file name, the leading comment as
+    one line (what it reproduces) and the spec exactly as written in the file."""
+
+    name: str
+    file: str
+    description: str
+    spec: dict[str, Any]
+
+
+def leading_comment(text: str) -> str:
+    """The ``#`` lines that open a YAML file, joined into one line."""
+    parts = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        parts.append(line.lstrip("#").strip())
+    return " ".join(p for p in parts if p)
+
+
+def load_presets(directory: Path) -> list[dict[str, Any]]:
+    """Every ``*.yaml`` trial spec in ``directory`` (sorted by file name), each validated as a
+    TrialSpec; a file that does not parse or validate raises ValueError naming it."""
+    out = []
+    for f in sorted(Path(directory).glob("*.yaml")):
+        text = f.read_text()
+        try:
+            spec = yaml.safe_load(text)
+            if not isinstance(spec, dict):
+                raise ValueError("a trial spec must be a mapping")
+            TrialSpec.model_validate(spec)
+        except (yaml.YAMLError, ValueError, ValidationError) as exc:
+            raise ValueError(f"trial preset {f.name}: {exc}") from None
+        out.append({"name": spec["name"], "file": f.name, "description": leading_comment(text), "spec": spec})
+    return out
 
 
 class TrialRequest(TrialSpec):
@@ -54,6 +94,13 @@ def add_trial_routes(app: FastAPI, st: ServerState) -> None:
         tid = st.registry.create(body.name, spec, realtime=False)
         st.trials.submit_batch(tid)
         return TrialCreated(id=tid)
+
+    @app.get("/api/trials/presets", response_model=list[TrialPreset])
+    async def presets() -> list[dict[str, Any]]:
+        try:
+            return load_presets(st.cfg.resolve("trials"))
+        except ValueError as exc:
+            raise HTTPException(500, str(exc)) from None
 
     @app.get("/api/trials", response_model=list[TrialRecord])
     async def list_trials() -> list[dict[str, Any]]:
