@@ -20,6 +20,7 @@ COMMANDS = [
     "track",
     "serve",
     "export",
+    "calibrate",
 ]
 
 
