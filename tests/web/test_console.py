@@ -226,6 +226,13 @@ def test_modes_and_setpoint_reach_the_server(console: Console, server: Server) -
                       what=f"repetitive {want}")
     page.get_by_role("radio", name="Idle").check()
     server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
+    # Release gives the seat back: the server has no owner, the page is read-only again
+    page.get_by_role("button", name="Release").click()
+    server.wait_state(lambda f: f["owner"] is None, what="no owner after Release")
+    assert server.get("/api/health")["operator"]["claimed"] is False
+    page.wait_for_function("document.getElementById('btn-claim').disabled === false")
+    assert page.get_by_role("radio", name="Manual").is_disabled()
+    assert console.token() is None
 
 
 def test_plots_update_and_running_screenshots(console: Console, server: Server, browser) -> None:
