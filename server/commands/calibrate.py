@@ -91,6 +91,14 @@ def _command_line(args: argparse.Namespace) -> str:
     return " ".join(shlex.quote(p) for p in parts)
 
 
+def _rel(p: Path | str) -> str:
+    """A path relative to the working directory where it lies below it (reports stay portable)."""
+    try:
+        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def _r(x: float) -> float:
     return round(float(x), 4)
 
@@ -138,8 +146,8 @@ def run(args: argparse.Namespace) -> int:
 
     report: dict = {
         "command": _command_line(args),
-        "measurements": str(args.measurements),
-        "start_model": str(start_path),
+        "measurements": _rel(args.measurements),
+        "start_model": _rel(start_path),
         "order": args.order,
         "sources_per_coil": args.sources_per_coil,
         "sensor_axes": bool(args.sensor_axes),
