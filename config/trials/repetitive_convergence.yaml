@@ -8,6 +8,7 @@ allocation: constrained
 current_limit_a: 45
 pose_rate_hz: 100
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
-repetitive: {enabled: true, gain: 0.3, lead_ms: 65, window: 17}
+repetitive: {enabled: true, gain: 0.5, lead_ms: 65, window: 17}
+estimator_model: second_order   # the identified water plant driven by the commanded torque
 duration_s: 20
 seed: 4

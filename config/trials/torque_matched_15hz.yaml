@@ -10,5 +10,6 @@ pose_rate_hz: 15
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
 repetitive: {enabled: true, gain: 0.3, lead_ms: 65, window: 17}
 gains: {kp_match_field_mt: 3.0}
+estimator_model: second_order   # the identified water plant driven by the commanded torque (delay-aware KF)
 duration_s: 40
 seed: 3

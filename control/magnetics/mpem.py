@@ -76,13 +76,13 @@ class MpemModel:
             dirs.append(c.directions)
             co.append(np.pad(c.coeffs, ((0, 0), (0, k - c.order))))
             owner += [ci] * c.positions_m.shape[0]
-        owner_arr = np.asarray(owner)
+        owner_arr = np.asarray(owner, dtype=int)
         onehot = np.zeros((owner_arr.size, len(self.coils)))
         onehot[np.arange(owner_arr.size), owner_arr] = 1.0
         self._packed.update(
-            pos=np.vstack(pos),
-            dirs=np.vstack(dirs),
-            coeffs=np.vstack(co),
+            pos=np.vstack(pos) if pos else np.zeros((0, 3)),
+            dirs=np.vstack(dirs) if dirs else np.zeros((0, 3)),
+            coeffs=np.vstack(co) if co else np.zeros((0, k)),
             onehot=onehot,
             onehot_t=np.ascontiguousarray(onehot.T),
         )

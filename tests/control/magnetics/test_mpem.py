@@ -114,3 +114,13 @@ def test_shipped_calibration_scale(navion: MpemModel) -> None:
     p = np.array([0.0, -0.237, 0.0])  # 437 mm from the cover
     b_mt = np.linalg.norm(navion.actuation_matrix(p)[:3], axis=0) * 45e3
     assert np.all((b_mt > 2.0) & (b_mt < 10.0))
+
+
+def test_offset_only_model() -> None:
+    """A model with no current-driven coil (only an Offset) evaluates its offset and an empty A."""
+    off = CoilSources("Offset", np.array([[0.0, 0.5, 0.0]]), np.array([[0.0, 1.0, 0.0]]), np.array([[2e-6]]))
+    model = MpemModel((), off)
+    p = np.array([0.0, -0.1, 0.0])
+    assert model.actuation_matrix(p).shape == (8, 0)
+    b0, _ = model.offset_field(p)
+    np.testing.assert_allclose(model.field(p, np.zeros(0))[0], b0)
