@@ -730,31 +730,80 @@ async def _operator_session(st: ServerState, ws: WebSocket) -> None:
         return
     st.n_operator_ws += 1
     await ws.send_text(json.dumps({"type": "hello", "name": c.name, "claim_timeout_s": st.claims.claim_timeout_s}))
+    # A reader task queues what arrives; this task answers in order.  Newest command wins: a
+    # "command" message still queued behind a newer one is acked as superseded and never reaches
+    # the loop, so a server that falls behind never applies stale teleoperation commands late
+    # (to the loop a late command would look fresh to the deadman).
+    pending: deque[str | None] = deque()
+    wake = asyncio.Event()
+    gone = asyncio.Event()
+
+    async def reader() -> None:
+        try:
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    break
+                if len(pending) >= OPERATOR_MAX_PENDING:
+                    pending.popleft()          # overloaded: the oldest goes unanswered
+                pending.append(msg.get("text"))
+                wake.set()
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            gone.set()
+            wake.set()
+
+    rx = asyncio.create_task(reader())
     try:
-        while True:
-            msg = await ws.receive()
-            if msg["type"] == "websocket.disconnect":
-                break
-            raw = msg.get("text")
-            if raw is None:
-                await ws.send_text(json.dumps({"type": "error", "error": "binary messages are not accepted"}))
-                continue
-            try:
-                st.claims.verify(token)
-            except ClaimError as exc:
-                await ws.send_text(json.dumps({"type": "error", "error": exc.message}))
-                await ws.close(code=4403)
-                return
-            reply = await _operator_message(st, raw)
-            await ws.send_text(json.dumps(reply))
-    except WebSocketDisconnect:
+        while not (gone.is_set() and not pending):
+            await wake.wait()
+            wake.clear()
+            while pending:
+                raw = pending.popleft()
+                if raw is None:
+                    await ws.send_text(json.dumps({"type": "error", "error": "binary messages are not accepted"}))
+                    continue
+                try:
+                    st.claims.verify(token)
+                except ClaimError as exc:
+                    await ws.send_text(json.dumps({"type": "error", "error": exc.message}))
+                    await ws.close(code=4403)
+                    return
+                seq = _command_seq(raw)
+                if seq is not False and any(_command_seq(r) is not False for r in pending if r is not None):
+                    reply = {"type": "ack", "seq": seq, "ok": True, "error": None, "superseded": True,
+                             "server_t": time.time()}
+                else:
+                    reply = await _operator_message(st, raw)
+                await ws.send_text(json.dumps(reply))
+    except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
+        rx.cancel()
         st.n_operator_ws -= 1
         # Disconnect = release of the deadman: an explicit zero (the claim itself stays until timeout).
         if st.loop.alive and st.claims.current is not None:
             with contextlib.suppress(HTTPException):
                 await st.submit({"type": "command", "enable": False}, "operator")
+
+
+OPERATOR_MAX_PENDING = 256
+
+
+def _command_seq(raw: str) -> int | bool | None:
+    """The ``seq`` of a valid ``command`` message (None without one), False for anything else."""
+    if '"command"' not in raw:
+        return False
+    try:
+        msg = strict_json_loads(raw)
+        if not isinstance(msg, dict) or msg.get("type") != "command":
+            return False
+        parse_command(msg)
+    except (ValueError, ValidationError):
+        return False
+    seq = msg.get("seq")
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
 async def _operator_message(st: ServerState, raw: str) -> dict:

@@ -8,6 +8,7 @@ trial submission); it is read from the environment variable ``api_key_env`` or t
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -41,6 +42,10 @@ class ServerConfig(Strict):
     loop_start_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
     loop_auto_restart: bool = False               # restart a dead loop without waiting for POST /api/reset
     loop_seed: int = 0
+    # Scheduling of the loop process: "realtime" asks for SCHED_FIFO at loop_rt_priority (falls back
+    # to nice -10, then to normal, when not permitted; /api/health reports what it got).
+    loop_priority: Literal["realtime", "normal"] = "realtime"
+    loop_rt_priority: int = Field(10, ge=1, le=99)
     # Test-only: accept {"type": "fault_knobs", ...} on POST /api/debug/fault_knobs (twin only).
     allow_fault_injection: bool = False
     batch_trial_workers: int = Field(1, ge=1, le=8)

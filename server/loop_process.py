@@ -17,6 +17,10 @@ thread.  Exchanges:
   back up; readers take the newest frame (newest wins) or, when they keep up, every frame
   since their last read (the recorder does).
 
+The loop process asks for real-time scheduling (``server.loop_priority``: SCHED_FIFO, else
+nice −10) before it starts any thread, so all its threads (loop, command pipe, replies) run
+above the web server and other load and no lower-priority thread can hold the GIL the loop
+waits for; OpenCV runs single-threaded in it and the GIL switch interval is 1 ms.
 The loop process (and every batch-trial worker) starts with single-threaded BLAS
 (``OPENBLAS_NUM_THREADS=1`` etc.): the loop's matrices are tiny, and a BLAS thread pool on a
 loaded machine turns a 4×4 ``expm`` from 0.2 ms into 10–20 ms (threads spinning for cores).
@@ -232,9 +236,34 @@ def fault_knobs_of(rt: Any) -> Any:
     return None
 
 
+def realtime_setup(priority: str, rt_priority: int) -> str:
+    """Scheduling for the calling (loop) process; returns what was applied.  Threads started
+    afterwards inherit it (Linux)."""
+    import sys
+
+    sys.setswitchinterval(0.001)
+    with contextlib.suppress(ImportError):
+        import cv2
+
+        cv2.setNumThreads(1)
+    if priority != "realtime":
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        return f"SCHED_FIFO {rt_priority}"
+    except (OSError, AttributeError) as exc:
+        try:
+            os.nice(-10)
+            return f"nice -10 (SCHED_FIFO refused: {exc})"
+        except OSError:
+            return f"normal (SCHED_FIFO and nice refused: {exc})"
+
+
 def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, seed: int,
                allow_fault_injection: bool) -> None:
     """Entry point of the loop process (spawned)."""
+    scfg = cfg_dict.get("server") or {}
+    scheduling = realtime_setup(scfg.get("loop_priority", "realtime"), int(scfg.get("loop_rt_priority", 10)))
     from control.config import config_from_dict
     from control.runtime import RealTimeRunner, build_runtime
 
@@ -297,7 +326,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
             knobs.set(**payload.get("set", {}))
             return {"ok": True, "error": None}
         if op == "stats":
-            return {"ok": True, "error": None, "stats": _finite(runner.stats())}
+            return {"ok": True, "error": None, "stats": {**_finite(runner.stats()), "scheduling": scheduling}}
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
 
     def on_frame(frame: dict) -> None:

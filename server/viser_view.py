@@ -163,9 +163,39 @@ class ViserView:
                 position=tuple(world_from_cam.translation_m))
 
     # -- dynamic scene --
+    # Nodes are created once and then only their properties are set (creating a viser node costs
+    # ~1.5 ms, a property update ~0.1 ms and nothing when the value is unchanged); labels and
+    # current bars change only when their rounded value does.
+    def _dynamic_nodes(self, n_coils: int, limit_a: float) -> None:
+        sc = self.server.scene
+        z = np.zeros((1, 2, 3), dtype=np.float32)
+        self._guidewire = sc.add_spline_catmull_rom("/guidewire", np.zeros((2, 3)), thickness=0.0015,
+                                                    color=(30, 30, 30), visible=False)
+        self._b_arrow = sc.add_arrows("/field_b", z, colors=(30, 120, 230), shaft_radius=0.0008,
+                                      head_radius=0.002, head_length=0.004, visible=False)
+        self._b_label = sc.add_label("/field_b/label", "", visible=False)
+        self._tau_arrow = sc.add_arrows("/torque", z, colors=(230, 140, 30), shaft_radius=0.0008,
+                                        head_radius=0.002, head_length=0.004, visible=False)
+        self._tau_label = sc.add_label("/torque/label", "", visible=False)
+        self._bars, self._bar_labels, self._bar_h = [], [], [None] * n_coils
+        for k in range(n_coils):
+            x = -0.22 + 0.03 * k
+            self._bars.append(sc.add_box(f"/currents/{k}", color=COIL_COLOURS[k % 3], dimensions=(0.02, 0.005, 1e-4),
+                                         position=(x, -0.28, 0.001)))
+            self._bar_labels.append(sc.add_label(f"/currents/{k}/label", f"i{k} +0.0 A", position=(x, -0.29, 0.11)))
+        segs = np.array([[[-0.235 + 0.03 * k, -0.28, s * 0.1], [-0.205 + 0.03 * k, -0.28, s * 0.1]]
+                         for k in range(n_coils) for s in (1, -1)])
+        if len(segs):
+            sc.add_line_segments("/currents/limit", segs, colors=(200, 0, 0), thickness=0.001)
+            sc.add_label("/currents/limit/label", f"±{limit_a:.0f} A", position=(-0.25, -0.28, 0.1))
+
     def update(self, frame: dict) -> None:
         """Draw one telemetry frame (called from the view thread)."""
-        sc = self.server.scene
+        cur = frame.get("currents") or {}
+        cmd = cur.get("cmd") or []
+        limit = float(cur.get("limit") or self.cfg.coils.current_limit_a)
+        if not hasattr(self, "_bars"):
+            self._dynamic_nodes(len(cmd), limit)
         tip = frame.get("tip") or {}
         p, n = tip.get("p"), tip.get("n")
         if p is not None and n is not None and None not in p and None not in n:
@@ -173,36 +203,27 @@ class ViserView:
             self._tip.position = tuple(p_w)
             self._tip.wxyz = wxyz_from_matrix(frame_from_z(n_w))
             pts = guidewire_points(self.world_from_holder.translation_m, p_w, n_w, self.cfg.tip.lever_m)
-            sc.add_spline_catmull_rom("/guidewire", pts, thickness=0.0015, color=(30, 30, 30))
+            self._guidewire.points = pts.astype(np.float32)
             b = np.asarray((frame.get("field") or {}).get("b") or [0.0, 0.0, 0.0], float)
-            b_mt = float(np.linalg.norm(b)) * 1e3
-            sc.add_arrows("/field_b", np.array([[p_w, p_w + b * B_M_PER_T]]), colors=(30, 120, 230),
-                          shaft_radius=0.0008, head_radius=0.002, head_length=0.004)
-            sc.add_label("/field_b/label", f"b {b_mt:.2f} mT", position=tuple(p_w + b * B_M_PER_T))
+            self._b_arrow.points = np.array([[p_w, p_w + b * B_M_PER_T]], dtype=np.float32)
+            self._b_label.position = tuple(p_w + b * B_M_PER_T)
+            self._b_label.text = f"b {float(np.linalg.norm(b)) * 1e3:.2f} mT"
             tau_b = (frame.get("torque") or {}).get("cmd_body_nm") or [0.0, 0.0]
             r_wb = frame_from_z(n_w)
             tau_w = r_wb[:, 0] * float(tau_b[0] or 0.0) + r_wb[:, 1] * float(tau_b[1] or 0.0)
-            tau_unm = float(np.linalg.norm(tau_w)) * 1e6
-            sc.add_arrows("/torque", np.array([[p_w, p_w + tau_w * TAU_M_PER_NM]]), colors=(230, 140, 30),
-                          shaft_radius=0.0008, head_radius=0.002, head_length=0.004)
-            sc.add_label("/torque/label", f"τ {tau_unm:.2f} µN m", position=tuple(p_w + tau_w * TAU_M_PER_NM))
-        cur = frame.get("currents") or {}
-        cmd = cur.get("cmd") or []
-        limit = float(cur.get("limit") or self.cfg.coils.current_limit_a)
-        for k, i in enumerate(cmd):
+            self._tau_arrow.points = np.array([[p_w, p_w + tau_w * TAU_M_PER_NM]], dtype=np.float32)
+            self._tau_label.position = tuple(p_w + tau_w * TAU_M_PER_NM)
+            self._tau_label.text = f"τ {float(np.linalg.norm(tau_w)) * 1e6:.2f} µN m"
+            for h in (self._guidewire, self._b_arrow, self._b_label, self._tau_arrow, self._tau_label):
+                h.visible = True
+        for k, i in enumerate(cmd[:len(self._bars)]):
             i = float(i or 0.0)
-            h = max(abs(i) / limit, 1e-3) * 0.1
-            x = -0.22 + 0.03 * k
-            sc.add_box(f"/currents/{k}", color=COIL_COLOURS[k % 3], dimensions=(0.02, 0.005, h),
-                       position=(x, -0.28, 0.001 + (h / 2 if i >= 0 else -h / 2)))
-            sc.add_label(f"/currents/{k}/label", f"i{k} {i:+.1f} A", position=(x, -0.29, 0.11))
-        if not hasattr(self, "_limits_drawn"):
-            self._limits_drawn = True
-            segs = np.array([[[-0.235 + 0.03 * k, -0.28, s * 0.1], [-0.205 + 0.03 * k, -0.28, s * 0.1]]
-                             for k in range(len(cmd)) for s in (1, -1)])
-            if len(segs):
-                sc.add_line_segments("/currents/limit", segs, colors=(200, 0, 0), thickness=0.001)
-                sc.add_label("/currents/limit/label", f"±{limit:.0f} A", position=(-0.25, -0.28, 0.1))
+            h = round(max(abs(i) / limit, 1e-3) * 0.1, 4)
+            if (h, i >= 0) != self._bar_h[k]:
+                self._bar_h[k] = (h, i >= 0)
+                self._bars[k].dimensions = (0.02, 0.005, h)
+                self._bars[k].position = (-0.22 + 0.03 * k, -0.28, 0.001 + (h / 2 if i >= 0 else -h / 2))
+            self._bar_labels[k].text = f"i{k} {i:+.1f} A"
         self.updates += 1
 
     def _run(self) -> None:

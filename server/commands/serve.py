@@ -23,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import logging
+    import sys
 
     import uvicorn
 
@@ -42,5 +43,10 @@ def run(args: argparse.Namespace) -> int:
     s = cfg.server
     print(f"emns serve: console on http://{s.host}:{s.port}  (viser 3D view on port {s.viser_port}; "
           f"recording to {Path(s.record_dir).resolve()})", flush=True)
-    uvicorn.run(app, host=s.host, port=s.port, log_level=args.log_level, ws_max_size=s.max_body_bytes)
+    # Threads of this process (asyncio, telemetry hub, viser) hand the GIL over within 1 ms, not 5.
+    sys.setswitchinterval(0.001)
+    # No permessage-deflate: compressing every telemetry frame for every client costs more CPU
+    # than its bandwidth saves (a few hundred kB/s per client).
+    uvicorn.run(app, host=s.host, port=s.port, log_level=args.log_level, ws_max_size=s.max_body_bytes,
+                ws_per_message_deflate=False)
     return 0
