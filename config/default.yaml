@@ -201,7 +201,7 @@ twin:
     saturation_width_a: 4.5
     command_latency_s: null      # null: from the preset's delay budget (control/twin/system.py)
   guidewire:
-    preset: water                # air | water | vessel
+    preset: vessel               # air | water | vessel (the live console: in the vessel phantom)
     # G(s) = exp(-s T_d) K w0^2 / (s^2 + 2 D w0 s + w0^2) (paper Fig. sysid_beta); the twin uses
     # k = 1/K, J = k / w0^2, c = 2 D w0 J and a rest direction rotated by rest_alpha/beta_deg
     # from the local centreline tangent.

@@ -34,7 +34,7 @@ def test_speed_limit_acceleration_and_integration(config: Config) -> None:
 
 
 def test_pivot_on_centreline_and_rest_along_tangent(config: Config) -> None:
-    s = TwinSystem(config, seed=0, cameras=False)
+    s = TwinSystem(config, seed=0, preset="water", cameras=False)  # the free wire: no rest deflection
     assert np.allclose(s.pivot_h(), [0.0, 0.0, -0.010])
     assert np.allclose(s.rest_direction_h(), [0.0, 0.0, 1.0])
     p_w, n_w = s.true_tip_pose_w()

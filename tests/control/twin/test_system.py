@@ -49,7 +49,7 @@ def test_sync_never_goes_backwards_and_history_interpolates(config: Config) -> N
 
 
 def test_place_tip(config: Config) -> None:
-    s = TwinSystem(config, seed=0, cameras=False)
+    s = TwinSystem(config, seed=0, preset="water", cameras=False)  # the free wire rests at α = β = 0
     s.place_tip_at_distance(0.549)
     p_w, _ = s.true_tip_pose_w()
     assert np.allclose(p_w, [0.0, 0.0, 0.549])
