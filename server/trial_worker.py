@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import queue
 import threading
 import time
@@ -28,9 +29,10 @@ from server.registry import TERMINAL, TrialRegistry
 log = logging.getLogger("emns.trials")
 
 
-def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: Any) -> None:
+def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: Any,
+                parent_pid: int | None = None) -> None:
     """Worker-process entry: run one batch trial, report progress/result on ``q``."""
-    _exit_with_parent()
+    _exit_with_parent(parent_pid)
     try:
         from control.config import config_from_dict, deep_merge
         from control.trials import TrialCancelled, TrialSpec, run_trial
@@ -55,11 +57,15 @@ def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: A
         q.put(("failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"))
 
 
-def _exit_with_parent() -> None:
-    """A batch worker must not outlive a killed server: exit when the parent process is gone."""
-    import os
+def _exit_with_parent(parent_pid: int | None = None) -> None:
+    """A batch worker must not outlive a killed server: exit when the parent process is gone.
 
-    parent = os.getppid()
+    ``parent_pid`` is the server's pid taken when it spawned the worker: a server killed while
+    the worker was still starting up (imports take seconds on a loaded machine) has already
+    re-parented it, so ``os.getppid()`` read here would name the adopter and never change."""
+    parent = os.getppid() if parent_pid is None else parent_pid
+    if os.getppid() != parent:
+        os._exit(3)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -143,7 +149,7 @@ class TrialManager:
         self._on_event("trial_started", tid, {"name": rec["name"], "realtime": False})
         q = self._ctx.Queue()
         proc = self._ctx.Process(target=_batch_main, name=f"emns-trial-{tid}", daemon=True,
-                                 args=(rec["spec"], self.cfg_dict, str(out_dir), q, cancel))
+                                 args=(rec["spec"], self.cfg_dict, str(out_dir), q, cancel, os.getpid()))
         from server.loop_process import single_threaded_blas
 
         with single_threaded_blas():

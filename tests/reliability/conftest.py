@@ -100,6 +100,31 @@ def descendants(pid: int) -> list[int]:
     return out
 
 
+def group_members(pgid: int) -> list[int]:
+    """Live processes of a process group (a server started with ``start_new_session`` leads its
+    own group, so its children — loop, batch workers, resource tracker — stay findable after it
+    died and they were re-parented)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            fields = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(d))
+    return out
+
+
+def shm_segments() -> set[str]:
+    """Names of POSIX shared-memory segments (/dev/shm)."""
+    try:
+        return set(os.listdir("/dev/shm"))
+    except OSError:
+        return set()
+
+
 def wait_for(pred: Callable[[], Any], timeout_s: float, poll_s: float = 0.02, what: str = "condition") -> Any:
     """Poll ``pred`` until truthy (returns its value) or raise after ``timeout_s``."""
     t_end = time.monotonic() + timeout_s
