@@ -33,7 +33,7 @@ from control.controllers.manual import ManualTorqueController, limit_radial
 from control.controllers.repetitive import RepetitiveController
 from control.devices import Advancer, Clock, CoilDriver
 from control.estimation import DelayAwareKalman, omega_body_from_rates
-from control.frames import RigidTransform, angles_from_n, body_rotation, n_from_angles, rotation_angle_deg
+from control.frames import RigidTransform, angles_from_n, body_rotation, cross3, n_from_angles, rotation_angle_deg
 from control.magnetics import MpemModel, load_mpem
 from control.magnetics.wrench import allocation_from_actuation, effective_torque
 from control.messages import (
@@ -465,7 +465,7 @@ class Runtime:
                 n_m = self._w2m.apply_vector(n_w)
                 tau_c, _tau_mag, f = effective_torque(n_m, self.m_abs, self.lever_m, b_m, g5)
                 tc = float(np.linalg.norm(tau_c))
-                force_ratio = float(np.linalg.norm(self.lever_m * np.cross(n_m, f)) / tc) if tc > 0 else 0.0
+                force_ratio = float(np.linalg.norm(self.lever_m * cross3(n_m, f)) / tc) if tc > 0 else 0.0
         field_dipole_deg = rotation_angle_deg(b_w, n_w) if np.linalg.norm(b_w) > 0 and have_pose else 0.0
         twin = self.backend.twin
         truth = None

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from control.controllers.base import Controller, ControlOutput, ControlState
-from control.frames import body_rotation, n_from_angles
+from control.frames import body_rotation, cross3, n_from_angles
 
 
 def damping_matrix(kd_nms_per_rad: float | np.ndarray) -> np.ndarray:
@@ -42,7 +42,7 @@ def reduced_attitude_torque(
     kd: np.ndarray,
 ) -> np.ndarray:
     """Body (τx, τy) in N m of Eq. reduced_attitude_feedback; ``kd`` a (2, 2) K_d in N m s/rad."""
-    tau_p = kp_nm_per_rad * (np.asarray(r_wb).T @ np.cross(n_w, n_sp_w))
+    tau_p = kp_nm_per_rad * (np.asarray(r_wb).T @ cross3(n_w, n_sp_w))
     return tau_p[:2] - kd @ np.asarray(omega_body_rad_s, dtype=float)[:2]
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.frames import skew
+from control.frames import cross3, skew
 from control.magnetics.mpem import MpemModel
 
 
@@ -46,9 +46,9 @@ def effective_torque(n: np.ndarray, m_abs_am2: float, lever_m: float, b_t: np.nd
     """``τ_c = m × b + ℓ n × f`` (N m) with ``f = M_g(m) g``; returns (τ_c, τ, f)."""
     n = np.asarray(n, dtype=float)
     m = m_abs_am2 * n
-    tau = np.cross(m, b_t)
+    tau = cross3(m, b_t)
     f = m_g(m) @ np.asarray(g5_t_per_m, dtype=float)
-    return tau + lever_m * np.cross(n, f), tau, f
+    return tau + lever_m * cross3(n, f), tau, f
 
 
 def allocation_from_actuation(a_8x3: np.ndarray, n: np.ndarray, m_abs_am2: float, lever_m: float) -> np.ndarray:

@@ -48,3 +48,11 @@ def test_allocation_equals_direct_wrench(navion: MpemModel, rng: np.random.Gener
         np.testing.assert_allclose(allocation_matrix(n, p, navion, 5.5e-4, 0.01) @ i, tau_c, rtol=1e-10, atol=1e-18)
         np.testing.assert_allclose(tau, skew(5.5e-4 * n) @ b)
         np.testing.assert_allclose(f, m_g(5.5e-4 * n) @ gradient_five(g))
+
+
+def test_cross3_equals_numpy_cross(rng: np.random.Generator) -> None:
+    from control.frames import cross3
+
+    for _ in range(100):
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        np.testing.assert_allclose(cross3(a, b), np.cross(a, b), rtol=1e-15, atol=1e-15)
