@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import re
 import time
 from collections import deque
 from contextlib import asynccontextmanager
@@ -274,6 +275,38 @@ def _validation_message(errors: list[dict]) -> str:
     return "; ".join(parts)
 
 
+# --- secrets in logs ----------------------------------------------------------------------------
+
+_SECRET_QUERY = re.compile(r"(?i)\b(token|api_key|key)=[^&\s\"']+")
+_SECRET_JSON = re.compile(r"(?i)(\"(?:token|api_key)\"\s*:\s*\")[^\"]*")
+
+
+class RedactSecrets(logging.Filter):
+    """Replace secrets in log records with ``***``: ``token=…`` (and ``api_key=``/``key=``) query
+    values — uvicorn logs every WebSocket path with its query string at info level and the
+    console passes the operator token as ``/ws/operator?token=`` — and ``"token": "…"`` in JSON
+    (at debug level the WebSocket protocol logs message text, e.g. the auth message)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            msg = record.getMessage()
+        except Exception:
+            return True
+        if "token" in msg.lower() or "key" in msg.lower():
+            red = _SECRET_JSON.sub(r"\1***", _SECRET_QUERY.sub(r"\1=***", msg))
+            if red != msg:
+                record.msg, record.args = red, None
+        return True
+
+
+def redact_secrets_in_logs() -> None:
+    """Install :class:`RedactSecrets` on uvicorn's loggers and ours (idempotent)."""
+    for name in ("uvicorn.error", "uvicorn.access", "uvicorn", "emns.server"):
+        lg = logging.getLogger(name)
+        if not any(isinstance(f, RedactSecrets) for f in lg.filters):
+            lg.addFilter(RedactSecrets())
+
+
 # --- the server state ---------------------------------------------------------------------------
 
 
@@ -404,6 +437,7 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
     @asynccontextmanager
     async def lifespan(app: FastAPI):  # type: ignore[no-untyped-def]
         aloop = asyncio.get_running_loop()
+        redact_secrets_in_logs()
         if scfg.record_live:
             st.recorder = McapRecorder(st.record_dir / "live" / time.strftime("session-%Y%m%d-%H%M%S.mcap"),
                                        flush_interval_s=scfg.recording_flush_s,
