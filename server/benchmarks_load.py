@@ -126,6 +126,43 @@ class Server:
         return out
 
 
+def process_tree(pid: int) -> list[int]:
+    """``pid`` and its child processes (Linux ``/proc``; just ``[pid]`` elsewhere)."""
+    out = [pid]
+    with contextlib.suppress(OSError):
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as fh:
+                out += [int(c) for c in fh.read().split()]
+    return out
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            f = fh.read().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+class CpuMeter:
+    """CPU used by the server process and by the loop process (its child) between marks."""
+
+    def __init__(self, server_pid: int, loop_pid: int | None) -> None:
+        self.pids = {"server": server_pid, **({"loop": loop_pid} if loop_pid else {})}
+        self.mark()
+
+    def mark(self) -> None:
+        self._t = time.monotonic()
+        self._c = {k: cpu_s(p) for k, p in self.pids.items()}
+
+    def fractions(self) -> dict[str, float]:
+        """Cores used since the last mark (1.0 = one core busy)."""
+        dt = time.monotonic() - self._t
+        return {k: round((cpu_s(p) - self._c[k]) / dt, 3) for k, p in self.pids.items()}
+
+
 def get_json(url: str) -> dict:
     import httpx
 
@@ -309,11 +346,16 @@ def one_run(pose_source: str, overlays: list | None, idle_s: float, load_s: floa
             srv.wait_up()
             startup_s = time.monotonic() - t_start
             time.sleep(1.5)                               # the loop's start-up transient
+            loop_pid = get_json(srv.url + "/api/health")["loop"]["pid"]
+            meter = CpuMeter(srv.proc.pid, loop_pid if loop_pid in process_tree(srv.proc.pid) else None)
             t_idle0 = time.time()
             time.sleep(idle_s)
             t_idle1 = time.time()
+            cpu_idle = meter.fractions()
             health_idle = get_json(srv.url + "/api/health")
+            meter.mark()
             load = asyncio.run(load_phase(srv, load_s))
+            cpu_load = meter.fractions()
             health_load = get_json(srv.url + "/api/health")
         except BaseException:
             srv.stop()
@@ -325,8 +367,8 @@ def one_run(pose_source: str, overlays: list | None, idle_s: float, load_s: floa
     return {
         "pose_source": pose_source,
         "startup_s": round(startup_s, 1),
-        "idle": {**idle, "health_loop_stats": health_idle["loop"]["stats"]},
-        "load": {**loaded, **load, "health_loop_stats": health_load["loop"]["stats"]},
+        "idle": {**idle, "cpu_cores": cpu_idle, "health_loop_stats": health_idle["loop"]["stats"]},
+        "load": {**loaded, **load, "cpu_cores": cpu_load, "health_loop_stats": health_load["loop"]["stats"]},
     }
 
 
@@ -360,6 +402,8 @@ def summary(run: dict[str, Any]) -> list[str]:
         f"{tag} operator ack round trip p50/p95 {rtt['p50']:.1f}/{rtt['p95']:.1f} ms"
         f" ({rtt['n']} commands, {ld['operator_commands_refused']} refused);"
         f" REST /api/state p50 {ld['rest_state_latency_ms']['p50']:.1f} ms; viser {ld['viser_messages_per_s']} msg/s",
+        f"{tag} CPU (cores) idle {i['cpu_cores']}, loaded {ld['cpu_cores']};"
+        f" loop scheduling {ld['health_loop_stats'].get('scheduling', '?')}",
     ]
 
 

@@ -259,6 +259,27 @@ def realtime_setup(priority: str, rt_priority: int) -> str:
             return f"normal (SCHED_FIFO and nice refused: {exc})"
 
 
+def rows_to_columns(rows: list[dict]) -> dict[str, list]:
+    """Per-period rows (same keys) as columns: far cheaper to pickle than a list of dicts."""
+    keys = list(rows[0]) if rows else []
+    return {k: [r.get(k) for r in rows] for k in keys}
+
+
+def columns_to_rows(cols: dict[str, list]) -> list[dict]:
+    keys = list(cols)
+    return [dict(zip(keys, vals, strict=True)) for vals in zip(*cols.values(), strict=True)]
+
+
+def trial_result(d: Any) -> dict:
+    """The reply to ``trial_result``: the last trial driver's state, result, spec and (when done)
+    its rows as columns."""
+    if d is None:
+        return {"ok": False, "error": "no trial has run in this loop"}
+    done = d.state == "done"
+    return {"ok": True, "error": d.error, "state": d.state, "result": _finite(d.result),
+            "spec": d.spec.model_dump(mode="json"), "columns": rows_to_columns(list(d.rows)) if done else None}
+
+
 def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, seed: int,
                allow_fault_injection: bool) -> None:
     """Entry point of the loop process (spawned)."""
@@ -309,12 +330,6 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         if op == "cancel_trial":
             rt.cancel_trial()
             return {"ok": True, "error": None}
-        if op == "trial_result":
-            d = driver_box[0]
-            if d is None:
-                return {"ok": False, "error": "no trial has run in this loop"}
-            return {"ok": True, "error": d.error, "state": d.state, "result": _finite(d.result),
-                    "spec": d.spec.model_dump(mode="json"), "rows": d.rows if d.state == "done" else None}
         if op == "fault_knobs":
             if not allow_fault_injection:
                 return {"ok": False, "error": "fault injection is disabled (server.allow_fault_injection)"}
@@ -368,6 +383,10 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                 replies.put((req_id, res))
             elif op == "ping":
                 replies.put((req_id, {"ok": True, "error": None, "pid": os.getpid()}))
+            elif op == "trial_result":
+                # here, not in the loop thread: packing thousands of rows is Python work that yields
+                # the GIL to the loop (1 ms switch interval); one big pickle of dicts would not
+                replies.put((req_id, trial_result(driver_box[0])))
             elif op == "stop":
                 replies.put((req_id, {"ok": True, "error": None}))
                 stop.set()

@@ -271,8 +271,9 @@ class TrialManager:
     def _write_rt_outputs(self, tid: str, res: dict, metrics: dict) -> dict[str, str]:
         """metrics.json, timeseries.csv, figure.png (and spec.json) of a realtime trial."""
         from control.trials import TrialSpec, write_outputs
+        from server.loop_process import columns_to_rows
 
-        rows = res.get("rows")
+        rows = columns_to_rows(res.get("columns") or {})
         if not rows:
             return {}
         spec = TrialSpec.model_validate(res["spec"])
