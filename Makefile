@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench venv chromium clean
+.PHONY: run test lint bench venv chromium clean fuzz soak
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY)"; exit 1; }
@@ -33,6 +33,16 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/emns bench --out bench.json
+
+# Longer API fuzzing than the bounded run in `make test` (examples per operation, mode and caller).
+FUZZ_EXAMPLES ?= 60
+fuzz: $(STAMP)
+	FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest -q -s --timeout=3600 tests/reliability/test_fuzz_api.py
+
+# Soak (not in CI): SOAK_S seconds of clients, trials and claim hand-overs; memory, overruns, leaks.
+SOAK_S ?= 600
+soak: $(STAMP)
+	mkdir -p runs && $(BIN)/python scripts/soak.py --duration-s $(SOAK_S) --out runs/soak.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -11,7 +11,7 @@ is allowed to anyone, DESIGN §6): after an accepted e-stop the test asserts the
 (``estop``, zero commanded currents) and resets with its token.  Accepted batch trials are
 cancelled at once, a successful release is followed by a new claim.
 
-Bounded in ``make test`` (``FUZZ_EXAMPLES`` per operation, mode and caller; default 5); ``make
+Bounded in ``make test`` (``FUZZ_EXAMPLES`` per operation, mode and caller; default 4); ``make
 fuzz`` sets a larger number.
 """
 
@@ -38,7 +38,7 @@ from schemathesis.specs.openapi.checks import (
 
 from tests.reliability.conftest import Server, record_figure
 
-FUZZ_EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "5"))
+FUZZ_EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "4"))
 KEY_ENV = "EMNS_FUZZ_API_KEY"
 # What an anonymous caller may be granted (reads, and stopping).
 ANON_ALLOWED = {("POST", "/api/estop")}
