@@ -49,9 +49,10 @@ INIT_SCRIPT = """
   window.__padConnect = () => { pad.connected = true; fire("gamepadconnected"); };
   window.__padDisconnect = () => { pad.connected = false; fire("gamepaddisconnected"); };
   window.__opLog = [];
+  window.__opLogOn = true;   // the heap test turns it off: its entries would count as growth
   const send = WebSocket.prototype.send;
   WebSocket.prototype.send = function (data) {
-    if (String(this.url).includes("/ws/operator")) {
+    if (window.__opLogOn && String(this.url).includes("/ws/operator")) {
       try { window.__opLog.push({ t: performance.now(), msg: JSON.parse(data) }); } catch (e) { /* not JSON */ }
       if (window.__opLog.length > 5000) window.__opLog.splice(0, 2500);
     }

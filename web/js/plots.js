@@ -59,7 +59,8 @@ function axis(label, extra = {}) {
 }
 
 const xAxis = () => axis("t (s)", { size: 30, labelSize: 0, label: null });
-const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.5, points: { show: false }, ...extra });
+// 1 px lines: wider (anti-aliased) strokes cost ~4x more to rasterise without a GPU (noisy data)
+const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1, points: { show: false }, ...extra });
 
 // Shades the x intervals where `active` is 1 behind the series (constraint active).
 function bandsPlugin(ring) {
