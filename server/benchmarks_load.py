@@ -4,8 +4,16 @@ under web load, measured from outside.
 For each pose source (``images``, the default, and ``twin_pose``) it starts ``emns serve`` in a
 subprocess on free 127.0.0.1 ports (the viser view on), then
 
+The run relaxes the supervisor's timing faults (overrun count, stall length, amplifier watchdog)
+so that a stall on a loaded machine does not latch a fault and leave the loop idle for the rest of
+the run; the frames' states, the faults seen and the stalls the default thresholds would have
+faulted on are reported.
+
 1. **idle**: no clients — the loop's period error (start of each period minus its deadline,
    ``timing.period_error_ms`` of every frame in the live MCAP recording) p50/p99/max;
+0. **floor**: an empty 100 Hz sleep-and-spin loop in its own process, real-time scheduled like the
+   control loop — the period error this machine allows at best (on a shared VM the host's vCPU
+   scheduling dominates it);
 2. **load**: 20 ``/ws/telemetry`` clients (19 ack every frame; one slow client holds each frame
    0.5 s before acking), an operator on ``/ws/operator`` sending commands at 50 Hz with the
    deadman held (attitude mode), a websocket client on the viser port draining the 3D view, and
@@ -77,7 +85,14 @@ class Server:
         self.port, self.viser_port = free_port(), free_port()
         self.record_dir = tmp / "rec"
         ov = tmp / "load_overlay.yaml"
-        ov.write_text(yaml.safe_dump({"loop": {"pose_source": pose_source}}))
+        ov.write_text(yaml.safe_dump({
+            "loop": {"pose_source": pose_source},
+            # timing is measured here, not the supervisor: on a loaded machine a stall or a burst of
+            # overruns would latch a fault and the rest of the run would time a loop that drives
+            # nothing (the faults that the default thresholds would have raised are counted)
+            "safety": {"overrun_fault_count": 100, "stall_fault_periods": 50.0},
+            "twin": {"amplifier": {"watchdog_ms": 500.0}},
+        }))
         cfg_args = [a for o in (overlays or []) for a in ("--config", str(o))]
         self.log_path = tmp / "server.log"
         self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop)
@@ -317,6 +332,39 @@ async def load_phase(srv: Server, seconds: float) -> dict[str, Any]:
     }
 
 
+# --- the machine's floor ----------------------------------------------------------------------
+
+_FLOOR_CODE = r'''
+import json, os, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10)); sched = "SCHED_FIFO 10"
+except (OSError, AttributeError):
+    sched = "normal"
+T, n = 0.01, int(float(sys.argv[1]) / 0.01)
+t0 = time.monotonic(); late = []
+for k in range(1, n + 1):
+    d = t0 + k * T
+    r = d - time.monotonic()
+    if r > 0.0015:
+        time.sleep(r - 0.0015)
+    while time.monotonic() < d:
+        pass
+    late.append((time.monotonic() - d) * 1e3)
+print(json.dumps({"scheduling": sched, "late_ms": late}))
+'''
+
+
+def timer_floor(seconds: float) -> dict[str, Any]:
+    """The period error of an empty 100 Hz loop (sleep, then spin to each deadline; real-time
+    scheduled like the control loop) in its own process: what the machine allows at best."""
+    out = subprocess.run([sys.executable, "-c", _FLOOR_CODE, str(seconds)], capture_output=True, text=True,
+                         timeout=seconds + 30, check=True)
+    res = json.loads(out.stdout)
+    late = np.asarray(res["late_ms"])
+    return {"scheduling": res["scheduling"], "period_error_ms": pct(late),
+            "late_over_0p5ms_fraction": round(float((late > 0.5).mean()), 4)}
+
+
 # --- one run ------------------------------------------------------------------------------------
 
 
@@ -327,6 +375,7 @@ def _window_stats(frames: list[tuple[float, dict]], t0: float, t1: float) -> dic
     for f in sel:
         states[f["state"]] = states.get(f["state"], 0) + 1
     seqs = [f["seq"] for f in sel]
+    gaps_s = np.diff([f["t"] for f in sel]) if len(sel) > 1 else np.zeros(0)
     return {
         "period_error_ms": pct(pe),
         "compute_ms": pct([f["timing"]["compute_ms"] for f in sel]),
@@ -335,6 +384,10 @@ def _window_stats(frames: list[tuple[float, dict]], t0: float, t1: float) -> dic
         "expected_periods": round((t1 - t0) * 100.0),
         "overruns": (sel[-1]["timing"]["overruns"] - sel[0]["timing"]["overruns"]) if sel else 0,
         "states": states,
+        "faults_seen": sorted({x.get("code") for f in sel for x in f.get("faults") or ()}),
+        # stalls the default supervisor threshold (5 periods between two starts) would have latched
+        "default_threshold_stalls": int((gaps_s > 0.05 + 1e-6).sum()),
+        "max_gap_ms": round(float(gaps_s.max()) * 1e3, 3) if gaps_s.size else float("nan"),
     }
 
 
@@ -402,6 +455,9 @@ def summary(run: dict[str, Any]) -> list[str]:
         f"{tag} operator ack round trip p50/p95 {rtt['p50']:.1f}/{rtt['p95']:.1f} ms"
         f" ({rtt['n']} commands, {ld['operator_commands_refused']} refused);"
         f" REST /api/state p50 {ld['rest_state_latency_ms']['p50']:.1f} ms; viser {ld['viser_messages_per_s']} msg/s",
+        f"{tag} states idle {i['states']}, loaded {ld['states']}; faults seen {ld['faults_seen'] or 'none'};"
+        f" gaps > 50 ms (a stall fault with the default thresholds) idle {i['default_threshold_stalls']},"
+        f" loaded {ld['default_threshold_stalls']} (max gap {ld['max_gap_ms']:.0f} ms)",
         f"{tag} CPU (cores) idle {i['cpu_cores']}, loaded {ld['cpu_cores']};"
         f" loop scheduling {ld['health_loop_stats'].get('scheduling', '?')}",
     ]
@@ -410,10 +466,16 @@ def summary(run: dict[str, Any]) -> list[str]:
 def run(quick: bool = False, config_overlays: list | None = None) -> dict[str, Any]:
     idle_s, load_s = (4.0, 8.0) if quick else (20.0, 40.0)
     load_before = [round(x, 2) for x in os.getloadavg()]
+    floor = timer_floor(2.0 if quick else 10.0)
     runs = {ps: one_run(ps, config_overlays, idle_s, load_s) for ps in ("images", "twin_pose")}
     out = {"load_average_before": load_before, "load_average_after": [round(x, 2) for x in os.getloadavg()],
-           "cpu_count": os.cpu_count(), "idle_s": idle_s, "load_s": load_s, "targets": TARGETS, "runs": runs}
+           "cpu_count": os.cpu_count(), "idle_s": idle_s, "load_s": load_s, "targets": TARGETS,
+           "empty_loop_floor": floor, "runs": runs}
     print(f"[benchmarks_load] load average {load_before} on {os.cpu_count()} CPUs", flush=True)
+    fl = floor["period_error_ms"]
+    print(f"[benchmarks_load] machine floor: an empty 100 Hz loop ({floor['scheduling']}) has period error"
+          f" p50/p99/max {_tri(fl)} ms, {floor['late_over_0p5ms_fraction'] * 100:.1f} % of periods > 0.5 ms late",
+          flush=True)
     for r in runs.values():
         for line in summary(r):
             print("[benchmarks_load] " + line, flush=True)

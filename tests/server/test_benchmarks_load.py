@@ -28,12 +28,14 @@ def test_window_stats_counts_skips_overruns_and_states() -> None:
     for seq in (0, 1, 2, 3, 6, 7, 8, 9):
         overruns += seq == 6
         overruns += seq == 8
-        frames.append((100.0 + seq * 0.01, {"seq": seq, "state": "running" if seq < 8 else "hold",
+        frames.append((100.0 + seq * 0.01, {"seq": seq, "t": seq * 0.01 + (0.05 if seq >= 8 else 0.0),
+                                            "state": "running" if seq < 8 else "hold",
                                             "timing": {"period_error_ms": seq * 0.1, "compute_ms": 1.0,
                                                        "overruns": overruns}}))
     w = _window_stats(frames, 100.0, 100.0 + 9 * 0.01 + 1e-9)
     assert w["periods"] == 8 and w["periods_skipped"] == 2 and w["overruns"] == 2
     assert w["states"] == {"running": 6, "hold": 2}
+    assert w["default_threshold_stalls"] == 1 and w["max_gap_ms"] == pytest.approx(60.0)   # 7 -> 8: 60 ms
     assert w["period_error_ms"]["max"] == pytest.approx(0.9)
     assert w["period_error_ms"]["p50"] == pytest.approx(np.percentile([0, .1, .2, .3, .6, .7, .8, .9], 50), abs=1e-3)
     assert _window_stats(frames, 100.025, 100.065)["periods"] == 2          # seq 3 and 6 only
