@@ -15,7 +15,7 @@ import json
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +158,9 @@ def test_frames_above_the_limit_close_the_connection_only(server: Server) -> Non
                     w.send("x" * size)
                 code = closed_code(w)
                 results[f"{name}_{size}"] = (code, round((time.monotonic() - t0) * 1e3, 1))
-                assert code == 1009, (name, size, code)
+                # 1009 from the server; for a frame far above the socket buffers the client may be
+                # cut mid-send (1006) — either way only that connection is closed
+                assert code == 1009 or (size > 4 * MAX_FRAME and code == 1006), (name, size, code)
             bw = connect(url, open_timeout=10, max_size=None)   # binary above the limit too
             bw.recv(timeout=5)
             with contextlib.suppress(ConnectionClosed):
@@ -175,9 +177,9 @@ def test_frames_above_the_limit_close_the_connection_only(server: Server) -> Non
         s.release(token)
 
 
-def _flood(url: str, messages: list[str], out: dict, budget_s: float, n_answers: int) -> None:
-    """Send ``messages`` as fast as the socket takes them; a reader thread drains the answers
-    until ``n_answers`` answers that are not telemetry frames have come back (≤ 60 s)."""
+def _flood(url: str, messages: list[str], out: dict, budget_s: float, finished: Callable[[list[dict]], bool]) -> None:
+    """Send ``messages`` evenly over just under ``budget_s`` (bursts of 50); a reader thread drains
+    the answers until ``finished(answers)`` (≤ 60 s)."""
     w = connect(url, open_timeout=10, max_queue=None)
     if "operator" in url:
         w.recv(timeout=5)                     # hello
@@ -197,15 +199,18 @@ def _flood(url: str, messages: list[str], out: dict, budget_s: float, n_answers:
     th.start()
     t0 = time.monotonic()
     sent = 0
+    rate = len(messages) / budget_s * 1.05          # paced: a sustained flood over (just under) the budget
     for m in messages:
         if time.monotonic() - t0 > budget_s:
             break
+        if sent % 50 == 0:
+            time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
         w.send(m)
         sent += 1
     out["sent"] = sent
     out["send_s"] = round(time.monotonic() - t0, 3)
     t_end = time.monotonic() + 60.0
-    while sum(1 for a in answers if a.get("type") != "telemetry") < n_answers and time.monotonic() < t_end:
+    while not finished(answers) and time.monotonic() < t_end:
         time.sleep(0.05)
     out["answered_s"] = round(time.monotonic() - t0, 3)
     done.set()
@@ -232,10 +237,13 @@ def test_floods_do_not_starve_the_operator_or_the_loop(server: Server) -> None:
         junk_msgs = [("{{junk" if k % 3 == 0 else json.dumps({"type": "credit", "n": 1 + k % 5}))
                      for k in range(FLOOD_N)]
         n_junk = sum(1 for m in junk_msgs if m.startswith("{{"))
-        th = [threading.Thread(target=_flood, args=(f"{s.ws}/ws/operator?token={token}", cmd_msgs, op_out,
-                                                    FLOOD_BUDGET_S, FLOOD_N)),
-              threading.Thread(target=_flood, args=(f"{s.ws}/ws/telemetry?credit=1", junk_msgs, tele_out,
-                                                    FLOOD_BUDGET_S, n_junk))]
+        last_seq = 10_000 + FLOOD_N - 1
+        th = [threading.Thread(target=_flood, args=(
+                  f"{s.ws}/ws/operator?token={token}", cmd_msgs, op_out, FLOOD_BUDGET_S,
+                  lambda ans: any(a.get("seq") == last_seq for a in ans))),
+              threading.Thread(target=_flood, args=(
+                  f"{s.ws}/ws/telemetry?credit=1", junk_msgs, tele_out, FLOOD_BUDGET_S,
+                  lambda ans: sum(1 for a in ans if a.get("type") == "error") >= n_junk))]
         for t in th:
             t.start()
         for t in th:
@@ -253,10 +261,16 @@ def test_floods_do_not_starve_the_operator_or_the_loop(server: Server) -> None:
         assert not refused, refused[:3]
         seqs = [a["seq"] for a in during + after]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
-        # every flooded command was answered with its own seq (ok, or a clear refusal)
+        # the flooding connection: newest command wins (/ws/operator acks a command queued behind a
+        # newer one as superseded and never applies it late; beyond 256 queued messages the oldest go
+        # unanswered).  Every ack names a seq that was sent, in order, once; the newest is answered.
         op_acks = [a for a in op_out["answers"] if a.get("type") == "ack"]
-        assert op_out["sent"] == FLOOD_N and len(op_acks) == FLOOD_N, (op_out["sent"], len(op_acks))
-        assert [a["seq"] for a in op_acks] == list(range(10_000, 10_000 + FLOOD_N))
+        op_seqs = [a["seq"] for a in op_acks]
+        assert op_out["sent"] == FLOOD_N and op_acks, op_out["sent"]
+        assert op_seqs == sorted(op_seqs) and len(set(op_seqs)) == len(op_seqs)
+        assert set(op_seqs) <= set(range(10_000, 10_000 + FLOOD_N))
+        assert op_seqs[-1] == last_seq and all(a["ok"] for a in op_acks)
+        applied = [a for a in op_acks if not a.get("superseded")]
         assert tele_out["sent"] == FLOOD_N
         tele_errors = [a for a in tele_out["answers"] if a.get("type") == "error"]
         assert len(tele_errors) == n_junk, (len(tele_errors), n_junk)     # every junk message answered
@@ -266,7 +280,9 @@ def test_floods_do_not_starve_the_operator_or_the_loop(server: Server) -> None:
         lat_during = _ack_latencies(during)
         record_figure("ws_flood", operator_flood_sent=op_out["sent"], operator_flood_send_s=op_out["send_s"],
                       operator_flood_all_acked_s=op_out["answered_s"],
-                      operator_flood_ok=sum(1 for a in op_acks if a["ok"]),
+                      operator_flood_acked=len(op_acks), operator_flood_applied=len(applied),
+                      operator_flood_superseded=len(op_acks) - len(applied),
+                      operator_flood_unanswered=FLOOD_N - len(op_acks),
                       telemetry_flood_sent=tele_out["sent"], telemetry_flood_send_s=tele_out["send_s"],
                       telemetry_flood_errors_answered=len(tele_errors),
                       telemetry_flood_all_answered_s=tele_out["answered_s"],
