@@ -26,6 +26,8 @@ def test_burst_of_commands_newest_wins(server: ServerProc) -> None:
             ws.send(json.dumps({"type": "command", "seq": s, "enable": True, "torque_norm": [0.1, 0.0]}))
         ws.send(json.dumps({"type": "ping", "seq": 7}))
         replies = [json.loads(ws.recv(timeout=10)) for _ in range(len(seqs) + 2)]
+        # (before closing: a disconnect submits an explicit zero command with seq 0)
+        f = server.wait_state(lambda f: f["operator"]["seq"] == seqs[-1])
     finally:
         ws.close()
     assert replies[0]["seq"] == 99 and replies[0]["ok"] is False        # invalid: rejected, not superseded
@@ -35,7 +37,6 @@ def test_burst_of_commands_newest_wins(server: ServerProc) -> None:
     assert replies[-1]["type"] == "pong" and replies[-1]["seq"] == 7
     superseded = {a["seq"] for a in acks if a.get("superseded")}
     assert superseded and seqs[-1] not in superseded                      # the newest always reaches the loop
-    f = server.wait_state(lambda f: f["operator"]["seq"] == seqs[-1])
     assert f["operator"]["enable"] is True
     server.release(token)
     time.sleep(1.0)                                       # the recorder flushes every 0.5 s
