@@ -1,0 +1,108 @@
+"""Console performance in Chromium against a real ``emns serve`` (the single long browser test):
+two minutes of 60 Hz telemetry while driving with the virtual gamepad.  Prints the figures;
+asserts the functional floor (≥ 30 plot redraws per second) and JS heap growth after forced GC
+(≤ 20 %)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.web.conftest import Server, _cleanup, open_console
+from tests.web.test_console import enter_manual
+
+pytestmark = pytest.mark.browser
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _procs() -> list[tuple[int, int, str, float]]:
+    """(pid, ppid, command line, user + system CPU seconds) of every process (Linux /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            out.append((int(d.name), int(f[1]), cmd, (int(f[11]) + int(f[12])) / CLK_TCK))
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def cpu_seconds(server_pid: int) -> tuple[float, float]:
+    """CPU seconds of (Chromium's processes, the emns serve process and its loop process)."""
+    procs = _procs()
+    chromium = sum(c for _, _, cmd, c in procs if "chromium" in cmd)
+    serve = sum(c for pid, ppid, _, c in procs if pid == server_pid or ppid == server_pid)
+    return chromium, serve
+
+
+@pytest.mark.slow
+def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
+    """2 minutes of 60 Hz telemetry while driving: plot redraws per second (≥ 30) and JS heap
+    growth after forced GC (≤ 20 %)."""
+    ctx, con = open_console(browser, server)
+    token = None
+    try:
+        page = con.page
+        cdp = ctx.new_cdp_session(page)
+        enter_manual(con)
+        token = con.token()
+        page.evaluate("__opLogOn = false; __opLog.length = 0; __padConnect()")
+        page.evaluate("""(() => {
+            const t0 = performance.now();
+            window.__sweep = setInterval(() => {
+                const t = (performance.now() - t0) / 1000;
+                __pad.axes = [0.5 * Math.cos(2 * Math.PI * 0.3 * t), 0.5 * Math.sin(2 * Math.PI * 0.2 * t), 0, 0];
+            }, 10);
+            __pad.buttons[5] = 1;
+        })()""")
+        time.sleep(10.0)   # warm-up: ring buffers fill (20 s window), JIT settles
+
+        def heap() -> tuple[float, list[float]]:
+            """Retained JS heap: the lowest of three post-GC readings 1 s apart (a single reading
+            carries ±0.5 MB of whatever is in flight, a tenth of this page's heap)."""
+            got = []
+            for i in range(3):
+                if i:
+                    time.sleep(1.0)
+                cdp.send("HeapProfiler.collectGarbage")
+                cdp.send("HeapProfiler.collectGarbage")
+                got.append(float(cdp.send("Runtime.getHeapUsage")["usedSize"]))
+            return min(got), got
+
+        h0, h0s = heap()
+        c0 = (*cpu_seconds(server.proc.pid), time.monotonic())
+        r0, f0, t0 = page.evaluate("[__emns.renders, __emns.frames, performance.now()]")
+        rates = []
+        t_end = time.monotonic() + 105.0
+        while time.monotonic() < t_end:
+            time.sleep(10.0)
+            rates.append(page.evaluate("__emns.drawRate"))
+        r1, f1, t1 = page.evaluate("[__emns.renders, __emns.frames, performance.now()]")
+        c1 = (*cpu_seconds(server.proc.pid), time.monotonic())
+        h1, h1s = heap()
+        dt = (t1 - t0) / 1e3
+        fps = (r1 - r0) / dt
+        tel_hz = (f1 - f0) / dt
+        growth = (h1 - h0) / h0
+        mb = lambda xs: [round(x / 1e6, 2) for x in xs]  # noqa: E731
+        cpu = [(c1[k] - c0[k]) / (c1[2] - c0[2]) * 100 for k in (0, 1)]
+        print(f"\n[web] over {dt:.0f} s: telemetry {tel_hz:.1f} frames/s received, {fps:.1f} plot redraws/s "
+              f"(per-10 s samples {rates}); JS heap after GC {h0 / 1e6:.2f} MB → {h1 / 1e6:.2f} MB "
+              f"({growth * 100:+.1f} %; readings {mb(h0s)} → {mb(h1s)}); CPU: Chromium {cpu[0]:.0f} %, "
+              f"emns serve + loop {cpu[1]:.0f} % of one core; load average {os.getloadavg()[0]:.1f} "
+              f"on {os.cpu_count()} cores")
+        assert fps >= 30.0
+        assert growth <= 0.20
+        assert server.state()["owner"] == "operator"   # the seat stayed claimed throughout
+        page.evaluate("clearInterval(window.__sweep); __pad.buttons[5] = 0")
+        assert not con.errors, con.errors
+    finally:
+        ctx.close()
+        _cleanup(server, token)
