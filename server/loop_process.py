@@ -488,7 +488,8 @@ class LoopProcess:
                 fut.set_result(res)
         proc.join(2.0)
         if proc is self.proc and not self._stopping:
-            self.death_reason = f"loop process died (exit code {proc.exitcode})"
+            if self.death_reason is None:
+                self.death_reason = f"loop process died (exit code {proc.exitcode})"
             log.error(self.death_reason)
         self._fail_pending("loop process died")
 
@@ -501,7 +502,15 @@ class LoopProcess:
 
     @property
     def alive(self) -> bool:
-        return self.proc is not None and self.proc.is_alive() and self.death_reason is None
+        proc = self.proc
+        if proc is None:
+            return False
+        if not proc.is_alive():
+            # noted here too, not only by the reader thread: whoever sees the death first names it
+            if self.death_reason is None and not self._stopping:
+                self.death_reason = f"loop process died (exit code {proc.exitcode})"
+            return False
+        return self.death_reason is None
 
     @property
     def pid(self) -> int | None:
