@@ -43,8 +43,9 @@ class ServerConfig(Strict):
     loop_auto_restart: bool = False               # restart a dead loop without waiting for POST /api/reset
     loop_seed: int = 0
     # Scheduling of the loop process: "realtime" asks for SCHED_FIFO at loop_rt_priority (falls back
-    # to nice -10, then to normal, when not permitted; /api/health reports what it got).
-    loop_priority: Literal["realtime", "normal"] = "realtime"
+    # to nice -10, then to normal, when not permitted), "nice" for nice -10 only (a shared machine
+    # running several consoles); /api/health reports what it got.
+    loop_priority: Literal["realtime", "nice", "normal"] = "realtime"
     loop_rt_priority: int = Field(10, ge=1, le=99)
     # Test-only: accept {"type": "fault_knobs", ...} on POST /api/debug/fault_knobs (twin only).
     allow_fault_injection: bool = False

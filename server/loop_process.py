@@ -246,17 +246,20 @@ def realtime_setup(priority: str, rt_priority: int) -> str:
         import cv2
 
         cv2.setNumThreads(1)
-    if priority != "realtime":
+    if priority == "normal":
         return "normal"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-        return f"SCHED_FIFO {rt_priority}"
-    except (OSError, AttributeError) as exc:
+    why = "asked for"
+    if priority == "realtime":
         try:
-            os.nice(-10)
-            return f"nice -10 (SCHED_FIFO refused: {exc})"
-        except OSError:
-            return f"normal (SCHED_FIFO and nice refused: {exc})"
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            return f"SCHED_FIFO {rt_priority}"
+        except (OSError, AttributeError) as exc:
+            why = f"SCHED_FIFO refused: {exc}"
+    try:
+        os.nice(-10)
+        return f"nice -10 ({why})"
+    except OSError as exc:
+        return f"normal ({why}; nice refused: {exc})"
 
 
 def rows_to_columns(rows: list[dict]) -> dict[str, list]:
