@@ -15,6 +15,9 @@ coils:
   current_limit_a: 45.0          # the paper's hardware limit per coil
   resistance_ohm: 7.5            # Navion_2_params.yaml
   slew_limit_a_per_s: 3000.0     # device-layer slew limit
+  inductance_h: 0.15             # coil inductance and drive bus voltage: the supervisor keeps every
+  bus_voltage_v: 400.0           # change within (V_bus - R|i|)/L (x headroom), what the drive can follow
+  voltage_headroom: 0.8
 
 tip:
   m_abs_am2: 5.5e-4              # b_r V / mu0, V = 2.47 mm^3, b_r = 0.28 T

@@ -71,6 +71,11 @@ class CoilsConfig(Strict):
     current_limit_a: float = Field(45.0, gt=0.0, le=60.0)
     resistance_ohm: float = Field(7.5, gt=0.0)
     slew_limit_a_per_s: float = Field(3000.0, gt=0.0)
+    # The drive's voltage headroom: L di/dt = v − R i with |v| ≤ bus voltage.  The supervisor never
+    # commands a change the amplifier cannot follow (else measured ≠ commanded looks like a fault).
+    inductance_h: float = Field(0.15, gt=0.0)
+    bus_voltage_v: float = Field(400.0, gt=0.0)
+    voltage_headroom: float = Field(0.8, gt=0.0, le=1.0)
 
 
 class TipConfig(Strict):

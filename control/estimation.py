@@ -27,6 +27,7 @@ held over that interval, i.e. ``u`` is the torque that was applied since the pre
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -92,6 +93,22 @@ def _discretise(a: np.ndarray, b: np.ndarray, q: float, dt: float) -> tuple[np.n
     ab[:n, n] = b
     g = expm(ab * dt)[:n, n]
     return f, g, 0.5 * (qd + qd.T)
+
+
+def _discretise_kinematic(n: int, q: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form (F, G, Q) of the n-th order integrator chain driven by white noise of PSD q on
+    its highest derivative (n = 2: constant velocity, n = 3: constant acceleration) — the same
+    result as ``_discretise`` without matrix exponentials (real-time dt differs every period)."""
+    f = np.eye(n)
+    for k in range(1, n):
+        f += np.diag(np.full(n - k, dt**k / math.factorial(k)), k)
+    # Q_ij = q dt^(2n-1-i-j) / ((n-1-i)! (n-1-j)! (2n-1-i-j)), states ordered φ, φ̇, φ̈
+    qd = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            a, b = n - 1 - i, n - 1 - j
+            qd[i, j] = q * dt ** (a + b + 1) / (math.factorial(a) * math.factorial(b) * (a + b + 1))
+    return f, np.zeros(n), qd
 
 
 @dataclass
@@ -183,7 +200,10 @@ class DelayAwareKalman:
         key = round(dt, 12)
         m = self._cache.get(key)
         if m is None:
-            m = _discretise(self._a, self._b, self.q, dt)
+            if self.model == "second_order":
+                m = _discretise(self._a, self._b, self.q, dt)
+            else:
+                m = _discretise_kinematic(self._n, self.q, dt)
             if len(self._cache) > 512:
                 self._cache.clear()
             self._cache[key] = m

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field, Strict, StrictBool, TypeAdapter
 
 Mode = Literal["idle", "manual", "attitude", "field_alignment"]
 State = Literal["idle", "running", "hold", "fault", "estop"]
@@ -19,6 +19,15 @@ Owner = Literal["operator", "trial"]
 MAX_TORQUE_NM = 1e-4
 MAX_ADVANCER_MM_S = 50.0
 MAX_ANGLE_DEG = 90.0
+
+
+# Strict scalars: JSON numbers only for numbers (ints accepted for floats), true/false only for
+# booleans — "yes", "1" or "0.5" are errors, not silently converted.
+SFloat = Annotated[float, Strict()]
+SInt = Annotated[int, Strict()]
+
+
+_Unit = Annotated[SFloat, Field(ge=-1.0, le=1.0)]
 
 
 class Message(BaseModel):
@@ -36,8 +45,8 @@ class SetpointCommand(Message):
     """Attitude setpoint (tip angles in the holder frame, degrees)."""
 
     type: Literal["setpoint"] = "setpoint"
-    alpha_deg: float = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
-    beta_deg: float = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
+    alpha_deg: SFloat = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
+    beta_deg: SFloat = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
 
 
 class OperatorCommand(Message):
@@ -48,22 +57,22 @@ class OperatorCommand(Message):
     """
 
     type: Literal["command"] = "command"
-    seq: int = Field(default=0, ge=0)
-    enable: bool = False
+    seq: SInt = Field(default=0, ge=0)
+    enable: StrictBool = False
     torque_body_nm: tuple[
-        Annotated[float, Field(ge=-MAX_TORQUE_NM, le=MAX_TORQUE_NM)],
-        Annotated[float, Field(ge=-MAX_TORQUE_NM, le=MAX_TORQUE_NM)],
+        Annotated[SFloat, Field(ge=-MAX_TORQUE_NM, le=MAX_TORQUE_NM)],
+        Annotated[SFloat, Field(ge=-MAX_TORQUE_NM, le=MAX_TORQUE_NM)],
     ] | None = None
-    torque_norm: tuple[Annotated[float, Field(ge=-1.0, le=1.0)], Annotated[float, Field(ge=-1.0, le=1.0)]] | None = None
-    advancer_mm_s: float = Field(default=0.0, ge=-MAX_ADVANCER_MM_S, le=MAX_ADVANCER_MM_S)
-    field_mt: float | None = Field(default=None, ge=0.0, le=20.0)
+    torque_norm: tuple[_Unit, _Unit] | None = None
+    advancer_mm_s: SFloat = Field(default=0.0, ge=-MAX_ADVANCER_MM_S, le=MAX_ADVANCER_MM_S)
+    field_mt: SFloat | None = Field(default=None, ge=0.0, le=20.0)
 
 
 class RepetitiveCommand(Message):
     """Switch the repetitive controller on or off (resets its memory)."""
 
     type: Literal["repetitive"] = "repetitive"
-    enabled: bool
+    enabled: StrictBool
 
 
 class EstopCommand(Message):

@@ -110,8 +110,9 @@ class Runtime:
         self.model = model
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.limit_a = cfg.coils.current_limit_a
-        self.supervisor = Supervisor(cfg.safety, cfg.coils.n_coils, self.limit_a, cfg.coils.slew_limit_a_per_s,
-                                     self.period_s)
+        co = cfg.coils
+        self.supervisor = Supervisor(cfg.safety, co.n_coils, self.limit_a, co.slew_limit_a_per_s, self.period_s,
+                                     co.resistance_ohm, co.inductance_h, co.bus_voltage_v, co.voltage_headroom)
         self.m_abs = cfg.tip.m_abs_am2
         self.lever_m = cfg.tip.lever_m
         self._w2m: RigidTransform = cfg.mpem_to_world.inverse()
@@ -524,7 +525,9 @@ class Runtime:
                 "cmd_age_ms": round((t - self.operator.t_received_s) * 1e3, 1)
                 if math.isfinite(self.operator.t_received_s) else None,
             },
-            "controller": info,
+            "controller": {**info, "repetitive_enabled": self.repetitive_enabled,
+                           "field_mt": round(self.field_alignment.field_t * 1e3, 4),
+                           "kp_nm_per_rad": self.attitude.kp_nm_per_rad},
             "trial": self.trial.status() if self.trial is not None else None,
             "truth": truth,
             "events": list(self.events)[-5:],

@@ -3,7 +3,8 @@
 Every period the runtime asks the supervisor for the system state and hands it the currents
 the allocator wants; the supervisor returns the currents that may be written:
 
-- hard clamp ``|i_k| ≤ ī`` (derated by the thermal model) and a slew-rate limit;
+- hard clamp ``|i_k| ≤ ī`` (derated by the thermal model) and a slew-rate limit, never faster
+  than the voltage-limited drive can follow (``L di/dt = v − R i``, ``|v| ≤ V_bus``);
 - per-coil I²t thermal model (7.5 Ω coils): first-order heating ``θ̇ = (i²/i_cont² − θ)/τ_th``;
   the limit is derated above ``derate_start`` and a latched fault raised at ``θ ≥ 1``
   (before the coil overheats);
@@ -42,9 +43,20 @@ def clamp_currents(currents_a: np.ndarray, limit_a: np.ndarray | float) -> np.nd
     return np.clip(i, -np.asarray(limit_a), np.asarray(limit_a))
 
 
-def slew_limit(currents_a: np.ndarray, previous_a: np.ndarray, max_step_a: float) -> np.ndarray:
-    """Limit the change per period to ±max_step_a per coil (A)."""
+def slew_limit(currents_a: np.ndarray, previous_a: np.ndarray, max_step_a: float | np.ndarray) -> np.ndarray:
+    """Limit the change per period to ±max_step_a per coil (A; scalar or per coil)."""
     return previous_a + np.clip(currents_a - previous_a, -max_step_a, max_step_a)
+
+
+def drive_slew_step_a(previous_a: np.ndarray, wanted_a: np.ndarray, resistance_ohm: float, inductance_h: float,
+                      bus_voltage_v: float, headroom: float, dt_s: float) -> np.ndarray:
+    """Largest current change per period (A, per coil) a voltage-limited drive can make:
+    ``L di/dt = v − R i``, ``|v| ≤ V_bus``, using ``headroom`` of the voltage left over the
+    resistive drop — h (V − R|i|)/L away from zero, h (V + R|i|)/L towards it."""
+    ri = resistance_ohm * np.abs(previous_a)
+    away = np.sign(wanted_a - previous_a) == np.sign(previous_a)
+    rate = headroom * np.where(away, np.maximum(bus_voltage_v - ri, 0.0), bus_voltage_v + ri) / inductance_h
+    return rate * dt_s
 
 
 def thermal_step(theta: np.ndarray, currents_a: np.ndarray, i_cont_a: float, tau_s: float, dt_s: float) -> np.ndarray:
@@ -68,6 +80,10 @@ class Supervisor:
     current_limit_a: float
     slew_a_per_s: float
     period_s: float
+    resistance_ohm: float = 7.5
+    inductance_h: float = 0.15
+    bus_voltage_v: float = 400.0
+    voltage_headroom: float = 0.8
     estopped: bool = False
     estop_event: Fault | None = None
     faults: list[Fault] = field(default_factory=list)
@@ -167,7 +183,11 @@ class Supervisor:
         elif self.faults:
             out = slew_limit(np.zeros(self.n_coils), self.last_written_a, self.cfg.fault_ramp_a_per_s * dt)
         else:
-            out = slew_limit(clamp_currents(wanted_a, self.limit_a()), self.last_written_a, self.slew_a_per_s * dt)
+            target = clamp_currents(wanted_a, self.limit_a())
+            step = np.minimum(self.slew_a_per_s * dt, drive_slew_step_a(
+                self.last_written_a, target, self.resistance_ohm, self.inductance_h, self.bus_voltage_v,
+                self.voltage_headroom, dt))
+            out = slew_limit(target, self.last_written_a, step)
             out = clamp_currents(out, self.limit_a())
         self.last_written_a = out
         return out

@@ -31,7 +31,7 @@ from fastapi import Depends, FastAPI, Header, HTTPException, Request, WebSocket,
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 
 from control.config import Config
 from control.messages import (
@@ -39,6 +39,8 @@ from control.messages import (
     MAX_ANGLE_DEG,
     MAX_TORQUE_NM,
     Mode,
+    SFloat,
+    SInt,
     parse_command,
 )
 from control.recording import McapRecorder
@@ -108,20 +110,20 @@ class ModeRequest(Body):
 
 
 class SetpointRequest(Body):
-    alpha_deg: float = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
-    beta_deg: float = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
+    alpha_deg: SFloat = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
+    beta_deg: SFloat = Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
 
 
 class CommandRequest(Body):
     """A teleoperation command over REST: honoured for the deadman time (250 ms) only, like
     one ``/ws/operator`` command message; ``enable`` defaults to true here."""
 
-    seq: int = Field(0, ge=0)
-    enable: bool = True
-    torque_body_nm: tuple[float, float] | None = None
-    torque_norm: tuple[float, float] | None = None
-    advancer_mm_s: float = Field(0.0, ge=-MAX_ADVANCER_MM_S, le=MAX_ADVANCER_MM_S)
-    field_mt: float | None = Field(None, ge=0.0, le=20.0)
+    seq: SInt = Field(0, ge=0)
+    enable: StrictBool = True
+    torque_body_nm: tuple[SFloat, SFloat] | None = None
+    torque_norm: tuple[SFloat, SFloat] | None = None
+    advancer_mm_s: SFloat = Field(0.0, ge=-MAX_ADVANCER_MM_S, le=MAX_ADVANCER_MM_S)
+    field_mt: SFloat | None = Field(None, ge=0.0, le=20.0)
 
     def command(self) -> dict:
         d = {"type": "command", **self.model_dump(exclude_none=True)}

@@ -95,6 +95,9 @@ class ViserView:
         self.latest = latest
         self.max_hz = max_hz
         self.server = viser.ViserServer(host=host, port=port, label="emns-console 3D", verbose=False)
+        # View-only and embedded small in the console: a collapsible panel keeps the scene visible.
+        self.server.gui.configure_theme(control_layout="collapsible", control_width="small", dark_mode=True,
+                                        show_share_button=False)
         self.port = self.server.get_port()
         self.url = f"http://{host}:{self.port}"
         self.world_from_holder: RigidTransform = cfg.world_from_holder

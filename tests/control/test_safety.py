@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from control.config import SafetyConfig
-from control.safety import Supervisor, clamp_currents, slew_limit, thermal_derating, thermal_step
+from control.safety import (
+    Supervisor,
+    clamp_currents,
+    drive_slew_step_a,
+    slew_limit,
+    thermal_derating,
+    thermal_step,
+)
 
 
 def _sup(**kw) -> Supervisor:
@@ -38,13 +45,21 @@ def test_derating_monotone_and_zero_at_limit() -> None:
     assert thermal_derating(np.array([0.85]), 0.85)[0] == pytest.approx(1.0)
 
 
+def test_drive_slew_step_closed_form() -> None:
+    """L di/dt = v − R i, |v| ≤ 400 V, 80 % of the voltage above R i, L = 0.15 H, R = 7.5 Ω, over 10 ms."""
+    prev = np.array([0.0, 40.0, 40.0, -40.0])
+    want = np.array([10.0, 45.0, 0.0, -45.0])
+    step = drive_slew_step_a(prev, want, 7.5, 0.15, 400.0, 0.8, 0.01)
+    np.testing.assert_allclose(step, 0.8 * np.array([400, 400 - 300, 400 + 300, 400 - 300]) / 0.15 * 0.01)
+
+
 def test_filter_clamps_then_estop_zero_in_same_period() -> None:
-    s = _sup()
+    s = _sup(continuous_current_a=1e3)
     out = s.filter_currents(np.array([100.0, -100.0, 10.0]), 0.0)
-    np.testing.assert_allclose(out, [30.0, -30.0, 10.0])  # slew 30 A per period
-    for _ in range(5):
+    np.testing.assert_allclose(out, [21.333333, -21.333333, 10.0], rtol=1e-6)  # drive: 0.8·400 V/0.15 H at 0 A
+    for _ in range(40):
         out = s.filter_currents(np.array([100.0, -100.0, 10.0]), 0.0)
-    np.testing.assert_allclose(out, [45.0, -45.0, 10.0])
+    np.testing.assert_allclose(out, [45.0, -45.0, 10.0])  # the hard clamp, reached within the drive's limits
     s.estop("test", 1.0)
     np.testing.assert_array_equal(s.filter_currents(np.array([40.0, 40.0, 40.0]), 1.0), 0.0)
     assert s.latched and s.fault_list()[0]["code"] == "estop"
