@@ -62,7 +62,7 @@ def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
             }, 10);
             __pad.buttons[5] = 1;
         })()""")
-        time.sleep(10.0)   # warm-up: ring buffers fill (20 s window), JIT settles
+        time.sleep(25.0)   # warm-up past the 20 s plot window (the drawn arrays reach full length), JIT settles
 
         def heap() -> tuple[float, list[float]]:
             """Retained JS heap: the lowest of three post-GC readings 1 s apart (a single reading
