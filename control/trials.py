@@ -30,6 +30,11 @@ TIMESERIES_COLUMNS = [
 ]
 
 
+# What only a batch run can choose (it builds its own twin); the live system keeps its own.
+LIVE_FIXED_FIELDS = ("environment", "tip_distance_m", "tip_position_m", "pose_rate_hz", "pose_source",
+                     "estimator_model")
+
+
 class TrialCancelled(RuntimeError):  # noqa: N818 - the name the server and CLI catch
     """Raised by ``run_trial`` when its cancel event was set."""
 
@@ -150,6 +155,11 @@ class TrialSpec(_Spec):
             raise ValueError("controller: manual needs a torque_profile")
         if self.tip_distance_m is not None and self.tip_position_m is not None:
             raise ValueError("give tip_distance_m or tip_position_m, not both")
+        if self.realtime:
+            fixed = [k for k in LIVE_FIXED_FIELDS if getattr(self, k) is not None]
+            if fixed:
+                raise ValueError(f"a realtime trial runs on the live system as it is: remove {', '.join(fixed)} "
+                                 "(they shape a batch twin only)")
         return self
 
     def tip_position_w(self) -> np.ndarray | None:

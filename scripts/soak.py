@@ -145,7 +145,8 @@ class Soak:
                 self.s.http.post("/api/operator/release", headers={"Authorization": f"Bearer {token}"})
             # now and then, with nobody holding the console, a short realtime trial
             if not self.stop.is_set() and self.rng.random() < 0.5:
-                r = self.s.http.post("/api/trials", json={**SPEC, "duration_s": 2.0, "realtime": True})
+                live = {k: v for k, v in SPEC.items() if k not in ("tip_distance_m", "pose_source")}
+                r = self.s.http.post("/api/trials", json={**live, "duration_s": 2.0, "realtime": True})
                 self.count("realtime_" + ("ok" if r.status_code == 200 else str(r.status_code)))
                 if r.status_code == 200:
                     tid = r.json()["id"]

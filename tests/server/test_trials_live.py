@@ -21,6 +21,7 @@ import pytest
 import yaml
 from websockets.sync.client import connect
 
+from control.trials import LIVE_FIXED_FIELDS
 from tests.server.conftest import ROOT, ServerProc
 
 SPEC_FILE = ROOT / "config" / "trials" / "repetitive_convergence.yaml"
@@ -28,8 +29,9 @@ SPEC_FILE = ROOT / "config" / "trials" / "repetitive_convergence.yaml"
 
 def rt_spec(duration_s: float = 3.0) -> dict:
     spec = yaml.safe_load(SPEC_FILE.read_text())
+    for k in LIVE_FIXED_FIELDS:                         # the live system keeps its own twin and placement
+        spec.pop(k, None)
     spec.update(duration_s=duration_s, realtime=True)
-    assert "pose_source" not in spec                    # the live loop's pose source is used
     return spec
 
 

@@ -3,6 +3,9 @@
 
 import { load as loadYaml } from "../vendor/js-yaml/js-yaml.esm.min.js";
 
+// Spec fields that only shape a batch twin (control/trials.py LIVE_FIXED_FIELDS).
+const LIVE_FIXED = ["environment", "tip_distance_m", "tip_position_m", "pose_rate_hz", "pose_source", "estimator_model"];
+
 const $ = (id) => document.getElementById(id);
 const POLL_MS = 1000;
 
@@ -107,8 +110,12 @@ export class Trials {
       return;
     }
     try {
-      const r = await this.api.call("POST", "/api/trials", { ...spec, realtime }, { auth: false });
-      this.say(`trial ${r.id} started`);
+      const body = { ...spec, realtime };
+      // a live trial runs on the system as it is: what only shapes a batch twin is left out
+      const kept = realtime ? LIVE_FIXED.filter((k) => body[k] != null) : [];
+      kept.forEach((k) => delete body[k]);
+      const r = await this.api.call("POST", "/api/trials", body, { auth: false });
+      this.say(`trial ${r.id} started` + (kept.length ? ` on the live system (its own ${kept.join(", ")})` : ""));
       this.selected = r.id;
       await this.refresh();
     } catch (e) { this.fail("trial")(e); }
