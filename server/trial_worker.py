@@ -29,6 +29,20 @@ from server.registry import TERMINAL, TrialRegistry
 log = logging.getLogger("emns.trials")
 
 
+def _outputs_main(spec_dict: dict, columns: dict, metrics: dict, out_dir: str, q: Any) -> None:
+    """Worker-process entry: write a realtime trial's outputs from its rows (packed as columns)."""
+    try:
+        from pathlib import Path
+
+        from control.trials import TrialSpec, write_outputs
+        from server.loop_process import columns_to_rows
+
+        rows = columns_to_rows(columns)
+        q.put((True, write_outputs(Path(out_dir), TrialSpec.model_validate(spec_dict), rows, metrics)))
+    except Exception as exc:
+        q.put((False, f"{type(exc).__name__}: {exc}"))
+
+
 def _batch_main(spec_dict: dict, cfg_dict: dict, out_dir: str, q: Any, cancel: Any,
                 parent_pid: int | None = None) -> None:
     """Worker-process entry: run one batch trial, report progress/result on ``q``."""
@@ -255,7 +269,11 @@ class TrialManager:
                     state = (res or {}).get("state")
                     result = (res or {}).get("result") or {}
                     if state == "done" and result:
-                        paths = self._write_rt_outputs(tid, res, result.get("metrics") or {})
+                        try:
+                            paths = self._write_rt_outputs(tid, res, result.get("metrics") or {})
+                        except Exception as exc:
+                            self.registry.finish(tid, "failed", error=f"could not write the outputs: {exc}")
+                            continue
                         if recording is not None:
                             paths["recording"] = recording
                         self.registry.finish(tid, "done", metrics=result.get("metrics"), paths=paths)
@@ -269,15 +287,27 @@ class TrialManager:
                 log.exception("realtime trial update")
 
     def _write_rt_outputs(self, tid: str, res: dict, metrics: dict) -> dict[str, str]:
-        """metrics.json, timeseries.csv, figure.png (and spec.json) of a realtime trial."""
-        from control.trials import TrialSpec, write_outputs
-        from server.loop_process import columns_to_rows
-
-        rows = columns_to_rows(res.get("columns") or {})
-        if not rows:
+        """metrics.json, timeseries.csv, figure.png (and spec.json) of a realtime trial, written by
+        a short-lived worker process: the figure's matplotlib state (fonts, caches, ~40 MB) stays
+        out of the long-running server (the soak measured +35 % RSS when it was drawn here)."""
+        columns = res.get("columns") or {}
+        if not columns:
             return {}
-        spec = TrialSpec.model_validate(res["spec"])
-        return write_outputs(self.out_dir(tid), spec, rows, metrics)
+        q = self._ctx.Queue()
+        proc = self._ctx.Process(target=_outputs_main, name=f"emns-outputs-{tid}", daemon=True,
+                                 args=(res["spec"], columns, metrics, str(self.out_dir(tid)), q))
+        proc.start()
+        try:
+            ok, payload = q.get(timeout=120.0)
+        except queue.Empty:
+            ok, payload = False, "timed out writing the trial outputs"
+        finally:
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+        if not ok:
+            raise RuntimeError(payload)
+        return payload
 
     def close(self) -> None:
         self._close_rt_recorder()
