@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from websockets.sync.client import connect
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -133,3 +135,37 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProc]:
         yield s
     finally:
         s.stop()
+
+
+class Telemetry:
+    """A /ws/telemetry client that acks every frame and keeps them all (its own thread)."""
+
+    def __init__(self, server: ServerProc, credit: int = 4) -> None:
+        self.ws = connect(f"{server.ws}/ws/telemetry?credit={credit}")
+        self.frames: list[dict] = []
+        self.recv_t: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                raw = self.ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+            f = json.loads(raw)
+            if f.get("type") == "telemetry":
+                self.frames.append(f)
+                self.recv_t.append(time.time())
+                self.ws.send(json.dumps({"type": "ack", "seq": f["seq"]}))
+
+    def since(self, t_wall: float) -> list[dict]:
+        return [f for f in self.frames if f["loop_wall_t"] >= t_wall]
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ws.close()
+        self._t.join(2)

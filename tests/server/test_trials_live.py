@@ -10,19 +10,16 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from websockets.sync.client import connect
 
 from control.trials import LIVE_FIXED_FIELDS
-from tests.server.conftest import ROOT, ServerProc
+from tests.server.conftest import ROOT, ServerProc, Telemetry
 
 SPEC_FILE = ROOT / "config" / "trials" / "repetitive_convergence.yaml"
 
@@ -33,35 +30,6 @@ def rt_spec(duration_s: float = 3.0) -> dict:
         spec.pop(k, None)
     spec.update(duration_s=duration_s, realtime=True)
     return spec
-
-
-class Telemetry:
-    """A /ws/telemetry client that acks every frame and keeps them all (its own thread)."""
-
-    def __init__(self, server: ServerProc) -> None:
-        self.ws = connect(f"{server.ws}/ws/telemetry?credit=4")
-        self.frames: list[dict] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                raw = self.ws.recv(timeout=0.5)
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-            f = json.loads(raw)
-            if f.get("type") == "telemetry":
-                self.frames.append(f)
-                self.ws.send(json.dumps({"type": "ack", "seq": f["seq"]}))
-
-    def close(self) -> None:
-        self._stop.set()
-        self.ws.close()
-        self._t.join(2)
 
 
 def wait_terminal(server: ServerProc, tid: str, timeout_s: float = 60.0) -> tuple[dict, list[float]]:
