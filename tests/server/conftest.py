@@ -44,7 +44,9 @@ class ServerProc:
         ov["loop"] = {"pose_source": "twin_pose"}
         # these tests check the server's paths, not loop timing (that is the load benchmark's job): on a
         # loaded 2-core machine a few overruns must not latch a fault in the middle of a test
-        ov["safety"] = {"overrun_fault_count": 100, "stall_fault_periods": 50.0}
+        # (a 100+ ms scheduling gap of this VM also ages the pose past the 100 ms pose-loss limit; the
+        # pose-loss path itself is asserted with a dropped camera, here and in tests/control)
+        ov["safety"] = {"overrun_fault_count": 100, "stall_fault_periods": 50.0, "pose_loss_ms": 400.0}
         ov["twin"] = {"amplifier": {"watchdog_ms": 500.0}}
         ov.update(extra_overlay or {})
         self.overlay = tmp / "overlay.yaml"

@@ -56,7 +56,7 @@ def test_realtime_trial_over_rest_to_metrics(server: ServerProc) -> None:
         time.sleep(0.3)
     finally:
         tele.close()
-    assert rec["status"] == "done", rec
+    assert rec["status"] == "done", (rec.get("error"), rec)
     assert rec["realtime"] is True and rec["progress"] == 1.0
     assert any(0.0 < p < 1.0 for p in progress), progress           # progress over REST while running
 
@@ -114,7 +114,7 @@ def test_realtime_trial_refused_while_operator_holds_and_claim_refused_during_tr
     f = server.state()
     assert f["owner"] == "trial" and f["trial"]["status"] == "running"   # the refused claim took nothing
     rec, _ = wait_terminal(server, tid)
-    assert rec["status"] == "done", rec
+    assert rec["status"] == "done", (rec.get("error"), rec)
     assert rec["metrics"]["running_fraction"] > 0.5
 
 
@@ -164,7 +164,7 @@ def test_trial_presets_match_config_files(server: ServerProc) -> None:
     r = server.http.post("/api/trials", json=spec)
     assert r.status_code == 200, r.text
     rec, _ = wait_terminal(server, r.json()["id"], timeout_s=90.0)
-    assert rec["status"] == "done", rec
+    assert rec["status"] == "done", (rec.get("error"), rec)
 
 
 def test_presets_loader_rejects_bad_files(tmp_path: Path) -> None:
