@@ -107,13 +107,8 @@ class TwinCoilDriver(CoilDriver):
         return CoilReadout(measured, t_s, self._status(faults), faults)
 
 
-class TwinMotionCapture(MotionCapture):
-    """Holder markers (``twin.mocap.markers_h_m``) reported in W with isotropic Gaussian noise."""
-
-    def __init__(self, twin: TwinSystem, markers_h_m: np.ndarray, noise_m: float) -> None:
-        self._twin = twin
-        self.markers_h_m = np.asarray(markers_h_m, dtype=float)
-        self.noise_m = float(noise_m)
+class _AlwaysConnected:
+    """Lifecycle of a twin device with no failure modes of its own: always connected and OK."""
 
     def connect(self) -> DeviceStatus:
         return _OK
@@ -123,6 +118,15 @@ class TwinMotionCapture(MotionCapture):
 
     def status(self) -> DeviceStatus:
         return _OK
+
+
+class TwinMotionCapture(_AlwaysConnected, MotionCapture):
+    """Holder markers (``twin.mocap.markers_h_m``) reported in W with isotropic Gaussian noise."""
+
+    def __init__(self, twin: TwinSystem, markers_h_m: np.ndarray, noise_m: float) -> None:
+        self._twin = twin
+        self.markers_h_m = np.asarray(markers_h_m, dtype=float)
+        self.noise_m = float(noise_m)
 
     def read(self, t_s: float) -> MarkerReading:
         twin = self._twin
@@ -132,22 +136,13 @@ class TwinMotionCapture(MotionCapture):
         return MarkerReading(m, t_s, _OK)
 
 
-class TwinAdvancer(Advancer):
+class TwinAdvancer(_AlwaysConnected, Advancer):
     """Motor speed (mm/s, clamped to ±max) → acceleration-limited speed → insertion length."""
 
     def __init__(self, twin: TwinSystem, max_speed_mm_s: float, max_accel_mm_s2: float) -> None:
         self._twin = twin
         self.max_speed_mm_s = float(max_speed_mm_s)
         self.max_accel_mm_s2 = float(max_accel_mm_s2)
-
-    def connect(self) -> DeviceStatus:
-        return _OK
-
-    def close(self) -> None:
-        pass
-
-    def status(self) -> DeviceStatus:
-        return _OK
 
     def write(self, speed_mm_s: float, t_s: float) -> float:
         v = float(speed_mm_s)
