@@ -180,7 +180,7 @@ estimator:                       # delay-aware Kalman filter on (alpha, beta), r
   plant_damping_ratio: 0.40
 
 twin:
-  # The digital twin (DESIGN §3; control/twin/). Its true field model is independent of
+  # The digital twin (docs/architecture.md §3; control/twin/). Its true field model is independent of
   # magnetics.model_file (the controller's), so model mismatch can be studied.
   truth_model_file: navion/Navion_2_Calibration_24-02-2020.yaml
   substep_s: 0.001               # fixed physics substep

@@ -1,6 +1,6 @@
 """Current allocation: coil currents ``i`` (A) for a commanded control torque ``τ_c`` (N m).
 
-Paper Sec. "Convex Current Allocation under Constraints", DESIGN §2.  The allocation matrix
+Paper Sec. "Convex Current Allocation under Constraints", docs/architecture.md §2.  The allocation matrix
 ``Λ(n, p) = J(n) M(|m| n) A(p)`` (Eq. current_to_torque) has ``nᵀΛ = 0`` and rank ≤ 2, so
 the torque and Λ must be given in one frame (the model's, as ``allocation_matrix`` returns
 it) and the realisable torques are the plane ``n⊥``.

@@ -112,7 +112,7 @@ class LoopConfig(Strict):
 
 
 class SafetyConfig(Strict):
-    """Safety limits and watchdog times (DESIGN §6; used by control/safety.py)."""
+    """Safety limits and watchdog times (docs/architecture.md §6; used by control/safety.py)."""
 
     deadman_ms: float = Field(250.0, gt=0.0, le=2000.0)
     pose_loss_ms: float = Field(100.0, gt=0.0, le=2000.0)

@@ -1,4 +1,4 @@
-"""Frames and tip-angle conventions (DESIGN §2, paper Fig. guidewire_frames).
+"""Frames and tip-angle conventions (docs/architecture.md §2, paper Fig. guidewire_frames).
 
 - MPEM frame M: the field model's own frame (+y towards the coils).
 - World frame W: centre of the coil cover, z from the coils into the workspace;

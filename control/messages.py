@@ -1,4 +1,4 @@
-"""Wire messages into the control loop, defined once (DESIGN §7.3–§7.4).
+"""Wire messages into the control loop, defined once (docs/architecture.md §7.3–§7.4).
 
 The same pydantic models validate REST bodies, ``/ws/operator`` messages and trial scripts
 before anything reaches the loop: unknown fields, non-finite or out-of-range numbers are
@@ -50,7 +50,7 @@ class SetpointCommand(Message):
 
 
 class OperatorCommand(Message):
-    """Teleoperation command (deadman semantics, DESIGN §6).
+    """Teleoperation command (deadman semantics, docs/architecture.md §6).
 
     ``enable`` is the deadman button; torque either in N m (body x, y) or normalised to the
     configured maximum (``torque_norm`` in [−1, 1]², radially limited); ``seq`` is echoed in the ack.

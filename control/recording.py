@@ -1,6 +1,6 @@
 """MCAP recordings of live sessions and trials (JSON channels with JSON schemas, Foxglove-readable).
 
-Channels: ``/telemetry`` (one telemetry frame per control period, DESIGN §7.4), ``/commands``
+Channels: ``/telemetry`` (one telemetry frame per control period, docs/architecture.md §7.4), ``/commands``
 (every command offered to the loop and its ack), ``/events`` (claims, faults, loop restarts,
 trial state changes), ``/camera`` (optional, downsampled).  Chunks are finished and the file
 flushed at least every ``flush_interval_s`` (≤ 1 s), so a killed process leaves a file readable
@@ -30,7 +30,7 @@ _OBJECT = {"type": "object"}
 SCHEMAS: dict[str, dict[str, Any]] = {
     "/telemetry": {
         "title": "emns.TelemetryFrame",
-        "description": "One control period of the loop (DESIGN §7.4); SI units unless named otherwise.",
+        "description": "One control period of the loop (docs/architecture.md §7.4); SI units unless named otherwise.",
         "type": "object",
         "properties": {
             "seq": {"type": "integer"}, "t": {"type": "number"}, "state": {"type": "string"},

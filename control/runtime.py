@@ -1,8 +1,8 @@
 """The 100 Hz control loop: one ``step()`` pipeline, a real-time runner and a batch runner.
 
-Every period (DESIGN §1): read devices → track (newest pose) → estimate (delay-aware Kalman)
+Every period (docs/architecture.md §1): read devices → track (newest pose) → estimate (delay-aware Kalman)
 → control (active mode) → allocate (Λ(n, p) = J M A, constrained) → safety (supervisor) →
-write (coils, advancer) → one telemetry frame (DESIGN §7.4).  Sections are timed by name.
+write (coils, advancer) → one telemetry frame (docs/architecture.md §7.4).  Sections are timed by name.
 
 The same ``Runtime.step`` serves the real-time runner (monotonic clock, no drift, overruns
 counted, never bursts to catch up) and the batch runner (the twin's simulated clock, as fast as

@@ -1,4 +1,4 @@
-"""Safety supervisor (DESIGN §6): one place that decides what a fault does.
+"""Safety supervisor (docs/architecture.md §6): one place that decides what a fault does.
 
 Every period the runtime asks the supervisor for the system state and hands it the currents
 the allocator wants; the supervisor returns the currents that may be written:

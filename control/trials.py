@@ -1,4 +1,4 @@
-"""Scripted trials (DESIGN §7.2): a spec, a driver that runs inside the loop, metrics and outputs.
+"""Scripted trials (docs/architecture.md §7.2): a spec, a driver that runs inside the loop, metrics and outputs.
 
 The same ``TrialDriver`` runs in the batch runner (``run_trial``: a fresh twin built from the
 spec, as fast as possible) and inside the live loop (``Runtime.start_trial``).  Outputs in the
@@ -126,7 +126,7 @@ class TorqueProfileSpec(_Spec):
 
 
 class TrialSpec(_Spec):
-    """A scripted trial (DESIGN §7.2; same schema on the CLI and over REST)."""
+    """A scripted trial (docs/architecture.md §7.2; same schema on the CLI and over REST)."""
 
     name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")
     description: str = Field("", max_length=2000)
@@ -326,7 +326,7 @@ def _series(rows: list[dict], key: str) -> np.ndarray:
 
 
 def compute_metrics(rows: list[dict], spec: TrialSpec, loop: dict) -> dict:
-    """The metrics of DESIGN §7.2 (RMSE over the last ``rmse_periods`` reference periods)."""
+    """The metrics of docs/architecture.md §7.2 (RMSE over the last ``rmse_periods`` reference periods)."""
     if not rows:
         raise ValueError("trial produced no samples")
     t = _series(rows, "t_s")

@@ -1,4 +1,4 @@
-"""The FastAPI application (DESIGN §7.3–§7.4): REST, WebSockets, static web console.
+"""The FastAPI application (docs/architecture.md §7.3–§7.4): REST, WebSockets, static web console.
 
 ``create_app(cfg)`` builds the app; its lifespan starts the loop process, the telemetry hub,
 the live-session recorder, the trial registry and workers, the claim-timeout watcher and the
@@ -479,7 +479,7 @@ def create_app(cfg: Config, start_loop: bool = True, web_dir: Path | None = None
             st.registry.close()
 
     app = FastAPI(title="emns-console", version="0.1.0", lifespan=lifespan, responses=ERROR_RESPONSES,
-                  description="REST and WebSocket API of the eMNS micro-guidewire console (DESIGN §7).")
+                  description="REST and WebSocket API of the eMNS micro-guidewire console (docs/architecture.md §7).")
     app.state.st = st
     app.add_middleware(BodyGuard, max_bytes=scfg.max_body_bytes)
 

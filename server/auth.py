@@ -1,4 +1,4 @@
-"""Operator claim and tokens (DESIGN §6): one operator at a time, everyone else read-only.
+"""Operator claim and tokens (docs/architecture.md §6): one operator at a time, everyone else read-only.
 
 ``claim(name)`` hands out a ``secrets.token_urlsafe`` bearer token; control calls present it
 as ``Authorization: Bearer <token>`` (WebSockets: ``?token=`` or a first ``{"type": "auth"}``

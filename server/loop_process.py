@@ -1,4 +1,4 @@
-"""The control loop in its own process (DESIGN §5), and the server's handle on it.
+"""The control loop in its own process (docs/architecture.md §5), and the server's handle on it.
 
 Process structure: the server process (uvicorn, WebSockets, viser, recorder, registry) starts
 one loop process (``multiprocessing`` spawn context) that builds
@@ -28,7 +28,7 @@ loaded machine turns a 4×4 ``expm`` from 0.2 ms into 10–20 ms (threads spinni
 If the loop process dies, the pipes hit EOF, every pending call fails with "loop process
 died", ``LoopProcess.alive`` turns false, and the server reports it; the twin lives in the
 loop process and dies with it (its currents are gone with it; on hardware the amplifier
-firmware watchdog ramps the coils to zero when commands stop, DESIGN §3/§6).  The loop
+firmware watchdog ramps the coils to zero when commands stop, docs/architecture.md §3/§6).  The loop
 process exits when the server dies (its command pipe hits EOF); ``rt.close()`` zeroes currents.
 """
 

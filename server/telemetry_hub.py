@@ -9,7 +9,7 @@ A client without credit gets nothing until it acks, and then only the newest fra
 is ever queued per client, so a slow client sees fewer, fresh frames and can neither slow the
 loop nor the other clients.  Sends are additionally rate-limited to ``telemetry_max_hz``.
 
-Wire format of a telemetry message: the loop's frame (DESIGN §7.4) with three fields spliced in
+Wire format of a telemetry message: the loop's frame (docs/architecture.md §7.4) with three fields spliced in
 front: ``"loop_wall_t"`` (Unix time the loop published it), ``"server_t"`` (Unix time of this
 send) and ``"type": "telemetry"``.
 """

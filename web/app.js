@@ -1,5 +1,5 @@
 // eMNS operator console: wires the status bar, modes, teleoperation (gamepad / keyboard), live
-// plots, 3D view and trials to the server (DESIGN §7.3–§7.5).
+// plots, 3D view and trials to the server (docs/architecture.md §7.3–§7.5).
 //
 // Safety by construction: torque and advancer commands are sent only while the deadman is held
 // (50 Hz); releasing sends one explicit zero; a hidden tab, a lost window focus or a

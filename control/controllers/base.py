@@ -1,6 +1,6 @@
 """The controller interface the runtime calls once per control period (paper Sec. Control).
 
-Frames (DESIGN §2, ``control/frames.py``): tip angles α (about e_Hy) and β (about e_Hx) of the
+Frames (docs/architecture.md §2, ``control/frames.py``): tip angles α (about e_Hy) and β (about e_Hx) of the
 holder frame H; body frame ``R_WB = body_rotation(α, β, r_wh)`` with ``e_Bz = n``.  The paper's R
 (world → body) is ``R_WB.T``.  Only the body x, y torque components are realisable; to first
 order a positive τ_Bx increases β and a positive τ_By increases α.

@@ -5,7 +5,7 @@ modelled as
 
     b_meas = R_s (Σ_c A_c(p) i_c + b_off(p)),
 
-with ``A_c`` the MPEM field per ampere of coil ``c`` (paper Eq. current_to_field, DESIGN §2), ``b_off``
+with ``A_c`` the MPEM field per ampere of coil ``c`` (paper Eq. current_to_field, docs/architecture.md §2), ``b_off``
 the current-independent ``Offset`` coil and ``R_s`` an optional small rotation of each sensor's axes
 (``--sensor-axes``).  Units: positions m, fields T, currents A; errors are reported in mT as the RMS of
 the vector error norm over rows.

@@ -3,7 +3,7 @@
 Per coil a list of axisymmetric sources at position ``s`` with unit axis ``z`` and
 coefficients ``B_n`` (n = 1 dipole, 2 quadrupole, 3 octopole).  Each source contributes
 the scalar potential ``Φ = Σ_n B_n r^-(n+1) P_n(u)``, ``r = p − s``, ``u = r̂·z`` and the
-field ``b = −∇Φ`` per ampere (paper Eq. current_to_field, DESIGN §2):
+field ``b = −∇Φ`` per ampere (paper Eq. current_to_field, docs/architecture.md §2):
 
     b = B_n r^-(n+2) [ ((n+1) P_n(u) + u P_n'(u)) r̂ − P_n'(u) z ]
 

@@ -1,5 +1,5 @@
 """Dipole wrench and the torque allocation matrix (paper Eqs. field_to_torque, jacobian,
-current_to_torque; DESIGN §2).  Every quantity in one frame (the model's), SI units."""
+current_to_torque; docs/architecture.md §2).  Every quantity in one frame (the model's), SI units."""
 
 from __future__ import annotations
 

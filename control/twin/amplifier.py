@@ -1,5 +1,5 @@
 """Current-amplifier model of the twin: closed current loop, voltage-limited slew, field gain
-saturation (DESIGN §3; paper Sec. Electromagnetic Navigation System: −3 dB at 24.5 Hz for 5 A).
+saturation (docs/architecture.md §3; paper Sec. Electromagnetic Navigation System: −3 dB at 24.5 Hz for 5 A).
 
 Per coil the closed loop is second order in the current ``i`` and its rate ``w = di/dt``,
 ``ẇ = ωn² (u − i) − 2ζ ωn w`` (ζ = 1/√2: Butterworth, −3 dB exactly at ωn), discretised

@@ -1,4 +1,4 @@
-"""The twin's stereo cameras (DESIGN §3): two calibrated pinhole cameras, 1440×1080 8-bit,
+"""The twin's stereo cameras (docs/architecture.md §3): two calibrated pinhole cameras, 1440×1080 8-bit,
 LED backlight (dark magnet on a bright, slightly vignetted background), shot and read noise,
 slight optical blur, occasional air bubbles (dark rings/discs) and refraction smudges (faint
 elongated blobs), and the 9 mm × 0.6 mm tubular magnet rendered at its true pose.

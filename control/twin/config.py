@@ -1,4 +1,4 @@
-"""Config models of the ``twin:`` section (the digital twin, DESIGN §3).
+"""Config models of the ``twin:`` section (the digital twin, docs/architecture.md §3).
 
 ``control/config.py`` imports this module while it builds ``Config``; to avoid an import cycle
 the models derive from a local base with exactly the settings of ``control.config.Strict``
@@ -28,7 +28,7 @@ class GuidewirePreset(_Strict):
     damping ``c = 2 D ω0 J`` (N m s/rad); ``delay_s`` is the total delay of the chain
     (command hold + amplifier + command transport + camera), see ``control.twin.system``.
     ``rest_alpha_deg``/``rest_beta_deg`` rotate the rest direction away from the local
-    centreline tangent (the tip angles' convention, DESIGN §2)."""
+    centreline tangent (the tip angles' convention, docs/architecture.md §2)."""
 
     K_rad_per_nm: float = Field(gt=0.0)
     f0_hz: float = Field(gt=0.0, le=200.0)
@@ -209,7 +209,7 @@ class VesselConfig(_Strict):
 
 
 class TwinConfig(_Strict):
-    """The digital twin (DESIGN §3)."""
+    """The digital twin (docs/architecture.md §3)."""
 
     # The twin's true field: independent of magnetics.model_file (the controller's model).
     truth_model_file: Path = Path("navion/Navion_2_Calibration_24-02-2020.yaml")

@@ -4,7 +4,7 @@
   zero-order-held setpoint, with the bus-voltage rate limit, the output current limit, the
   watchdog ramp, a faulted coil (output decays with the coil's L/R) and a stuck coil (frozen).
   A closed-form fast path covers the common case (constant setpoint, no limit active).
-- ``tip_chunk``: n substeps of the tip's rotation on S² about the pivot (DESIGN §3):
+- ``tip_chunk``: n substeps of the tip's rotation on S² about the pivot (docs/architecture.md §3):
   ``J ω̇ = Π_n(τ_c + τ_el) − c ω``, ``ṅ = ω × n``, ω ⟂ n, with the magnetic effective torque
   ``τ_c = m × b + ℓ n × f``, ``f = (∇b) m`` (gradient symmetric), ``m = |m| n``, i.e.
   ``τ_c = |m| n × b + ℓ |m| n × (∇b) n``, and the elastic restoring torque

@@ -1,4 +1,4 @@
-"""The digital twin (DESIGN §3): amplifiers, true field, guidewire tip, advancer, vessel phantom,
+"""The digital twin (docs/architecture.md §3): amplifiers, true field, guidewire tip, advancer, vessel phantom,
 motion capture and (if available) the rendered stereo cameras, advanced on a fixed substep.
 
 ``TwinSystem(cfg, seed, preset)`` holds all physical state.  Its devices (``coils``, ``cameras``,
@@ -458,7 +458,7 @@ class TwinSystem:
         return t.apply(self.magnet_position_h()), t.apply_vector(np.asarray(self._n))
 
     def true_tip_angles_rad(self) -> tuple[float, float]:
-        """(α, β) of the true axis with respect to the holder (DESIGN §2)."""
+        """(α, β) of the true axis with respect to the holder (docs/architecture.md §2)."""
         nx, ny, nz = self._n
         return math.atan2(nx, nz), math.asin(max(-1.0, min(1.0, -ny)))
 

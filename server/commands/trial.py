@@ -1,4 +1,4 @@
-"""``emns trial run SPEC.yaml --out DIR``: a scripted trial on the batch twin (DESIGN §7.2)."""
+"""``emns trial run SPEC.yaml --out DIR``: a scripted trial on the batch twin (docs/architecture.md §7.2)."""
 
 from __future__ import annotations
 

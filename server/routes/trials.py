@@ -54,7 +54,7 @@ def load_presets(directory: Path) -> list[dict[str, Any]]:
 
 
 class TrialRequest(TrialSpec):
-    """A trial spec (DESIGN §7.2) plus ``realtime``: true drives the live system (refused while an
+    """A trial spec (docs/architecture.md §7.2) plus ``realtime``: true drives the live system (refused while an
     operator holds it), false runs a separate batch twin as fast as possible."""
 
 

@@ -1,4 +1,4 @@
-"""The 100 Hz runtime on the batch twin: control behaviour and every safety path (DESIGN §6),
+"""The 100 Hz runtime on the batch twin: control behaviour and every safety path (docs/architecture.md §6),
 each fault injected through the twin's fault knobs."""
 
 from __future__ import annotations

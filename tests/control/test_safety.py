@@ -1,4 +1,4 @@
-"""Safety supervisor: clamps, slew, thermal model, latches (DESIGN §6), against closed forms."""
+"""Safety supervisor: clamps, slew, thermal model, latches (docs/architecture.md §6), against closed forms."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Trial specs: the schema of DESIGN §7.2 and its refusals."""
+"""Trial specs: the schema of docs/architecture.md §7.2 and its refusals."""
 
 from __future__ import annotations
 

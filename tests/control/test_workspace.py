@@ -94,7 +94,7 @@ def test_workspace_command(tmp_path, config: Config) -> None:
     assert np.all(exact >= pinv * (1 - 1e-12)) and np.all(pinv > 0)
     for grid in (pinv, exact, field):
         assert np.all(np.diff(grid, axis=0) < 0)  # every point weaker further from the cover
-    # DESIGN §3 scale: pinv realises ≈ 5.5, 2.2, 1.1 µN m in every direction ⟂ n at the centre
+    # docs/architecture.md §3 scale: pinv realises ≈ 5.5, 2.2, 1.1 µN m in every direction ⟂ n at the centre
     centre = [d["summary"]["pinv_torque_unm"]["centre"] for d in report["distances"]]
     np.testing.assert_allclose(centre, [5.5, 2.2, 1.1], rtol=0.05)
     for d in report["distances"]:

@@ -1,7 +1,7 @@
 """Fault matrix on a running ``emns serve`` (twin, ``server.allow_fault_injection: true``).
 
 Every fault is injected while an operator drives (deadman held at ~40 Hz, currents of several
-amperes).  Each test asserts the safe state DESIGN §6 prescribes — the state, zero commanded
+amperes).  Each test asserts the safe state docs/architecture.md §6 prescribes — the state, zero commanded
 currents and torque, latched until an explicit reset where §6 says so — and measures, from the
 server's own live recording (every frame the loop published, stamped with the loop's wall
 clock), the time from the injection to the safe state and to zero commanded currents.  The

@@ -7,7 +7,7 @@ negative generation modes): no 5xx, the response conforms to the schema (documen
 code, content type, body schema), and a rejected request (4xx) changes nothing — owner, mode,
 reference, latched state, faults, claim holder and trial list are compared before/after.  The
 only calls the anonymous caller may get through are the reads and ``POST /api/estop`` (stopping
-is allowed to anyone, DESIGN §6): after an accepted e-stop the test asserts the safe state
+is allowed to anyone, docs/architecture.md §6): after an accepted e-stop the test asserts the safe state
 (``estop``, zero commanded currents) and resets with its token.  Accepted batch trials are
 cancelled at once, a successful release is followed by a new claim.
 

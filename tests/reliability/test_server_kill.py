@@ -1,5 +1,5 @@
 """The server process SIGKILLed mid-recording, with trials queued, running and done and an operator
-driving.  What must hold (DESIGN §6): the loop process and the batch workers do not outlive the
+driving.  What must hold (docs/architecture.md §6): the loop process and the batch workers do not outlive the
 server (no orphan keeps driving a coil or burning a core), the live recording reads back every
 frame up to its last flush (≤ 1 s before the kill, consecutive ``seq``), the operator commands
 acknowledged before that flush are in it, and a server restarted on the same record directory

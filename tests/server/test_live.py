@@ -1,7 +1,7 @@
 """The live console against a real server (uvicorn subprocess, loop process, twin), real clients.
 
 Oracles: the loop's own telemetry (owner, state, currents, torque command, the operator
-command's age in loop time) and the contracts of DESIGN §6/§7 — never the server's word alone.
+command's age in loop time) and the contracts of docs/architecture.md §6/§7 — never the server's word alone.
 """
 
 from __future__ import annotations

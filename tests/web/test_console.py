@@ -1,4 +1,4 @@
-"""The operator console in Chromium against a real ``emns serve`` on the twin (DESIGN §6, §7.3–§7.5).
+"""The operator console in Chromium against a real ``emns serve`` on the twin (docs/architecture.md §6, §7.3–§7.5).
 
 The oracle for the teleoperation tests is the contract itself: the radial deadzone and scaling of
 §7.5 computed here in Python from the stick position, compared with the torque the server's

@@ -1,4 +1,4 @@
-// Input mapping: gamepad ("standard" mapping, DESIGN §7.5) and keyboard fallback → operator command.
+// Input mapping: gamepad ("standard" mapping, docs/architecture.md §7.5) and keyboard fallback → operator command.
 // Pure functions, no DOM: axes/buttons in, a command {enable, torque_norm [x, y], advancer_norm} out.
 //
 // Standard mapping indices (https://w3c.github.io/gamepad/#remapping):
