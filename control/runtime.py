@@ -13,25 +13,23 @@ drive them.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from control.allocation import QpAllocator, allocate, allocate_field
+from control.backend import Backend, build_backend
 from control.config import Config, LoopConfig
 from control.controllers.attitude import ReducedAttitudeController
 from control.controllers.base import ControlOutput, ControlState
 from control.controllers.field_alignment import FieldAlignmentController
 from control.controllers.manual import ManualTorqueController, limit_radial
 from control.controllers.repetitive import RepetitiveController
-from control.devices import Advancer, Clock, CoilDriver
 from control.estimation import DelayAwareKalman, omega_body_from_rates
 from control.frames import RigidTransform, angles_from_n, body_rotation, cross3, n_from_angles, rotation_angle_deg
 from control.magnetics import MpemModel, load_mpem
@@ -46,7 +44,7 @@ from control.messages import (
     SetpointCommand,
     parse_command,
 )
-from control.pose_source import PoseMeasurement, PoseSource
+from control.pose_source import PoseMeasurement
 from control.safety import Supervisor
 
 SECTIONS = ("read", "track", "estimate", "control", "allocate", "safety", "write", "telemetry")
@@ -81,23 +79,6 @@ class CycleTimer:
     @property
     def total_us(self) -> float:
         return float(sum(self.marks.values()))
-
-
-@dataclass
-class Backend:
-    """What the runtime drives: clock, devices, a pose source and (for the twin) the truth."""
-
-    clock: Clock
-    coils: CoilDriver
-    advancer: Advancer
-    pose: PoseSource
-    twin: Any = None
-    closers: list = field(default_factory=list)
-
-    def close(self) -> None:
-        for c in [self.pose, self.coils, self.advancer, *self.closers]:
-            with contextlib.suppress(Exception):
-                c.close()
 
 
 class Runtime:
@@ -672,45 +653,6 @@ def loop_stats(period_errors_ms, compute_ms, overruns: int, periods: int, skippe
 
 
 # --- construction -------------------------------------------------------------------------------
-
-
-def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | None = None) -> Backend:
-    """The configured backend (the digital twin by default) with its clock and pose source."""
-    if cfg.loop.backend != "twin":
-        raise ValueError(f"unknown backend {cfg.loop.backend!r}")
-    from control.devices import make_device
-    from control.twin.clock import MonotonicClock, SimClock
-    from control.twin.system import TwinSystem
-
-    clock = MonotonicClock() if realtime else SimClock()
-    use_images = cfg.loop.pose_source == "images"
-    twin = TwinSystem(cfg, seed=seed, preset=preset, clock=clock, cameras=use_images)
-    coils = make_device("coils", "twin", twin=twin)
-    advancer = make_device("advancer", "twin", twin=twin)
-    for d in (coils, advancer):
-        st = d.connect()
-        if not st.ok:
-            raise RuntimeError(f"device failed to connect: {st.message}")
-    if use_images:
-        from control.pose_source import ImagePoseSource
-        from control.tracking.camera_model import StereoCalibration
-        from control.tracking.registration import HolderRegistration
-        from control.tracking.tracker import StereoTracker
-
-        cams = make_device("cameras", "twin", twin=twin)
-        cams.connect()
-        mocap = make_device("mocap", "twin", twin=twin)
-        mocap.connect()
-        tracker = StereoTracker(StereoCalibration.from_config(cfg.cameras), cfg.tracking)
-        registration = HolderRegistration(np.asarray(cfg.twin.mocap.markers_h_m, dtype=float))
-        pose: PoseSource = ImagePoseSource(cams, tracker, registration, mocap)
-        closers = [mocap]
-    else:
-        from control.twin.pose_sensor import TwinPoseSensor
-
-        pose = TwinPoseSensor(twin, seed=seed)
-        closers = []
-    return Backend(clock=clock, coils=coils, advancer=advancer, pose=pose, twin=twin, closers=closers)
 
 
 def build_runtime(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | None = None) -> Runtime:
