@@ -14,11 +14,12 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError
 
 from control.controllers.config import ControllersConfig
 from control.estimation import EstimatorConfig
 from control.frames import RigidTransform
+from control.schema import Rotation3, StrictModel, format_validation_error
 from control.sysid.multisine import SysidConfig
 from control.tracking.config import CamerasConfig, TrackingConfig
 from control.twin.config import TwinConfig
@@ -28,34 +29,20 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 
-class Strict(BaseModel):
-    """Base of every config model: unknown keys and non-finite numbers are errors."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-def _rotation(v: list[list[float]]) -> list[list[float]]:
-    r = np.asarray(v, dtype=float)
-    if r.shape != (3, 3):
-        raise ValueError("rotation must be a 3x3 matrix")
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0.999:
-        raise ValueError("rotation must be a proper rotation matrix (orthonormal, det = +1)")
-    return v
 
-
-class TransformConfig(Strict):
+class TransformConfig(StrictModel):
     """``x_to = rotation · x_from + translation_m``."""
 
-    rotation: list[list[float]] = Field(default_factory=lambda: np.eye(3).tolist())
+    rotation: Rotation3 = Field(default_factory=lambda: np.eye(3).tolist())
     translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    _check_rot = field_validator("rotation")(_rotation)
 
     def transform(self) -> RigidTransform:
         return RigidTransform(np.asarray(self.rotation, dtype=float), np.asarray(self.translation_m, dtype=float))
 
 
-class MagneticsConfig(Strict):
+class MagneticsConfig(StrictModel):
     """Field models: the one the controller allocates with (and the twin's truth lives in ``twin``)."""
 
     model_file: Path = Path("navion/Navion_2_Calibration_24-02-2020.yaml")
@@ -64,7 +51,7 @@ class MagneticsConfig(Strict):
     )
 
 
-class CoilsConfig(Strict):
+class CoilsConfig(StrictModel):
     """Coil hardware limits (Navion: 7.5 Ω coils; the paper's amplifiers run 45 A)."""
 
     n_coils: int = Field(3, ge=1, le=8)
@@ -78,7 +65,7 @@ class CoilsConfig(Strict):
     voltage_headroom: float = Field(0.8, gt=0.0, le=1.0)
 
 
-class TipConfig(Strict):
+class TipConfig(StrictModel):
     """The tip magnet: 0.6 mm × 9 mm tube, 2.47 mm³, b_r = 0.28 T → |m| ≈ 5.5e-4 A m²."""
 
     m_abs_am2: float = Field(5.5e-4, gt=0.0)
@@ -87,7 +74,7 @@ class TipConfig(Strict):
     magnet_diameter_m: float = Field(0.0006, gt=0.0)
 
 
-class HolderConfig(Strict):
+class HolderConfig(StrictModel):
     """Holder frame H in W (registered by motion capture on hardware; nominal here)."""
 
     world_from_holder: TransformConfig = TransformConfig(
@@ -95,14 +82,14 @@ class HolderConfig(Strict):
     )
 
 
-class AllocationConfig(Strict):
+class AllocationConfig(StrictModel):
     """Torque allocation (paper Eq. regularized_allocation)."""
 
     method: Literal["constrained", "pinv", "clip"] = "constrained"
     epsilon: float = Field(1e-6, gt=0.0, lt=1.0)
 
 
-class LoopConfig(Strict):
+class LoopConfig(StrictModel):
     """The control loop (``loop:``)."""
 
     rate_hz: float = Field(100.0, gt=1.0, le=1000.0)
@@ -111,7 +98,7 @@ class LoopConfig(Strict):
     reference_period_s: float = Field(4.0 / 3.0, gt=0.0)
 
 
-class SafetyConfig(Strict):
+class SafetyConfig(StrictModel):
     """Safety limits and watchdog times (docs/architecture.md §6; used by control/safety.py)."""
 
     deadman_ms: float = Field(250.0, gt=0.0, le=2000.0)
@@ -128,7 +115,7 @@ class SafetyConfig(Strict):
     arm_delay_s: float = Field(1.0, ge=0.0, le=30.0)
 
 
-class Config(Strict):
+class Config(StrictModel):
     """The whole system."""
 
     magnetics: MagneticsConfig = MagneticsConfig()
@@ -186,13 +173,6 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config {path}: top level must be a mapping")
     return data
 
-
-def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(x) for x in err["loc"])
-        parts.append(f"{prefix}{loc}: {err['msg']}")
-    return "; ".join(parts)
 
 
 def config_from_dict(data: dict[str, Any]) -> Config:

@@ -32,19 +32,18 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from scipy.linalg import expm
 
 from control.frames import body_rotation, rot_y
+from control.schema import StrictModel
 
 _T_EPS_S = 1e-9
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-class EstimatorConfig(_Strict):
+class EstimatorConfig(StrictModel):
     """The ``estimator:`` section (units in the names).
 
     ``measurement_delay_ms`` is what the runtime subtracts from a pose's arrival time when the

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, StrictBool, TypeAdapter
+from pydantic import BaseModel, Field, Strict, StrictBool, TypeAdapter
+
+from control.schema import StrictModel
 
 Mode = Literal["idle", "manual", "attitude", "field_alignment"]
 State = Literal["idle", "running", "hold", "fault", "estop"]
@@ -30,8 +32,8 @@ SInt = Annotated[int, Strict()]
 _Unit = Annotated[SFloat, Field(ge=-1.0, le=1.0)]
 
 
-class Message(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+class Message(StrictModel):
+    """Base of every command message (strict: unknown fields and non-finite numbers are errors)."""
 
 
 class ModeCommand(Message):

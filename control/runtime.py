@@ -46,6 +46,7 @@ from control.messages import (
 )
 from control.pose_source import PoseMeasurement
 from control.safety import Supervisor
+from control.schema import format_validation_error
 
 SECTIONS = ("read", "track", "estimate", "control", "allocate", "safety", "write", "telemetry")
 
@@ -152,8 +153,7 @@ class Runtime:
         try:
             msg = cmd if isinstance(cmd, BaseModel) else parse_command(cmd)
         except ValidationError as exc:
-            errs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
-            return {"ok": False, "error": f"invalid command: {errs}", "seq": None}
+            return {"ok": False, "error": f"invalid command: {format_validation_error(exc)}", "seq": None}
         seq = getattr(msg, "seq", None)
         err = self._check_permission(msg, source)
         if err:

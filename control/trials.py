@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from control.config import Config, config_from_dict, deep_merge, load_config_dict
+from control.schema import StrictModel
 
 TIMESERIES_COLUMNS = [
     "t_s", "alpha_deg", "beta_deg", "alpha_ref_deg", "beta_ref_deg",
@@ -39,11 +40,9 @@ class TrialCancelled(RuntimeError):  # noqa: N818 - the name the server and CLI 
     """Raised by ``run_trial`` when its cancel event was set."""
 
 
-class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-class ReferenceSpec(_Spec):
+class ReferenceSpec(StrictModel):
     """Sinusoidal tip-angle reference ``offset + amplitude sin(2π f t)`` on one axis (the other at its offset)."""
 
     axis: Literal["alpha", "beta"] = "alpha"
@@ -61,18 +60,18 @@ class ReferenceSpec(_Spec):
         return (v, o) if self.axis == "alpha" else (o, v)
 
 
-class RepetitiveSpec(_Spec):
+class RepetitiveSpec(StrictModel):
     enabled: bool = True
     gain: float = Field(0.3, ge=0.0, le=2.0)
     lead_ms: float = Field(65.0, ge=0.0, le=1000.0)
     window: int = Field(17, ge=1, le=101)
 
 
-class FieldAlignmentSpec(_Spec):
+class FieldAlignmentSpec(StrictModel):
     field_mt: float = Field(3.0, gt=0.0, le=50.0)
 
 
-class GainsSpec(_Spec):
+class GainsSpec(StrictModel):
     """Attitude gains; ``kp_match_field_mt`` sets k_p = |m| ‖b‖ (stiffness of a field-alignment run)."""
 
     kp_nm_per_rad: float | None = Field(None, gt=0.0)
@@ -80,7 +79,7 @@ class GainsSpec(_Spec):
     kp_match_field_mt: float | None = Field(None, gt=0.0)
 
 
-class TorqueProfileSpec(_Spec):
+class TorqueProfileSpec(StrictModel):
     """Open-loop body torque for ``controller: manual`` (β is driven by τ_x, α by τ_y)."""
 
     shape: Literal["step", "sine", "multisine"] = "step"
@@ -125,7 +124,7 @@ class TorqueProfileSpec(_Spec):
         return multisine_period(cfg.samples_per_period, lines, phases, abs(self.amplitude_nm))
 
 
-class TrialSpec(_Spec):
+class TrialSpec(StrictModel):
     """A scripted trial (docs/architecture.md §7.2; same schema on the CLI and over REST)."""
 
     name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")

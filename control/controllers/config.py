@@ -7,20 +7,18 @@ repeated here so that ``control.config`` can import this module without an impor
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
+
+from control.schema import StrictModel
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class ManualConfig(_Strict):
+class ManualConfig(StrictModel):
     """Operator torque mode: commands are limited radially to this norm (paper: up to 10 µN m)."""
 
     max_torque_nm: float = Field(1.0e-5, gt=0.0)
 
 
-class AttitudeConfig(_Strict):
+class AttitudeConfig(StrictModel):
     """Reduced-attitude PD (Eq. reduced_attitude_feedback).
 
     Default k_p = |m| · 3 mT = 1.65e-6 N m/rad, the stiffness of the 3 mT field-alignment benchmark:
@@ -33,7 +31,7 @@ class AttitudeConfig(_Strict):
     kd_nms_per_rad: float = Field(0.0, ge=0.0)
 
 
-class RepetitiveConfig(_Strict):
+class RepetitiveConfig(StrictModel):
     """Repetitive control with phase lead and Q-filter (paper Sec. Repetitive Control).
 
     ``gain`` is dimensionless: torque mode learns ``u += gain · k_p · e`` (N m), field alignment
@@ -53,13 +51,13 @@ class RepetitiveConfig(_Strict):
         return v
 
 
-class FieldAlignmentConfig(_Strict):
+class FieldAlignmentConfig(StrictModel):
     """Field-alignment benchmark: prescribed field magnitude (paper: 3 mT); learns with ``repetitive``."""
 
     field_mt: float = Field(3.0, gt=0.0, le=100.0)
 
 
-class ControllersConfig(_Strict):
+class ControllersConfig(StrictModel):
     """The ``controllers:`` section."""
 
     manual: ManualConfig = ManualConfig()

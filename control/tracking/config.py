@@ -11,14 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
+
+from control.schema import Rotation3, StrictModel
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class CameraCalibration(_Strict):
+class CameraCalibration(StrictModel):
     """One pinhole camera, OpenCV convention: ``x_cam = R x_holder + t`` (metres), pixel
     ``u = K · distort(x_cam / z_cam)``; ``dist`` = (k1, k2, p1, p2[, k3[, k4, k5, k6]])."""
 
@@ -26,7 +24,7 @@ class CameraCalibration(_Strict):
     height: int = Field(gt=0, le=16384)
     K: list[list[float]]
     dist: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
-    R: list[list[float]]
+    R: Rotation3
     t: tuple[float, float, float]
 
     @field_validator("K")
@@ -46,18 +44,9 @@ class CameraCalibration(_Strict):
             raise ValueError("dist must have 4, 5 or 8 coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]])")
         return v
 
-    @field_validator("R")
-    @classmethod
-    def _check_r(cls, v: list[list[float]]) -> list[list[float]]:
-        r = np.asarray(v, dtype=float)
-        if r.shape != (3, 3):
-            raise ValueError("R must be a 3x3 matrix")
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0.999:
-            raise ValueError("R must be a proper rotation matrix (orthonormal, det = +1)")
-        return v
 
 
-class TwinRenderConfig(_Strict):
+class TwinRenderConfig(StrictModel):
     """Image formation of the twin's backlit cameras (8-bit grey levels, DN)."""
 
     background_dn: float = Field(210.0, ge=1.0, le=255.0)     # LED backlight at the image centre
@@ -73,7 +62,7 @@ class TwinRenderConfig(_Strict):
     magnet_diameter_m: float = Field(0.0006, gt=0.0)
 
 
-class OpenCVSourcesConfig(_Strict):
+class OpenCVSourcesConfig(StrictModel):
     """``type: opencv``: two ``cv2.VideoCapture`` sources (device index or video / image-sequence
     path) and the recorded empty frames used as the background reference."""
 
@@ -83,7 +72,7 @@ class OpenCVSourcesConfig(_Strict):
     background_right: Path | None = None
 
 
-class BaslerConfig(_Strict):
+class BaslerConfig(StrictModel):
     """``type: basler`` (pypylon): camera serial numbers (empty: first two found)."""
 
     serial_left: str = ""
@@ -117,7 +106,7 @@ def _default_right() -> CameraCalibration:
         t=(0.0, 0.0, 0.321129257))
 
 
-class CamerasConfig(_Strict):
+class CamerasConfig(StrictModel):
     """The stereo pair: driver ``type``, rate, delivery latency and the two calibrations
     (holder → camera).  The shipped values are the twin's cameras (config/default.yaml)."""
 
@@ -131,7 +120,7 @@ class CamerasConfig(_Strict):
     basler: BaslerConfig = BaslerConfig()
 
 
-class TrackingConfig(_Strict):
+class TrackingConfig(StrictModel):
     """Segmentation gates, triangulation checks and validity rules of the stereo tip tracker."""
 
     threshold_dn: float = Field(40.0, gt=0.0, lt=255.0)      # background − image ≥ this → foreground

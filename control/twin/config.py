@@ -11,16 +11,13 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from control.schema import StrictModel
 from control.twin.faults import FaultsConfig
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class GuidewirePreset(_Strict):
+class GuidewirePreset(StrictModel):
     """Identified torque → angle dynamics ``G(s) = e^{−sT_d} K ω0² / (s² + 2Dω0 s + ω0²)``
     (paper Eq. guidewire_identified_model) and the rest deflection the environment imposes.
 
@@ -70,7 +67,7 @@ def _default_presets() -> dict[str, GuidewirePreset]:
     }
 
 
-class GuidewireConfig(_Strict):
+class GuidewireConfig(StrictModel):
     """The tip's mechanical model: which preset is active and the presets by name."""
 
     preset: str = "water"
@@ -83,7 +80,7 @@ class GuidewireConfig(_Strict):
         return self
 
 
-class AmplifierConfig(_Strict):
+class AmplifierConfig(StrictModel):
     """Current amplifiers (Elmo Gold Drum HV on 7.5 Ω coils, paper Sec. Electromagnetic Navigation System).
 
     A second-order closed current loop (natural frequency = ``bandwidth_hz``, damping ratio
@@ -108,7 +105,7 @@ class AmplifierConfig(_Strict):
     command_latency_s: float | None = Field(None, ge=0.0, le=1.0)
 
 
-class TwinCamerasConfig(_Strict):
+class TwinCamerasConfig(StrictModel):
     """The twin's stereo cameras (the calibrations and renderer live in ``cameras:``)."""
 
     enabled: bool = True
@@ -122,7 +119,7 @@ def _default_markers() -> list[tuple[float, float, float]]:
     ]
 
 
-class MocapConfig(_Strict):
+class MocapConfig(StrictModel):
     """Motion-capture markers rigidly attached to the holder (holder frame, m) and their noise."""
 
     markers_h_m: list[tuple[float, float, float]] = Field(default_factory=_default_markers)
@@ -139,7 +136,7 @@ class MocapConfig(_Strict):
         return v
 
 
-class AdvancerConfig(_Strict):
+class AdvancerConfig(StrictModel):
     """Motorised advancer: insertion length (mm of wire past the vessel entry) from the speed command."""
 
     max_speed_mm_s: float = Field(10.0, gt=0.0)
@@ -147,7 +144,7 @@ class AdvancerConfig(_Strict):
     initial_insertion_mm: float = Field(120.0, ge=0.0)
 
 
-class VesselBranch(_Strict):
+class VesselBranch(StrictModel):
     """One branch of the vessel centreline: a polyline in the holder frame (mm)."""
 
     name: str
@@ -182,7 +179,7 @@ def _default_branches() -> list[VesselBranch]:
     ]
 
 
-class VesselConfig(_Strict):
+class VesselConfig(StrictModel):
     """The vessel phantom: a tree of centreline polylines (holder frame); each child starts at
     its parent's last point."""
 
@@ -208,7 +205,7 @@ class VesselConfig(_Strict):
         return self
 
 
-class TwinConfig(_Strict):
+class TwinConfig(StrictModel):
     """The digital twin (docs/architecture.md §3)."""
 
     # The twin's true field: independent of magnetics.model_file (the controller's model).

@@ -9,14 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from pydantic import BaseModel, ConfigDict
-
-
-class Strict(BaseModel):
-    """Same settings as ``control.config.Strict``; local so that ``control/config.py`` can import
-    the twin's config models (``control.twin.config``) without an import cycle."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+from control.schema import StrictModel
 
 
 @dataclass
@@ -46,7 +39,7 @@ class FaultKnobs:
             setattr(self, f.name, getattr(fresh, f.name))
 
 
-class FaultsConfig(Strict):
+class FaultsConfig(StrictModel):
     """Faults active from the start (``twin.faults`` in the configuration)."""
 
     camera_dropout: bool = False
