@@ -29,10 +29,13 @@ test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check control server tests
+	$(BIN)/ruff check control server tests benchmarks scripts
 
+# Benchmarks (benchmarks/, not in the wheel); e.g. `make bench ONLY="runtime server" DURATION_S=20`.
+ONLY ?=
+DURATION_S ?=
 bench: $(STAMP)
-	$(BIN)/emns bench --out bench.json
+	$(BIN)/emns bench --out bench.json $(if $(ONLY),--only $(ONLY)) $(if $(DURATION_S),--duration-s $(DURATION_S))
 
 # Longer API fuzzing than the bounded run in `make test` (examples per operation, mode and caller).
 FUZZ_EXAMPLES ?= 60

@@ -31,18 +31,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.reliability.conftest import (  # noqa: E402
+from tests.harness import (  # noqa: E402
     Driver,
     Server,
     Telemetry,
-    group_members,
+    abrupt_close,
     n_fds,
     record_figure,
+    recorded_frames,
     rss_kb,
     shm_segments,
 )
-from tests.reliability.test_faults import recorded_frames  # noqa: E402
-from tests.reliability.test_ws_abuse import abrupt_close  # noqa: E402
 
 SPEC = {"name": "soak", "tip_distance_m": 0.437, "pose_source": "twin_pose",
         "reference": {"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75}}
@@ -222,10 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         bursts = overrun_bursts(frames)
         st = res["health_end"]["loop"]["stats"]
     finally:
-        s.stop()
-        time.sleep(1.0)
-        left = group_members(s.pid)
-        s.reap_group()
+        left = s.stop()            # the group's processes still there after the graceful stop
     shm_left = sorted(ring & shm_segments())
 
     def growth(key: str) -> float:

@@ -11,8 +11,6 @@ figures are printed and logged (``docs/reliability.md``), never asserted as hard
 from __future__ import annotations
 
 import contextlib
-import io
-import json
 import os
 import signal
 import socket
@@ -21,10 +19,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 
-from tests.reliability.conftest import Driver, Server, pid_alive, record_figure, wait_for, ws_send
+from tests.harness import Driver, Server, pid_alive, record_figure, recorded_frames, wait_for, ws_send
 
 SETTLE_S = 1.2            # > the recorder's flush interval (0.5 s): the frames are on disk
 
@@ -37,23 +33,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     finally:
         s.stop()
         s.reap_group()
-
-
-def recorded_frames(path: Path | str, t_from: float, t_to: float = float("inf")) -> list[tuple[float, dict]]:
-    """(wall time s, frame) of every /telemetry frame of a recording in [t_from, t_to] (decodes
-    only those; tolerates a truncated tail)."""
-    data = Path(path).read_bytes()
-    topics: dict[int, str] = {}
-    out = []
-    with contextlib.suppress(Exception):
-        for rec in StreamReader(io.BytesIO(data), skip_magic=False).records:
-            if isinstance(rec, Channel):
-                topics[rec.id] = rec.topic
-            elif isinstance(rec, Message) and topics.get(rec.channel_id) == "/telemetry":
-                w = rec.log_time * 1e-9
-                if t_from <= w <= t_to:
-                    out.append((w, json.loads(rec.data)))
-    return out
 
 
 def first(frames: list[tuple[float, dict]], t0: float, pred: Callable[[dict], bool]) -> tuple[float, dict] | None:

@@ -36,7 +36,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from tests.reliability.conftest import Server, record_figure
+from tests.harness import Server, record_figure
 
 FUZZ_EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "4"))
 KEY_ENV = "EMNS_FUZZ_API_KEY"

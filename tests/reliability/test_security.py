@@ -18,7 +18,7 @@ from websockets.sync.client import connect
 import server.auth as auth_mod
 from control.config import load_config
 from server.auth import ClaimError, ClaimManager
-from tests.reliability.conftest import Server, operator_ws, record_figure, ws_send
+from tests.harness import Server, operator_ws, record_figure, ws_send
 
 KEY = "emns-" + secrets.token_urlsafe(24)
 

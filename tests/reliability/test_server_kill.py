@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from control.recording import read_messages
-from tests.reliability.conftest import ROOT, Driver, Server, group_members, record_figure, shm_segments, wait_for
+from tests.harness import ROOT, Driver, Server, group_members, record_figure, shm_segments, wait_for
 
 SPEC = {"name": "kill_probe", "tip_distance_m": 0.437, "pose_source": "twin_pose",
         "reference": {"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75}, "realtime": False}

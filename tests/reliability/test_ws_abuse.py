@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -23,7 +22,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.reliability.conftest import Driver, Server, Telemetry, operator_ws, record_figure, wait_for, ws_send
+from tests.harness import Driver, Server, Telemetry, abrupt_close, operator_ws, record_figure, wait_for, ws_send
 
 MAX_FRAME = 65536          # server.max_body_bytes, passed to uvicorn as ws_max_size
 FLOOD_N = 5000
@@ -53,14 +52,6 @@ def loop_window(h0: dict, h1: dict, wall_s: float) -> dict:
     return {"periods": periods, "nominal": round(wall_s * 100), "overruns": b["overruns"] - a["overruns"],
             "skipped": b["skipped_periods"] - a["skipped_periods"],
             "period_error_p99_ms": b["period_error_ms"]["p99"], "compute_p99_ms": b["compute_ms"]["p99"]}
-
-
-def abrupt_close(ws) -> None:
-    """Drop a client connection without a close handshake (TCP FIN/RST)."""
-    with contextlib.suppress(OSError):
-        ws.socket.shutdown(socket.SHUT_RDWR)
-    with contextlib.suppress(OSError):
-        ws.socket.close()
 
 
 def closed_code(ws, timeout_s: float = 5.0) -> int | None:

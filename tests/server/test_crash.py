@@ -7,14 +7,14 @@ import time
 from pathlib import Path
 
 from control.recording import read_messages
-from tests.server.conftest import ServerProc
+from tests.harness import Server
 
 SPEC = {"name": "crash_probe", "tip_distance_m": 0.437, "pose_source": "twin_pose",
         "reference": {"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75}, "realtime": False}
 
 
 def test_sigkill_recording_and_registry_restart(tmp_path: Path) -> None:
-    a = ServerProc(tmp_path)
+    a = Server(tmp_path)
     done_id = a.http.post("/api/trials", json={**SPEC, "duration_s": 1.0}).json()["id"]
     t_end = time.monotonic() + 90
     while a.http.get(f"/api/trials/{done_id}").json()["status"] != "done" and time.monotonic() < t_end:
@@ -34,7 +34,7 @@ def test_sigkill_recording_and_registry_restart(tmp_path: Path) -> None:
     assert seqs == sorted(seqs)
     assert any(c == "/events" for c, _, _ in msgs)
 
-    b = ServerProc(tmp_path / "b", record_dir=tmp_path / "rec")
+    b = Server(tmp_path / "b", record_dir=tmp_path / "rec")
     try:
         assert b.http.get(f"/api/trials/{done_id}").json()["status"] == "done"
         rec = b.http.get(f"/api/trials/{long_id}").json()

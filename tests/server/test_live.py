@@ -13,12 +13,12 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from tests.server.conftest import ServerProc, Telemetry, auth
+from tests.harness import Server, Telemetry, auth, wait_for
 
 TAU = [2.0e-6, -1.0e-6]
 
 
-def operator_ws(server: ServerProc, token: str):
+def operator_ws(server: Server, token: str):
     ws = connect(f"{server.ws}/ws/operator?token={token}")
     hello = json.loads(ws.recv(timeout=5))
     assert hello["type"] == "hello"
@@ -30,7 +30,7 @@ def send(ws, msg: dict | str) -> dict:
     return json.loads(ws.recv(timeout=5))
 
 
-def test_read_endpoints_and_openapi(server: ServerProc) -> None:
+def test_read_endpoints_and_openapi(server: Server) -> None:
     paths = server.http.get("/openapi.json").json()["paths"]
     for p in ("/api/health", "/api/state", "/api/config", "/api/operator/claim", "/api/operator/release",
               "/api/mode", "/api/setpoint", "/api/command", "/api/estop", "/api/reset", "/api/trials",
@@ -48,7 +48,7 @@ def test_read_endpoints_and_openapi(server: ServerProc) -> None:
     assert server.http.get("/").status_code == 200            # the web console
 
 
-def test_rest_rejections_change_nothing(server: ServerProc) -> None:
+def test_rest_rejections_change_nothing(server: Server) -> None:
     h = server.http
     assert h.put("/api/mode", json={"mode": "manual"}).status_code == 401
     assert h.put("/api/mode", json={"mode": "manual"}, headers=auth("nope")).status_code == 403
@@ -84,7 +84,11 @@ def test_rest_rejections_change_nothing(server: ServerProc) -> None:
     server.wait_state(lambda f: f["owner"] is None)
 
 
-def test_manual_torque_deadman_and_enable_release(server: ServerProc) -> None:
+def zero_torque(f: dict) -> bool:
+    return all(x == 0 for x in f["torque"]["cmd_body_nm"])
+
+
+def test_manual_torque_deadman_and_enable_release(server: Server) -> None:
     tele = Telemetry(server)
     token = server.claim()
     ws = operator_ws(server, token)
@@ -96,41 +100,50 @@ def test_manual_torque_deadman_and_enable_release(server: ServerProc) -> None:
             assert ack["ok"] and ack["seq"] == seq, ack
             time.sleep(0.02)
         t_stop = time.time()
-        time.sleep(0.6)
-        driving = [f for f in tele.frames if f["state"] == "running" and f["operator"]["seq"] >= 5]
+        # wait (on the loop's own frames) for the deadman: a period that still applies command 59
+        # with its age past 250 ms
+        tele.wait(lambda fr: any(g["operator"]["seq"] == 59 and g["operator"]["cmd_age_ms"] > 250.0 for g in fr),
+                  what="a frame past the deadman")
+        frames = tele.snapshot()
+        driving = [f for f in frames if f["state"] == "running" and f["operator"]["seq"] >= 5]
         assert driving, "no running frames"
         f = driving[-1]
         assert f["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6)
         assert max(abs(x) for x in f["currents"]["cmd"]) > 0.1
         # deadman: after the last command, torque is zero once its age exceeds 250 ms (+ one period)
-        after = [g for g in tele.frames if g["loop_wall_t"] >= t_stop - 0.05 and g["operator"]["seq"] == 59]
-        nonzero = [g for g in after if any(abs(x) > 0 for x in g["torque"]["cmd_body_nm"])]
-        zero = [g for g in after if all(x == 0 for x in g["torque"]["cmd_body_nm"])]
+        after = [g for g in frames if g["loop_wall_t"] >= t_stop - 0.05 and g["operator"]["seq"] == 59]
+        nonzero = [g for g in after if not zero_torque(g)]
+        zero = [g for g in after if zero_torque(g)]
         assert zero, "torque never returned to zero after the commands stopped"
         # no torque on any period whose command is older than 250 ms; torque on every younger one
-        # (the first zero period is the first period past 250 ms: ≤ 250 ms + one period when the loop
-        # keeps its rate; the loop's own clock is the oracle, so skipped periods on a loaded machine
-        # do not blur it)
+        # (the loop's own clock is the oracle, so skipped periods on a loaded machine do not blur it)
         assert all(g["operator"]["cmd_age_ms"] <= 250.0 + 1e-6 for g in nonzero)
-        assert all(all(x == 0 for x in g["torque"]["cmd_body_nm"]) for g in after if g["operator"]["cmd_age_ms"] > 250)
+        assert all(zero_torque(g) for g in after if g["operator"]["cmd_age_ms"] > 250)
         assert zero[0]["state"] in ("hold", "fault"), zero[0]["faults"]   # fault only on a stalled, overloaded machine
-        # enable released: zero immediately (the first frame that has applied that command)
+        # enable released: zero from the first period that applied that command
         for seq in range(100, 120):
             send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
             time.sleep(0.02)
         assert send(ws, {"type": "command", "seq": 120, "enable": False, "torque_body_nm": TAU})["ok"]
-        time.sleep(0.3)
-        rel = [g for g in tele.frames if g["operator"]["seq"] == 120]
-        assert rel and all(x == 0 for x in rel[0]["torque"]["cmd_body_nm"]) and rel[0]["operator"]["enable"] is False
-        prev = [g for g in tele.frames if g["operator"]["seq"] == 119]
-        assert prev and prev[-1]["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6)
+        tele.wait(lambda fr: any(g["operator"]["seq"] == 120 for g in fr), what="a frame applying command 120")
+        frames = tele.snapshot()
+        i_rel = next(i for i, g in enumerate(frames) if g["operator"]["seq"] == 120)
+        rel = frames[i_rel]
+        assert zero_torque(rel) and rel["operator"]["enable"] is False
+        # the periods before it that applied a fresh enabled command drove the torque (the loop
+        # applies the newest command, and the telemetry client may miss frames: which seq the last
+        # of them carried is not fixed, so any of 100..119 counts)
+        prev = [g for g in frames[:i_rel] if 100 <= g["operator"]["seq"] < 120
+                and g["operator"]["cmd_age_ms"] <= 250.0 and g["state"] == "running"]
+        assert prev, [(g["operator"], g["state"]) for g in frames[:i_rel] if g["operator"]["seq"] >= 100]
+        assert all(g["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6) for g in prev)
     finally:
         ws.close()
         tele.close()
         server.release(token)
 
 
-def test_operator_ws_junk_is_rejected_and_connection_survives(server: ServerProc) -> None:
+def test_operator_ws_junk_is_rejected_and_connection_survives(server: Server) -> None:
     # wrong token: closed with an error
     bad = connect(f"{server.ws}/ws/operator?token=wrong")
     assert "wrong" in json.loads(bad.recv(timeout=5))["error"]
@@ -169,7 +182,7 @@ def test_operator_ws_junk_is_rejected_and_connection_survives(server: ServerProc
         server.release(token)
 
 
-def test_estop_latched_until_reset_with_token(server: ServerProc) -> None:
+def test_estop_latched_until_reset_with_token(server: Server) -> None:
     token = server.claim()
     hd = auth(token)
     try:
@@ -188,7 +201,7 @@ def test_estop_latched_until_reset_with_token(server: ServerProc) -> None:
         server.release(token)
 
 
-def test_pose_loss_fault_latched(server: ServerProc) -> None:
+def test_pose_loss_fault_latched(server: Server) -> None:
     token = server.claim()
     hd = auth(token)
     ws = operator_ws(server, token)
@@ -212,9 +225,8 @@ def test_pose_loss_fault_latched(server: ServerProc) -> None:
             "pose" in (x["code"] + x["message"]).lower() for x in f["faults"]), timeout_s=3)
         assert not f["tip"]["valid"]
         server.http.post("/api/debug/fault_knobs", json={"clear": True})
-        time.sleep(0.4)
-        f = server.state()
-        assert f["state"] == "fault" and f["tip"]["valid"]                   # pose back, fault latched
+        f = server.wait_state(lambda f: f["tip"]["valid"], what="pose back")
+        assert f["state"] == "fault"                                          # pose back, fault latched
         stop.set()
         th.join(2)
         assert server.http.post("/api/reset", headers=hd).status_code == 200
@@ -227,16 +239,18 @@ def test_pose_loss_fault_latched(server: ServerProc) -> None:
         server.release(token)
 
 
-def test_claim_timeout_releases(server: ServerProc) -> None:
+def test_claim_timeout_releases(server: Server) -> None:
+    t_claim = time.monotonic()
     token = server.claim("vanishing")
     server.wait_state(lambda f: f["owner"] == "operator")
-    time.sleep(5.6)                                      # claim_timeout_s = 5 in the test overlay
-    assert server.http.get("/api/health").json()["operator"]["claimed"] is False
+    # claim_timeout_s = 5 in the harness: released after 5 s without a message, not before
+    wait_for(lambda: server.health()["operator"]["claimed"] is False, 20.0, 0.1, "claim released")
+    assert time.monotonic() - t_claim >= 5.0
     server.wait_state(lambda f: f["owner"] is None)
     assert server.http.put("/api/mode", json={"mode": "manual"}, headers=auth(token)).status_code == 403
 
 
-def test_realtime_trial_refused_while_operator_holds(server: ServerProc) -> None:
+def test_realtime_trial_refused_while_operator_holds(server: Server) -> None:
     token = server.claim()
     try:
         r = server.http.post("/api/trials", json={"name": "rt", "duration_s": 1.0, "realtime": True})
@@ -245,7 +259,7 @@ def test_realtime_trial_refused_while_operator_holds(server: ServerProc) -> None
         server.release(token)
 
 
-def test_batch_trial_to_metrics(server: ServerProc) -> None:
+def test_batch_trial_to_metrics(server: Server) -> None:
     spec = {"name": "short_alpha", "tip_distance_m": 0.437, "duration_s": 2.0, "pose_source": "twin_pose",
             "reference": {"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75}, "realtime": False}
     r = server.http.post("/api/trials", json=spec)
@@ -270,7 +284,7 @@ def test_batch_trial_to_metrics(server: ServerProc) -> None:
     assert server.state()["trial"] is None
 
 
-def test_loop_death_reported_and_reset_restarts(server: ServerProc) -> None:
+def test_loop_death_reported_and_reset_restarts(server: Server) -> None:
     token = server.claim()
     try:
         seq0 = server.state()["seq"]
@@ -285,8 +299,8 @@ def test_loop_death_reported_and_reset_restarts(server: ServerProc) -> None:
         r = server.http.put("/api/mode", json={"mode": "manual"}, headers=auth(token))
         assert r.status_code == 409 and "loop" in r.json()["detail"]
         assert server.http.post("/api/reset", headers=auth(token)).status_code == 200
-        h = server.http.get("/api/health").json()
-        assert h["status"] == "ok" and h["loop"]["starts"] == 2
+        h = wait_for(lambda: (x := server.health())["status"] == "ok" and x, 10.0, 0.05, "health ok after reset")
+        assert h["loop"]["alive"] and h["loop"]["starts"] == 2
         f = server.wait_state(lambda f: f["seq"] < seq0 or f["owner"] == "operator", timeout_s=5)
         assert f["owner"] == "operator"                      # the claim was handed to the new loop
     finally:

@@ -10,10 +10,10 @@ import time
 
 from websockets.sync.client import connect
 
-from tests.server.conftest import ServerProc
+from tests.harness import Server
 
 
-def test_burst_of_commands_newest_wins(server: ServerProc) -> None:
+def test_burst_of_commands_newest_wins(server: Server) -> None:
     token = server.claim()
     ws = connect(f"{server.ws}/ws/operator?token={token}")
     try:

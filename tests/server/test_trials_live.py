@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from control.trials import LIVE_FIXED_FIELDS
-from tests.server.conftest import ROOT, ServerProc, Telemetry
+from tests.harness import ROOT, Server, Telemetry
 
 SPEC_FILE = ROOT / "config" / "trials" / "repetitive_convergence.yaml"
 
@@ -32,7 +32,7 @@ def rt_spec(duration_s: float = 3.0) -> dict:
     return spec
 
 
-def wait_terminal(server: ServerProc, tid: str, timeout_s: float = 60.0) -> tuple[dict, list[float]]:
+def wait_terminal(server: Server, tid: str, timeout_s: float = 60.0) -> tuple[dict, list[float]]:
     """Poll GET /api/trials/{id} until the trial ends; returns the record and the progress seen."""
     seen = []
     t_end = time.monotonic() + timeout_s
@@ -44,7 +44,13 @@ def wait_terminal(server: ServerProc, tid: str, timeout_s: float = 60.0) -> tupl
     return rec, seen
 
 
-def test_realtime_trial_over_rest_to_metrics(server: ServerProc) -> None:
+def frame_after_trial(frames: list[dict]) -> bool:
+    """True once a frame without the trial field follows the last frame that carried it."""
+    with_trial = [i for i, f in enumerate(frames) if f.get("trial")]
+    return bool(with_trial) and any(f.get("trial") is None for f in frames[with_trial[-1] + 1:])
+
+
+def test_realtime_trial_over_rest_to_metrics(server: Server) -> None:
     spec = rt_spec(3.0)
     tele = Telemetry(server)
     try:
@@ -53,7 +59,7 @@ def test_realtime_trial_over_rest_to_metrics(server: ServerProc) -> None:
         assert r.status_code == 200, r.text
         tid = r.json()["id"]
         rec, progress = wait_terminal(server, tid)
-        time.sleep(0.3)
+        tele.wait(frame_after_trial, what="a frame after the trial")
     finally:
         tele.close()
     assert rec["status"] == "done", (rec.get("error"), rec)
@@ -71,7 +77,7 @@ def test_realtime_trial_over_rest_to_metrics(server: ServerProc) -> None:
     assert any(f["state"] == "running" and max(abs(i) for i in f["currents"]["cmd"]) > 0.05 for f in running)
     amp, fr = spec["reference"]["amplitude_deg"], spec["reference"]["frequency_hz"]
     assert max(abs(f["ref"]["alpha_deg"]) for f in running) == pytest.approx(amp, abs=0.2)
-    after = server.state()
+    after = server.wait_state(lambda f: f["trial"] is None and f["owner"] is None, what="trial handed back")
     assert after["trial"] is None and after["owner"] is None and after["mode"] == "idle"
 
     # metrics against the trial's own timeseries (recomputed) and the closed-form reference
@@ -93,7 +99,7 @@ def test_realtime_trial_over_rest_to_metrics(server: ServerProc) -> None:
     assert mc.status_code == 200 and mc.content[:8] == b"\x89MCAP0\r\n"
 
 
-def test_realtime_trial_refused_while_operator_holds_and_claim_refused_during_trial(server: ServerProc) -> None:
+def test_realtime_trial_refused_while_operator_holds_and_claim_refused_during_trial(server: Server) -> None:
     n0 = len(server.http.get("/api/trials").json())
     token = server.claim()
     try:
@@ -104,10 +110,10 @@ def test_realtime_trial_refused_while_operator_holds_and_claim_refused_during_tr
     finally:
         server.release(token)
     server.wait_state(lambda f: f["owner"] is None)
-    r = server.http.post("/api/trials", json=rt_spec(2.0))
+    r = server.http.post("/api/trials", json=rt_spec(4.0))   # long enough to outlast the claim below
     assert r.status_code == 200, r.text
     tid = r.json()["id"]
-    server.wait_state(lambda f: f["owner"] == "trial")
+    server.wait_state(lambda f: f["owner"] == "trial", what="trial owns the loop")
     c = server.http.post("/api/operator/claim", json={"name": "late"})
     assert c.status_code == 409 and "trial" in c.json()["detail"]
     assert server.http.get("/api/health").json()["operator"]["claimed"] is False
@@ -118,7 +124,7 @@ def test_realtime_trial_refused_while_operator_holds_and_claim_refused_during_tr
     assert rec["metrics"]["running_fraction"] > 0.5
 
 
-def test_estop_during_realtime_trial_fails_it(server: ServerProc) -> None:
+def test_estop_during_realtime_trial_fails_it(server: Server) -> None:
     r = server.http.post("/api/trials", json=rt_spec(5.0))
     assert r.status_code == 200, r.text
     tid = r.json()["id"]
@@ -133,19 +139,21 @@ def test_estop_during_realtime_trial_fails_it(server: ServerProc) -> None:
     server.wait_state(lambda f: f["state"] == "idle" and f["owner"] is None)
 
 
-def test_cancel_realtime_trial(server: ServerProc) -> None:
-    r = server.http.post("/api/trials", json=rt_spec(20.0))
+def test_cancel_realtime_trial(server: Server) -> None:
+    r = server.http.post("/api/trials", json=rt_spec(60.0))  # still running whenever the cancel arrives
     assert r.status_code == 200, r.text
     tid = r.json()["id"]
-    server.wait_state(lambda f: f["owner"] == "trial")
-    assert server.http.post(f"/api/trials/{tid}/cancel").status_code == 200
+    server.wait_trial(tid, lambda rec: rec["status"] == "running", timeout_s=20.0, what="trial running")
+    server.wait_state(lambda f: f["owner"] == "trial" and f["trial"] is not None, what="trial owns the loop")
+    c = server.http.post(f"/api/trials/{tid}/cancel")
+    assert c.status_code == 200, (c.text, server.http.get(f"/api/trials/{tid}").json())
     rec, _ = wait_terminal(server, tid, timeout_s=10.0)
     assert rec["status"] == "cancelled", rec
     f = server.wait_state(lambda f: f["trial"] is None)
     assert f["owner"] is None and f["mode"] == "idle"
 
 
-def test_trial_presets_match_config_files(server: ServerProc) -> None:
+def test_trial_presets_match_config_files(server: Server) -> None:
     r = server.http.get("/api/trials/presets")
     assert r.status_code == 200, r.text
     presets = r.json()

@@ -1,5 +1,5 @@
-"""Browser-test fixtures: a real ``emns serve`` on the digital twin (subprocess, free ports on
-127.0.0.1) and Debian's Chromium driven by Playwright, with a scripted virtual gamepad.
+"""Browser-test fixtures: a real ``emns serve`` on the digital twin (``tests/harness.py``) and
+Debian's Chromium driven by Playwright, with a scripted virtual gamepad.
 
 Every page fails its test on a ``console.error`` or an uncaught page error.
 """
@@ -8,21 +8,16 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "tests" / "_artifacts"
+from tests.harness import ROOT, Server
+
+ARTIFACTS = ROOT / "tests" / "_artifacts"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run"]
@@ -64,101 +59,18 @@ INIT_SCRIPT = """
 """
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@dataclass
-class Server:
-    url: str
-    viser_port: int
-    proc: subprocess.Popen
-    log_path: Path
-
-    def get(self, path: str) -> dict:
-        with urllib.request.urlopen(self.url + path, timeout=5) as r:
-            return json.loads(r.read())
-
-    def post(self, path: str, body: dict | None = None, token: str | None = None) -> dict:
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url + path, data=data, method="POST")
-        if data is not None:
-            req.add_header("Content-Type", "application/json")
-        if token:
-            req.add_header("Authorization", f"Bearer {token}")
-        with urllib.request.urlopen(req, timeout=5) as r:
-            return json.loads(r.read() or b"{}")
-
-    def state(self) -> dict:
-        return self.get("/api/state")
-
-    def wait_state(self, pred, timeout_s: float = 5.0, what: str = "condition") -> dict:
-        t_end = time.monotonic() + timeout_s
-        last: dict = {}
-        while time.monotonic() < t_end:
-            try:
-                last = self.state()
-                if pred(last):
-                    return last
-            except (urllib.error.URLError, OSError, ValueError):
-                pass
-            time.sleep(0.02)
-        keys = ("state", "mode", "owner", "faults", "hold_reason", "torque", "operator")
-        raise AssertionError(f"server never reached {what}; last frame: "
-                             f"{json.dumps({k: last.get(k) for k in keys})[:800]}")
-
-
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """``emns serve`` on the twin: ideal pose source (no image pipeline: leaves the CPU to the
-    browser), fault injection allowed (test-only endpoint), viser on its own free port."""
-    tmp = tmp_path_factory.mktemp("emns_serve")
-    port, viser_port = free_port(), free_port()
-    overlay = tmp / "overlay.yaml"
-    overlay.write_text(
-        "loop:\n  pose_source: twin_pose\n"
-        "server:\n  allow_fault_injection: true\n  record_live: false\n"
-        # The browser tests share two cores with Chromium (and, in CI, other suites): loop timing
-        # faults are not what they test (tests/control and tests/server do), so overruns, stalls
-        # and the amplifier watchdog are made tolerant of a loaded machine here.
-        "safety:\n  overrun_fault_count: 101\n  stall_fault_periods: 100.0\n"
-        "twin:\n  amplifier:\n    watchdog_ms: 2000.0\n"
-        # ideal poses need no filtering; it also leaves more of the CPU to the browser
-        "estimator:\n  enabled: false\n"
-    )
-    log_path = tmp / "serve.log"
-    exe = Path(sys.executable).with_name("emns")
-    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "server.cli"]),
-           "serve", "--config", str(overlay), "--port", str(port), "--viser-port", str(viser_port),
-           "--record-dir", str(tmp / "runs")]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    with log_path.open("w") as log:
-        proc = subprocess.Popen(cmd, cwd=tmp, stdout=log, stderr=subprocess.STDOUT, env=env)
-    srv = Server(f"http://127.0.0.1:{port}", viser_port, proc, log_path)
+    """``emns serve`` on the twin (``tests/harness.py``): ideal pose source and no estimator (no
+    image pipeline or filtering: leaves the CPU to the browser), no live recording, fault
+    injection allowed (test-only endpoint), viser on its own free port."""
+    s = Server(tmp_path_factory.mktemp("emns_serve"), {"server": {"record_live": False},
+                                                       "estimator": {"enabled": False}}, viser=True,
+               claim_timeout_s=None)
     try:
-        t_end = time.monotonic() + 90
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"emns serve exited ({proc.returncode}):\n{log_path.read_text()[-3000:]}")
-            try:
-                h = srv.get("/api/health")
-                if h.get("loop", {}).get("alive") and srv.get("/api/state").get("seq", 0) > 0:
-                    break
-            except (urllib.error.URLError, OSError, ValueError):
-                pass
-            if time.monotonic() > t_end:
-                raise RuntimeError(f"emns serve did not come up:\n{log_path.read_text()[-3000:]}")
-            time.sleep(0.25)
-        yield srv
+        yield s
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        s.stop()
 
 
 @pytest.fixture(scope="session")
@@ -204,11 +116,11 @@ class Console:
 def _cleanup(server: Server, token: str | None) -> None:
     """Leave the server as the next test expects it: no claim, no latched E-STOP/fault."""
     if token:
-        with contextlib.suppress(urllib.error.URLError, OSError):
+        with contextlib.suppress(httpx.HTTPError, OSError):
             f = server.state()
             if f.get("state") in ("estop", "fault"):
                 server.post("/api/reset", token=token)
-        with contextlib.suppress(urllib.error.URLError, OSError):
+        with contextlib.suppress(httpx.HTTPError, OSError):
             server.post("/api/operator/release", token=token)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.benchmarks.timing import summary_us, time_calls
+from benchmarks.timing import summary_us, time_calls
 from control.config import load_config
 from control.magnetics import allocation_matrix, load_mpem
 

@@ -1,4 +1,5 @@
-"""Small timing helpers for benchmarks: repeated calls → percentile figures in µs."""
+"""Small timing helpers for benchmarks: repeated calls → percentile figures in µs; percentiles of
+measured samples."""
 
 from __future__ import annotations
 
@@ -32,4 +33,14 @@ def summary_us(samples_us: np.ndarray, target_p99_us: float | None = None) -> di
     if target_p99_us is not None:
         out["target_p99_us"] = target_p99_us
         out["meets_target"] = bool(out["p99_us"] <= target_p99_us)
+    return out
+
+
+def pct(values: list[float] | np.ndarray, qs: tuple[float, ...] = (50, 99, 100)) -> dict[str, float | int]:
+    """Percentiles of ``values`` (rounded to 1e-3, same unit) keyed p50/p95/p99/max, plus n."""
+    a = np.asarray(values, dtype=float)
+    out: dict[str, float | int] = {"n": int(a.size)}
+    for q in qs:
+        key = "max" if q == 100 else f"p{q:g}"
+        out[key] = round(float(np.percentile(a, q)), 3) if a.size else float("nan")
     return out

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.benchmarks.timing import summary_us
+from benchmarks.timing import summary_us
 from control.config import load_config
 from control.twin.system import TwinSystem
 

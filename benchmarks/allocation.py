@@ -15,8 +15,8 @@ import itertools
 
 import numpy as np
 
+from benchmarks.timing import summary_us, time_calls
 from control.allocation import QpAllocator, allocate, allocate_field, allocation_matrix, solve_box_qp_exact
-from control.benchmarks.timing import summary_us, time_calls
 from control.config import load_config
 from control.frames import body_rotation
 from control.magnetics import load_mpem

@@ -1,0 +1,203 @@
+"""Live-loop benchmark (``emns bench --only server``): a real ``emns serve`` on the twin, measured
+from outside, beside the machine's floor.
+
+0. **floor**: an empty 100 Hz sleep-and-spin loop in its own process, ``SCHED_FIFO`` like the
+   control loop: the period error this machine allows at best (:mod:`benchmarks.floor`).
+1. **budget** (issue 13, part 2), for each pose source (``images``, the default, and
+   ``twin_pose``): the default configuration, 8 telemetry viewers that ack every frame, a websocket
+   client on the viser port receiving the 3D view, ``GET /api/state`` at 10 Hz, for ``duration_s``
+   (60 s; shorter with ``--quick`` or ``emns bench --duration-s``).  From the server's live MCAP
+   recording (every frame the loop published): loop compute p50/p99/max, overruns, period error
+   p50/p99/max, each ``timing.sections_us`` section p50/p99, the allocation solve time.
+2. **web load** (shorter): 20 viewers (one slow: holds each frame 0.5 s), an operator at 50 Hz
+   with the deadman held, viser, REST at 20 Hz: fresh-frame latency, the slow client's frame
+   age, the operator's command round trip, and the loop figures again.
+
+The server runs under the harness's ``LOADED_MACHINE`` policy (``tests/harness.py``): on a loaded
+machine a stall would otherwise latch a fault and the rest of the run would time a loop that
+drives nothing.  Overruns are counted whatever the policy, and so are the gaps that the default
+stall threshold would have faulted on.  Targets are printed (PASS/FAIL) beside the figures, never
+asserted; figures depend on the machine's load (``load_average`` is reported).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.floor import timer_floor
+from benchmarks.live_clients import LoadSpec, load_phase
+from benchmarks.timing import pct
+from tests.harness import Server, cpu_s, recorded_frames
+
+#: issue 13 part 2 (compute per pose source), architecture targets (period error, allocation)
+TARGETS = {
+    "compute_p99_ms": {"images": 2.0, "twin_pose": 1.0},
+    "overruns": 0,
+    "period_error_p99_ms": 0.5,
+    "allocate_p99_us": 150.0,
+    "fresh_frame_latency_p95_ms": 30.0,
+    "slow_client_frame_age_max_ms": 100.0,
+}
+BUDGET = LoadSpec(viewers=8, slow_viewer=False, operator=False, rest_hz=10.0)
+WEB_LOAD = LoadSpec(viewers=19, slow_viewer=True, operator=True, rest_hz=20.0)
+DEFAULT_STALL_PERIODS = 5.0        # config/default.yaml safety.stall_fault_periods
+
+
+def window_stats(frames: list[tuple[float, dict]], t0: float, t1: float, period_s: float = 0.01) -> dict[str, Any]:
+    """Loop figures of the frames published in wall-time window [t0, t1]: compute (ms), period
+    error (ms), overruns, skipped periods, per-section time (µs), allocation solve time (µs), the
+    states, the faults, and the gaps between period starts that the default stall threshold
+    (``DEFAULT_STALL_PERIODS`` periods) would have faulted on."""
+    sel = [f for t, f in frames if t0 <= t <= t1]
+    tim = [f.get("timing", {}) for f in sel]
+    states: dict[str, int] = {}
+    for f in sel:
+        states[f["state"]] = states.get(f["state"], 0) + 1
+    sections: dict[str, list[float]] = {}
+    for x in tim:
+        for k, v in (x.get("sections_us") or {}).items():
+            sections.setdefault(k, []).append(v)
+    alloc = [f.get("allocation") or {} for f in sel]
+    solve_all = [a["solve_us"] for a in alloc if a.get("method", "none") != "none" and "solve_us" in a]
+    solve_con = [a["solve_us"] for a in alloc if a.get("active_constraint") and "solve_us" in a]
+    seqs = [f["seq"] for f in sel]
+    gaps_s = np.diff([f["t"] for f in sel]) if len(sel) > 1 else np.zeros(0)
+    return {
+        "periods": len(sel),
+        "expected_periods": round((t1 - t0) / period_s),
+        "periods_skipped": int(seqs[-1] - seqs[0] + 1 - len(sel)) if seqs else 0,
+        "overruns": (tim[-1].get("overruns", 0) - tim[0].get("overruns", 0)) if sel else 0,
+        "compute_ms": pct([x["compute_ms"] for x in tim if "compute_ms" in x]),
+        "period_error_ms": pct([x["period_error_ms"] for x in tim if "period_error_ms" in x]),
+        "sections_us": {k: pct(v, (50, 99)) for k, v in sections.items()},
+        "allocation_solve_us": pct(solve_all, (50, 99, 100)),
+        "constrained_solve_us": pct(solve_con, (50, 99, 100)),
+        "states": states,
+        "faults_seen": sorted({x.get("code") for f in sel for x in f.get("faults") or ()}),
+        "default_threshold_stalls": int((gaps_s > DEFAULT_STALL_PERIODS * period_s + 1e-6).sum()),
+        "max_gap_ms": round(float(gaps_s.max()) * 1e3, 3) if gaps_s.size else float("nan"),
+    }
+
+
+def verdict(value: float, target: float) -> str:
+    return "PASS" if value <= target else "FAIL"
+
+
+def period_verdict(p99_ms: float, floor_p99_ms: float, target_ms: float) -> str:
+    """PASS/FAIL against ``target_ms`` where the machine's floor allows it; where the empty loop
+    itself misses the target, FLOOR (the machine, not the loop, sets the figure)."""
+    if p99_ms <= target_ms:
+        return "PASS"
+    return "FLOOR" if floor_p99_ms > target_ms else "FAIL"
+
+
+def _tri(d: dict) -> str:
+    return f"{d['p50']:.3f}/{d['p99']:.3f}/{d['max']:.3f}"
+
+
+class CpuMeter:
+    """Cores used by the server and its loop process between marks (1.0 = one core busy)."""
+
+    def __init__(self, pids: dict[str, int]) -> None:
+        self.pids = pids
+        self.mark()
+
+    def mark(self) -> None:
+        self._t = time.monotonic()
+        self._c = {k: cpu_s(p) for k, p in self.pids.items()}
+
+    def fractions(self) -> dict[str, float]:
+        dt = time.monotonic() - self._t
+        return {k: round((cpu_s(p) - self._c[k]) / dt, 3) for k, p in self.pids.items()}
+
+
+def one_run(pose_source: str, overlays: list | None, budget_s: float, web_s: float) -> dict[str, Any]:
+    """Start a server with ``pose_source``, run the budget phase then the web-load phase."""
+    with tempfile.TemporaryDirectory(prefix="emns-bench-") as tmp:
+        t_start = time.monotonic()
+        srv = Server(Path(tmp), pose_source=pose_source, fault_injection=False, viser=True, claim_timeout_s=None,
+                     log_level="warning", config_files=[Path(o) for o in overlays or []])
+        try:
+            startup_s = time.monotonic() - t_start
+            time.sleep(1.5)                               # the loop's start-up transient
+            meter = CpuMeter({"server": srv.pid, "loop": srv.loop_pid()})
+            budget = asyncio.run(load_phase(srv, BUDGET, budget_s))
+            cpu_budget = meter.fractions()
+            meter.mark()
+            web = asyncio.run(load_phase(srv, WEB_LOAD, web_s))
+            cpu_web = meter.fractions()
+            health = srv.health()
+            rec = health.get("recording")
+        finally:
+            srv.stop()
+        frames = recorded_frames(rec) if rec else []
+    return {
+        "pose_source": pose_source,
+        "startup_s": round(startup_s, 1),
+        "budget": {**window_stats(frames, *budget.pop("window")), **budget, "cpu_cores": cpu_budget},
+        "web_load": {**window_stats(frames, *web.pop("window")), **web, "cpu_cores": cpu_web},
+        "loop_scheduling": health["loop"]["stats"].get("scheduling", "?"),
+    }
+
+
+def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
+    """Printable lines: each figure beside its target and verdict."""
+    ps, b, w, t = run["pose_source"], run["budget"], run["web_load"], TARGETS
+    fp99 = floor["period_error_ms"]["p99"]
+    tc, tp, ta = t["compute_p99_ms"][ps], t["period_error_p99_ms"], t["allocate_p99_us"]
+    tag = f"[{ps}]"
+    sec = ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}" for k, v in b["sections_us"].items())
+    alloc = b["sections_us"].get("allocate", {"p99": float("nan")})
+    con = b["constrained_solve_us"]
+    lat, slow, rtt = w["fresh_frame_latency_ms"], w["slow_client_frame_age_ms"], w["operator_ack_rtt_ms"]
+    return [
+        f"{tag} budget phase: {b['viewers']} acking viewers, viser, REST {b['rest_hz']:g} Hz, {b['seconds']:.0f} s;"
+        f" {b['periods']}/{b['expected_periods']} periods, loop {run['loop_scheduling']}, startup {run['startup_s']} s",
+        f"{tag} loop compute p50/p99/max {_tri(b['compute_ms'])} ms (target p99 ≤ {tc} ms: "
+        f"{verdict(b['compute_ms']['p99'], tc)})",
+        f"{tag} overruns {b['overruns']} (target {t['overruns']}: {verdict(b['overruns'], t['overruns'])})",
+        f"{tag} period error p50/p99/max {_tri(b['period_error_ms'])} ms, floor p99 {fp99:.3f} ms "
+        f"(target p99 ≤ {tp} ms: {period_verdict(b['period_error_ms']['p99'], fp99, tp)})",
+        f"{tag} sections p50/p99 µs: {sec}",
+        f"{tag} allocate p99 {alloc['p99']:.0f} µs (target ≤ {ta:g} µs: {verdict(alloc['p99'], ta)});"
+        f" constrained solves {con['n']}" + (f", p99 {con['p99']:.0f} µs" if con["n"] else ""),
+        f"{tag} states {b['states']}; faults {b['faults_seen'] or 'none'}; gaps that would stall-fault by default"
+        f" {b['default_threshold_stalls']} (max gap {b['max_gap_ms']:.0f} ms); CPU cores {b['cpu_cores']};"
+        f" fresh-frame latency p95 {b['fresh_frame_latency_ms']['p95']:.1f} ms;"
+        f" viser {b['viser_messages_per_s']} msg/s",
+        f"{tag} web load ({w['seconds']:.0f} s, 20 viewers, operator 50 Hz): compute p99"
+        f" {w['compute_ms']['p99']:.3f} ms, overruns {w['overruns']},"
+        f" period error p99 {w['period_error_ms']['p99']:.3f} ms;"
+        f" fresh-frame latency p50/p95 {lat['p50']:.1f}/{lat['p95']:.1f} ms (target p95 ≤"
+        f" {t['fresh_frame_latency_p95_ms']} ms: {verdict(lat['p95'], t['fresh_frame_latency_p95_ms'])});"
+        f" slow client frame age max {slow['max']:.1f} ms (target ≤ {t['slow_client_frame_age_max_ms']} ms:"
+        f" {verdict(slow['max'], t['slow_client_frame_age_max_ms'])}); operator ack p50/p95"
+        f" {rtt['p50']:.1f}/{rtt['p95']:.1f} ms ({w['operator_commands_refused']} refused)",
+    ]
+
+
+def run(quick: bool = False, config_overlays: list | None = None, duration_s: float | None = None) -> dict[str, Any]:
+    budget_s = duration_s or (8.0 if quick else 60.0)
+    web_s = min(budget_s, 5.0 if quick else 15.0)
+    load_before = [round(x, 2) for x in os.getloadavg()]
+    floor = timer_floor(2.0 if quick else 10.0)
+    runs = {ps: one_run(ps, config_overlays, budget_s, web_s) for ps in ("images", "twin_pose")}
+    out = {"load_average_before": load_before, "load_average_after": [round(x, 2) for x in os.getloadavg()],
+           "cpu_count": os.cpu_count(), "budget_s": budget_s, "web_load_s": web_s, "targets": TARGETS,
+           "empty_loop_floor": floor, "runs": runs}
+    print(f"[server] load average {load_before} on {os.cpu_count()} CPUs", flush=True)
+    fl = floor["period_error_ms"]
+    print(f"[server] machine floor: an empty 100 Hz loop ({floor['scheduling']}) has period error"
+          f" p50/p99/max {_tri(fl)} ms, {floor['late_over_0p5ms_fraction'] * 100:.1f} % of periods > 0.5 ms late",
+          flush=True)
+    for r in runs.values():
+        for line in summary(r, floor):
+            print("[server] " + line, flush=True)
+    return out

@@ -1,0 +1,104 @@
+"""Pure helpers of the live-loop benchmark (``benchmarks/server.py``, ``benchmarks/floor.py``) and
+``emns bench``'s discovery of the benchmarks folder.  Oracles: numpy percentiles of the synthetic
+samples, and counts worked out by hand for the synthetic frames."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.floor import floor_stats
+from benchmarks.server import TARGETS, period_verdict, summary, window_stats
+from benchmarks.timing import pct
+from server.commands.bench import find_repo
+
+
+def test_pct_matches_numpy() -> None:
+    x = np.random.default_rng(3).exponential(2.0, 501)
+    got = pct(x, (50, 95, 100))
+    assert got["n"] == 501
+    assert got["p50"] == pytest.approx(np.percentile(x, 50), abs=5e-4)
+    assert got["p95"] == pytest.approx(np.percentile(x, 95), abs=5e-4)
+    assert got["max"] == pytest.approx(x.max(), abs=5e-4)
+    assert math.isnan(pct([])["p99"]) and pct([])["n"] == 0
+
+
+def synthetic_frames() -> list[tuple[float, dict]]:
+    """seq 0..9 at 10 ms; seq 4 and 5 skipped by the runner; overruns at seq 6 and 8; a 60 ms
+    gap 7 -> 8; seq 2 and 6 hit the current limit (constrained allocation)."""
+    frames, overruns = [], 0
+    for seq in (0, 1, 2, 3, 6, 7, 8, 9):
+        overruns += seq in (6, 8)
+        frames.append((100.0 + seq * 0.01, {
+            "seq": seq, "t": seq * 0.01 + (0.05 if seq >= 8 else 0.0),
+            "state": "running" if seq < 8 else "hold",
+            "faults": [{"code": "overruns"}] if seq == 9 else [],
+            "allocation": {"method": "pinv", "active_constraint": seq in (2, 6), "solve_us": 10.0 * (seq + 1)},
+            "timing": {"period_error_ms": seq * 0.1, "compute_ms": 1.0 + seq, "overruns": overruns,
+                       "sections_us": {"read": 100.0 + seq, "allocate": 200.0 + 10 * seq}}}))
+    return frames
+
+
+def test_window_stats_counts_skips_overruns_sections_and_allocation() -> None:
+    frames = synthetic_frames()
+    w = window_stats(frames, 100.0, 100.0 + 9 * 0.01 + 1e-9)
+    seqs = [0, 1, 2, 3, 6, 7, 8, 9]
+    assert w["periods"] == 8 and w["periods_skipped"] == 2 and w["overruns"] == 2 and w["expected_periods"] == 9
+    assert w["states"] == {"running": 6, "hold": 2} and w["faults_seen"] == ["overruns"]
+    assert w["default_threshold_stalls"] == 1 and w["max_gap_ms"] == pytest.approx(60.0)   # 7 -> 8: 60 ms
+    assert w["period_error_ms"]["max"] == pytest.approx(0.9)
+    assert w["period_error_ms"]["p50"] == pytest.approx(np.percentile([0.1 * s for s in seqs], 50), abs=1e-3)
+    assert w["compute_ms"]["p99"] == pytest.approx(np.percentile([1.0 + s for s in seqs], 99), abs=1e-3)
+    assert set(w["sections_us"]) == {"read", "allocate"}
+    assert w["sections_us"]["allocate"]["p99"] == pytest.approx(np.percentile([200 + 10 * s for s in seqs], 99),
+                                                                abs=1e-3)
+    assert w["allocation_solve_us"]["n"] == 8
+    assert w["constrained_solve_us"]["n"] == 2 and w["constrained_solve_us"]["max"] == pytest.approx(70.0)
+    assert window_stats(frames, 100.025, 100.065)["periods"] == 2          # seq 3 and 6 only
+    empty = window_stats(frames, 200.0, 201.0)
+    assert empty["periods"] == 0 and empty["overruns"] == 0 and math.isnan(empty["compute_ms"]["p99"])
+
+
+def test_period_verdict_names_the_floor() -> None:
+    assert period_verdict(0.4, floor_p99_ms=0.1, target_ms=0.5) == "PASS"
+    assert period_verdict(0.8, floor_p99_ms=0.1, target_ms=0.5) == "FAIL"      # the machine allowed 0.5
+    assert period_verdict(0.8, floor_p99_ms=0.7, target_ms=0.5) == "FLOOR"     # it did not
+
+
+def test_floor_stats() -> None:
+    late = [0.0, 0.1, 0.2, 0.6, 1.0]
+    s = floor_stats(late)
+    assert s["late_over_0p5ms_fraction"] == pytest.approx(0.4)
+    assert s["period_error_ms"]["max"] == pytest.approx(1.0)
+    assert s["period_error_ms"]["p99"] == pytest.approx(np.percentile(late, 99), abs=1e-3)
+
+
+def test_summary_prints_each_target_with_its_verdict() -> None:
+    frames = synthetic_frames()
+    stats = window_stats(frames, 100.0, 100.1)
+    clients = {"seconds": 1.0, "viewers": 8, "rest_hz": 10.0, "cpu_cores": {"server": 0.1},
+               "fresh_frame_latency_ms": pct([1.0, 2.0], (50, 95, 99, 100)), "viser_messages_per_s": 5.0,
+               "slow_client_frame_age_ms": pct([], (50, 100)), "operator_ack_rtt_ms": pct([], (50, 95, 100)),
+               "operator_commands_refused": 0}
+    run = {"pose_source": "twin_pose", "startup_s": 3.0, "loop_scheduling": "SCHED_FIFO 50",
+           "budget": {**stats, **clients}, "web_load": {**stats, **clients}}
+    lines = summary(run, {"period_error_ms": {"p50": 0.0, "p99": 0.05, "max": 0.1}})
+    text = "\n".join(lines)
+    compute = next(ln for ln in lines if "loop compute" in ln)
+    assert f"≤ {TARGETS['compute_p99_ms']['twin_pose']} ms: FAIL" in compute     # p99 ≈ 9.9 ms
+    assert "overruns 2 (target 0: FAIL)" in text
+    assert "floor p99 0.050 ms (target p99 ≤ 0.5 ms: FAIL)" in text             # p99 0.89 ms, floor allowed it
+    assert "allocate p99" in text and "constrained solves 2" in text
+    assert "read 104/109" in text                                                # section p50/p99 in µs
+
+
+def test_find_repo(tmp_path: Path) -> None:
+    here = find_repo(None)
+    assert here is not None and (here / "benchmarks" / "server.py").is_file()
+    assert find_repo(tmp_path) is None                                           # no benchmarks/ there
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "__init__.py").write_text("SUITES = []\n")
+    assert find_repo(tmp_path) == tmp_path.resolve()
