@@ -11,6 +11,7 @@ Angles in radians unless a name says ``_deg``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +76,43 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     b = np.asarray(b, dtype=float)
     c = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of a rotation matrix, w ≥ 0 (Shepperd's method: the largest of
+    the four squared components is computed first, so no branch divides by a small number)."""
+    r = np.asarray(r, dtype=float)
+    tr = float(np.trace(r))
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        q = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
+    elif r[1, 1] > r[2, 2]:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        q = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
+    else:
+        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+        q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
+    n = math.sqrt(sum(x * x for x in q))
+    sign = 1.0 if q[0] >= 0 else -1.0
+    w, x, y, z = (float(sign * c / n) for c in q)
+    return w, x, y, z
+
+
+def frame_from_axis(axis: np.ndarray, column: int = 2) -> np.ndarray:
+    """A rotation whose ``column``-th column is the unit vector along ``axis`` (the other two
+    completed right-handed; which ones is arbitrary but deterministic)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(ref, a)
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    cols = [u, v, a]  # (u, v, a) is right-handed
+    order = {2: (0, 1, 2), 0: (2, 0, 1), 1: (1, 2, 0)}[column]
+    return np.column_stack([cols[k] for k in order])
 
 
 @dataclass(frozen=True)
