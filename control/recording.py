@@ -2,7 +2,10 @@
 
 Channels: ``/telemetry`` (one telemetry frame per control period, docs/architecture.md §7.4), ``/commands``
 (every command offered to the loop and its ack), ``/events`` (claims, faults, loop restarts,
-trial state changes), ``/camera`` (optional, downsampled).  Chunks are finished and the file
+trial state changes), ``/camera`` (optional, downsampled).  With ``foxglove=`` the recorder also
+writes Foxglove's well-known channels (``/tf``, ``/scene``, plots, ``/log``; see
+:mod:`control.foxglove_messages`) from the telemetry frames, so Foxglove's 3D and plot panels show
+a recording as they show the live server.  Chunks are finished and the file
 flushed at least every ``flush_interval_s`` (≤ 1 s), so a killed process leaves a file readable
 up to its last flush; :func:`read_messages` reads such a truncated file (no footer/summary) to
 its last complete chunk.  No web imports here: the batch trial runner records too.
@@ -25,6 +28,8 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+from control.foxglove_messages import FrameDiff, SceneStatic, encoded, frame_messages, static_scene
 
 _OBJECT = {"type": "object"}
 SCHEMAS: dict[str, dict[str, Any]] = {
@@ -69,7 +74,8 @@ class McapRecorder:
     ``flush_interval_s``).  ``write(channel, obj_or_json_bytes, log_time_ns)``."""
 
     def __init__(self, path: Path | str, flush_interval_s: float = 0.5, channels: tuple[str, ...] | None = None,
-                 metadata: dict[str, str] | None = None) -> None:
+                 metadata: dict[str, str] | None = None, foxglove: SceneStatic | None = None,
+                 foxglove_hz: float = 20.0) -> None:
         if not 0.0 < flush_interval_s <= 1.0:
             raise ValueError(f"flush_interval_s must be in (0, 1] s, got {flush_interval_s}")
         self.path = Path(path)
@@ -89,6 +95,15 @@ class McapRecorder:
         self._last_flush = time.monotonic()
         self._closed = False
         self.messages_written = 0
+        # Foxglove well-known channels beside the JSON ones (control.foxglove_messages), from the
+        # /telemetry frames at ≤ foxglove_hz (the JSON channel keeps every period).
+        self._scene = foxglove
+        self._fg_period_ns = int(1e9 / foxglove_hz)
+        self._fg_next_ns = 0
+        self._fg_diff = FrameDiff()
+        self._fg_schemas: dict[str, int] = {}
+        if foxglove is not None:
+            self._write_foxglove("/scene/static", static_scene(foxglove, time.time()), time.time_ns())
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._flusher.start()
@@ -119,6 +134,31 @@ class McapRecorder:
             self.messages_written += 1
             if time.monotonic() - self._last_flush >= self._flush_interval_s:
                 self._flush_locked()
+        if self._scene is not None and channel == "/telemetry" and t_ns >= self._fg_next_ns:
+            self._fg_next_ns = t_ns + self._fg_period_ns
+            frame = obj if isinstance(obj, dict) else json.loads(data)
+            for topic, msg in frame_messages(frame, self._scene, t_ns * 1e-9, self._fg_diff).items():
+                self._write_foxglove(topic, msg, t_ns)
+
+    def _write_foxglove(self, topic: str, msg: Any, t_ns: int) -> None:
+        """One topic's Foxglove message(s), with its schema (protobuf or JSON Schema) registered once."""
+        for schema, encoding, data in encoded(topic, msg):
+            with self._lock:
+                if self._closed:
+                    return
+                cid = self._channels.get(topic)
+                if cid is None:
+                    sid = self._fg_schemas.get(schema.name)
+                    if sid is None:
+                        sid = self._fg_schemas[schema.name] = self._writer.register_schema(
+                            name=schema.name, encoding=schema.encoding, data=schema.data)
+                    cid = self._channels[topic] = self._writer.register_channel(
+                        topic=topic, message_encoding=encoding, schema_id=sid)
+                    self._seq[topic] = 0
+                self._seq[topic] += 1
+                self._writer.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=data,
+                                         sequence=self._seq[topic] & 0xFFFFFFFF)
+                self._dirty = True
 
     def _flush_locked(self) -> None:
         if self._dirty:
@@ -157,7 +197,8 @@ class McapRecorder:
 
 
 def read_messages(path: Path | str, channels: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """(channel, log_time_ns, decoded JSON) of every message in file order.
+    """(channel, log_time_ns, decoded JSON) of every JSON message in file order (the protobuf
+    Foxglove channels are skipped: read them with an MCAP reader and their schemas).
 
     Tolerates a truncated file (killed writer): reading stops silently at the first incomplete
     record, so everything up to the last complete chunk is returned.
@@ -168,9 +209,12 @@ def read_messages(path: Path | str, channels: set[str] | None = None) -> Iterato
     try:
         for rec in reader.records:
             if isinstance(rec, Channel):
-                topics[rec.id] = rec.topic
+                if rec.message_encoding == "json":
+                    topics[rec.id] = rec.topic
             elif isinstance(rec, Message):
-                topic = topics.get(rec.channel_id, f"#{rec.channel_id}")
+                if rec.channel_id not in topics:
+                    continue
+                topic = topics[rec.channel_id]
                 if channels is None or topic in channels:
                     yield topic, rec.log_time, json.loads(rec.data)
             elif isinstance(rec, Schema):

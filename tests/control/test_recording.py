@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -93,3 +94,48 @@ def test_sigkilled_writer_leaves_the_last_second(tmp_path: Path) -> None:
     assert len(msgs) > 100
     assert [m["seq"] for m in msgs] == list(range(len(msgs)))
     assert t_kill - msgs[-1]["wall"] <= 1.0
+
+
+def test_foxglove_channels_beside_the_json_ones(tmp_path: Path, config) -> None:
+    """With a scene, a recording carries foxglove.* schemas (decodable protobuf) at ≤ 20 Hz beside
+    every JSON frame; the JSON reader and the CSV export ignore the binary channels."""
+    from mcap.reader import make_reader
+
+    from control.foxglove_messages import SceneStatic
+    from control.runtime import build_runtime
+
+    rt = build_runtime(config, seed=2, realtime=False, preset="water")
+    path = tmp_path / "fg.mcap"
+    with McapRecorder(path, foxglove=SceneStatic.from_config(config)) as rec:
+        for k in range(50):                      # 0.5 s of periods, 10 ms apart in log time
+            f = rt.step()
+            rec.write("/telemetry", f if isinstance(f, dict) else json.loads(_encode(f)), log_time_ns=k * 10_000_000)
+    rt.close()
+    with path.open("rb") as fh:
+        msgs = list(make_reader(fh).iter_messages())
+    by_topic: dict[str, list] = {}
+    for schema, channel, message in msgs:
+        by_topic.setdefault(channel.topic, []).append((schema, channel, message))
+    assert len(by_topic["/telemetry"]) == 50
+    assert 9 <= len(by_topic["/tf"]) <= 11                     # 20 Hz of 100 Hz frames
+    schema, channel, message = by_topic["/tf"][0]
+    assert schema.name == "foxglove.FrameTransforms" and schema.encoding == "protobuf"
+    assert channel.message_encoding == "protobuf"
+    assert by_topic["/scene/static"][0][0].name == "foxglove.SceneUpdate"
+    assert json.loads(by_topic["/angles"][0][2].data).keys() >= {"alpha_deg", "alpha_ref_deg"}
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(fd)
+    tf = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString(message.data)
+    assert {t.child_frame_id for t in tf.transforms} >= {"holder", "tip"}
+    assert {t for t, _, _ in read_messages(path)} == {"/telemetry", "/angles", "/currents", "/field_torque",
+                                                       "/allocation", "/timing"}
+    assert "telemetry" in {p.stem for p in export_csv(path, tmp_path / "csv").values()}
+
+
+def _encode(frame) -> bytes:
+    from control.telemetry import encode_frame
+
+    return encode_frame(frame)
