@@ -10,31 +10,43 @@ Methods (``allocate(method=...)``):
 - ``pinv``: the Moore–Penrose solution ``i = Λ⁺ τ`` (minimum 2-norm exact realisation), from
   an SVD with a relative rank tolerance; no bounds.
 - ``constrained``: ``i = Λ⁺ τ`` when ``‖i‖∞ ≤ ī``; else the regularised problem
-  (Eq. regularized_allocation) ``min ‖Λi − τ‖² + ε‖Λ‖₂²‖i‖²  s.t. ‖i‖∞ ≤ ī`` solved with
-  OSQP (``QpAllocator``) and verified against the exact active-set enumeration
-  (``solve_box_qp_exact``); the exact solution is used whenever OSQP is inexact.
+  (Eq. regularized_allocation) ``min ‖Λi − τ‖² + ε‖Λ‖₂²‖i‖²  s.t. ‖i‖∞ ≤ ī``, solved exactly
+  by a primal active-set method warm-started from the previous period (``QpAllocator``,
+  ``solve_box_qp``) and certified by its KKT conditions; OSQP, the paper's solver, is the
+  ``osqp`` backend, its answer accepted by the same certificate.  Every constrained result is
+  the certified optimum, not an iterate.
 - ``clip``: componentwise clipping of ``Λ⁺ τ`` (the paper's baseline, 6–8 % torque error).
 - ``allocate_field``: field alignment ``i = A_b⁺ b_SP`` clamped to ``±ī``.
 
-The reported ``method`` of a result is what produced the currents: ``pinv``, ``qp``
-(OSQP), ``exact`` (enumeration), ``clip`` or ``zero`` (τ = 0 or Λ = 0).
+The reported ``method`` of a result is what produced the currents: ``pinv``, ``qp`` (OSQP's
+answer, certified), ``exact`` (the active-set method or the face enumeration), ``clip`` or
+``zero`` (τ = 0 or Λ = 0).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
-from itertools import product
 
 import numpy as np
 import scipy.sparse as sp
 
+from control.box_qp import (
+    BoxQpSolution,
+    enumerate_faces,
+    normal_equations,
+    solve_box_qp,
+    solve_box_qp_exact,
+    solve_warm,
+    working_set_of,
+)
 from control.magnetics.wrench import allocation_matrix
 
 __all__ = [
     "AllocationResult",
+    "BoxQpSolution",
     "QpAllocator",
     "allocate",
     "allocate_field",
@@ -42,6 +54,7 @@ __all__ = [
     "constrained_objective",
     "nullspace",
     "pinv_solve",
+    "solve_box_qp",
     "solve_box_qp_exact",
 ]
 
@@ -49,10 +62,8 @@ METHODS = ("constrained", "pinv", "clip")
 # Singular values below PINV_RTOL · σ_max are treated as zero (Λ has rank 2 by construction,
 # its third singular value is ~1e-16 σ_max).
 PINV_RTOL = 1e-9
-# Bound slack (in units of ī) accepted from OSQP before the result counts as infeasible.
-QP_BOUND_TOL = 1e-9
-# Largest relative objective excess of the OSQP point over the exact optimum still accepted.
-QP_OBJECTIVE_RTOL = 1e-10
+# OSQP's variables within this of a bound (in units of ī) are taken as fixed on it.
+OSQP_BOUND_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -61,7 +72,10 @@ class AllocationResult:
 
     ``active_constraint``: the current bound shaped the result (pinv violated it and the
     constrained or clipped solution was used).  ``pinv_violation``: ``‖i_pinv‖∞ > ī``.
-    ``solve_us``: wall-clock time of the whole call in µs.
+    ``solve_us``: wall-clock time of the whole call in µs.  ``qp_status`` (constrained only):
+    ``interior``, ``warm``, ``iterated``, ``enumerated`` or OSQP's ``solved`` / ``corrected`` /
+    ``inexact`` (``BoxQpSolution``); ``qp_objective_gap_rel``: OSQP's own point's relative
+    objective excess over the certified optimum (0 without OSQP).
     """
 
     currents_a: np.ndarray
@@ -114,8 +128,8 @@ def _check_eps(eps: float) -> float:
 def _pinv_parts(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """SVD ``m = U S Vᵀ`` and the numerical rank under ``PINV_RTOL``."""
     u, s, vt = np.linalg.svd(m)
-    s0 = float(s[0])
-    rank = int((s > PINV_RTOL * s0).sum()) if s0 > 0.0 else 0
+    sl = s.tolist()
+    rank = sum(v > PINV_RTOL * sl[0] for v in sl) if sl[0] > 0.0 else 0
     return u, s, vt, rank
 
 
@@ -153,7 +167,33 @@ def constrained_objective(lam: np.ndarray, tau: np.ndarray, i: np.ndarray, eps: 
     return float(r @ r + eps * np.linalg.norm(m, 2) ** 2 * (x @ x))
 
 
+def _scaled_normal_equations(lam: list[list[float]], tau: list[float], s0: float, i_max: float,
+                             eps: float) -> tuple[list[list[float]], list[float]]:
+    """``H = LᵀL + εI`` and ``b = Lᵀt`` of the scaled problem (``L = Λ/s0``, ``t = τ/(s0 ī)``)
+    from Λ (3, C) and τ (3,) as lists (plain floats: a few coils, no numpy call overhead)."""
+    c = 1.0 / (s0 * s0)
+    cols = list(zip(*lam, strict=True))
+    h = [[c * (a[0] * q[0] + a[1] * q[1] + a[2] * q[2]) for q in cols] for a in cols]
+    for k in range(len(cols)):
+        h[k][k] += eps
+    ct = c / i_max
+    return h, [ct * (a[0] * tau[0] + a[1] * tau[1] + a[2] * tau[2]) for a in cols]
+
+
+def _residual_rel_lists(m: list[list[float]], x: list[float], y: list[float]) -> float:
+    """``_residual_rel`` in plain floats (m as rows)."""
+    ny2 = math.fsum(v * v for v in y)
+    if ny2 == 0.0:
+        return 0.0
+    r2 = 0.0
+    for row, yj in zip(m, y, strict=True):
+        rj = math.fsum(a * c for a, c in zip(row, x, strict=True)) - yj
+        r2 += rj * rj
+    return math.sqrt(r2 / ny2)
+
+
 def _residual_rel(m: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
+    """``‖m x − y‖ / ‖y‖`` (0 for y = 0)."""
     ny2 = float(y @ y)
     if ny2 == 0.0:
         return 0.0
@@ -162,131 +202,121 @@ def _residual_rel(m: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# the exact solver: enumerate the 3^C faces of the box
-
-
-@lru_cache(maxsize=8)
-def _faces(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The faces of the box [−1, 1]^n that have a free variable (each variable free, at −1 or
-    at +1; the 2^n corners are handled apart): the fixed values (F, n) (0 where free), the
-    identity stack (F, n, n) and the (face, variable) indices of the free entries."""
-    combos = np.array([c for c in product((0.0, -1.0, 1.0), repeat=n) if 0.0 in c])
-    face_idx, var_idx = np.nonzero(combos == 0.0)
-    eye = np.broadcast_to(np.eye(n), (combos.shape[0], n, n)).copy()
-    for arr in (combos, eye, face_idx, var_idx):
-        arr.setflags(write=False)
-    return combos, eye, face_idx, var_idx
-
-
-@lru_cache(maxsize=8)
-def _corners(n: int) -> np.ndarray:
-    c = np.array(list(product((-1.0, 1.0), repeat=n)))
-    c.setflags(write=False)
-    return c
-
-
-def solve_box_qp_exact(l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float) -> tuple[np.ndarray, float]:
-    """Exact ``argmin_x ‖Lx − t‖² + ε‖x‖²  s.t. ‖x‖∞ ≤ 1`` (dimensionless, scaled problem).
-
-    On every face of the box (each variable free, at −1 or at +1; 3^C faces) the reduced
-    problem is an unconstrained strictly convex QP whose minimiser solves
-    ``H_FF x_F = b_F − H_FB x_B`` with ``H = LᵀL + εI``, ``b = Lᵀt``; the global optimum is
-    the face minimiser of lowest objective among those inside the box (the optimum lies in the
-    relative interior of some face, where it is that face's minimiser).  All faces are solved
-    in one batched solve.  Returns (x (C,), objective).
-    """
-    h, b = _normal_equations(l_scaled, t_scaled, eps)
-    return _box_qp_exact(h, b, l_scaled, t_scaled, eps)
-
-
-def _normal_equations(l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """``H = LᵀL + εI`` and ``b = Lᵀt`` (objective ``xᵀHx − 2bᵀx + tᵀt``)."""
-    h = l_scaled.T @ l_scaled
-    h.flat[:: h.shape[0] + 1] += eps
-    return h, l_scaled.T @ t_scaled
-
-
-def _box_qp_exact(h: np.ndarray, b: np.ndarray, l_scaled: np.ndarray, t_scaled: np.ndarray,
-                  eps: float) -> tuple[np.ndarray, float]:
-    n = h.shape[0]
-    fixed, eye, face_idx, var_idx = _faces(n)
-    # Row k of a face's system: H[k] for a free variable, e_k (x_k = its fixed value) otherwise.
-    sys = eye.copy()
-    sys[face_idx, var_idx] = h[var_idx]
-    rhs = fixed.copy()
-    rhs[face_idx, var_idx] = b[var_idx]
-    x = np.linalg.solve(sys, rhs[:, :, None])[:, :, 0]
-    x = np.concatenate([x[(np.abs(x) <= 1.0 + 1e-12).all(axis=1)], _corners(n)])
-    x = np.minimum(np.maximum(x, -1.0), 1.0)
-    # Objective in residual form (no cancellation when the torque is nearly realised).
-    r = x @ l_scaled.T - t_scaled
-    obj = (r * r).sum(axis=1) + eps * (x * x).sum(axis=1)
-    k = int(np.argmin(obj))
-    return x[k].copy(), float(obj[k])
-
-
-# --------------------------------------------------------------------------------------------
-# OSQP, persistent problem
+# the persistent solver
 
 
 class QpAllocator:
-    """A persistent OSQP problem for Eq. regularized_allocation in scaled variables.
+    """Solver state for Eq. regularized_allocation kept between control periods.
 
-    Scaled problem: ``L = Λ/‖Λ‖₂``, ``x = i/ī``, ``t = τ/(‖Λ‖₂ ī)``; then
-    ``min ½ xᵀ P x + qᵀ x`` with ``P = 2(LᵀL + εI)``, ``q = −2Lᵀt``, ``−1 ≤ x ≤ 1`` —
-    the original objective divided by ``‖Λ‖₂² ī²``.  The sparsity pattern (dense upper
-    triangle of P, identity constraint matrix) is fixed at construction; each ``solve``
-    updates the P and q values and warm-starts from the previous solution.  One instance per
-    control loop (it holds the solver state); not thread-safe.
+    Scaled problem: ``L = Λ/‖Λ‖₂``, ``x = i/ī``, ``t = τ/(‖Λ‖₂ ī)`` (the objective divided by
+    ``‖Λ‖₂² ī²``).  Backends:
 
-    Tolerances are tight (1e-10, with polishing) because ``allocate`` accepts OSQP's point
-    only within ``QP_OBJECTIVE_RTOL`` of the exact optimum; ``max_iter`` bounds the time
-    spent before the exact solution is used instead.  The ε-curvature along ker Λ makes
-    ADMM slow exactly when the torque is realisable only through the nullspace, so there
-    the exact solver carries a large share of the periods (see the allocation benchmark).
-    OSQP's C library prints "Polishing not needed" to stdout when it converges to a point
-    without active bounds; ``allocate`` never calls it when the optimum is interior.
+    - ``active_set`` (default): the primal active-set method (``solve_box_qp``) warm-started
+      from the previous period's solution and working set; successive problems in the loop
+      are similar, so the previous working set is usually optimal and one reduced solve plus
+      the KKT certificate settles the period.  Exact (a certified optimum, not an iterate).
+    - ``osqp``: OSQP (the paper's solver) with a persistent, warm-started problem; the
+      acceptance test for its answer is the KKT certificate of the face it identifies (one
+      reduced solve) instead of a full enumeration.  The currents are that face's exact
+      minimiser (OSQP's point refined); when the certificate fails, the active-set method
+      continues from OSQP's point.  ``max_iter`` bounds OSQP's time before that happens.
+
+    One instance per control loop (it holds the warm start); not thread-safe.
     """
 
-    def __init__(self, n_coils: int = 3, eps_abs: float = 1e-10, eps_rel: float = 1e-10,
-                 max_iter: int = 100) -> None:
-        import osqp  # vendor solver, imported where it is used
+    BACKENDS = ("active_set", "osqp")
 
+    def __init__(self, n_coils: int = 3, backend: str = "active_set", eps_abs: float = 1e-10,
+                 eps_rel: float = 1e-10, max_iter: int = 100) -> None:
         if n_coils < 1:
             raise ValueError(f"n_coils must be >= 1, got {n_coils}")
+        if backend not in self.BACKENDS:
+            raise ValueError(f"unknown QP backend {backend!r}; expected one of {self.BACKENDS}")
         self.n_coils = n_coils
-        # Dense upper triangle of P in CSC order (column by column, rows 0..j), kept explicit
-        # (zeros included) so that every later ``update(Px=...)`` has the same pattern.
-        self._cols = np.concatenate([np.full(j + 1, j) for j in range(n_coils)])
-        self._rows = np.concatenate([np.arange(j + 1) for j in range(n_coils)])
-        indptr = np.concatenate([[0], np.cumsum(np.arange(1, n_coils + 1))])
-        p0 = sp.csc_matrix((np.where(self._rows == self._cols, 2.0, 0.0), self._rows, indptr),
-                           shape=(n_coils, n_coils))
-        a = sp.identity(n_coils, format="csc")
+        self.backend = backend
+        self._x_warm = [0.0] * n_coils
+        self._fixed_warm = [0.0] * n_coils
+        self._solver = None
+        if backend == "osqp":
+            self._setup_osqp(eps_abs, eps_rel, max_iter)
+
+    def _setup_osqp(self, eps_abs: float, eps_rel: float, max_iter: int) -> None:
+        import osqp  # vendor solver, imported where it is used
+
+        n = self.n_coils
+        # Dense upper triangle of P = 2H in CSC order (column by column, rows 0..j), kept
+        # explicit (zeros included) so that every later ``update(Px=...)`` has the same pattern.
+        self._cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+        self._rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+        p0 = sp.csc_matrix((np.where(self._rows == self._cols, 2.0, 0.0), self._rows, indptr), shape=(n, n))
         self._solver = osqp.OSQP()
-        self._solver.setup(p0, np.zeros(n_coils), a, -np.ones(n_coils), np.ones(n_coils),
+        self._solver.setup(p0, np.zeros(n), sp.identity(n, format="csc"), -np.ones(n), np.ones(n),
                            eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=True,
                            polish_refine_iter=3, warm_starting=True, verbose=False)
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
-        self._x_prev = np.zeros(n_coils)
-        self._y_prev = np.zeros(n_coils)
+        self._y_prev = np.zeros(n)
 
-    def solve(self, l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float) -> tuple[np.ndarray, bool]:
-        """OSQP's solution x (C,) of the scaled problem (unverified) and whether OSQP reports
-        status "solved"."""
-        return self._solve_hb(*_normal_equations(l_scaled, t_scaled, eps))
+    def solve(self, l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float) -> BoxQpSolution:
+        """The certified optimum of the scaled problem (see the class docstring)."""
+        h, b = normal_equations(l_scaled, t_scaled, eps)
+        return self._solve(h.tolist(), b.tolist(), lambda: (l_scaled, t_scaled, eps))[0]
 
-    def _solve_hb(self, h: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
-        self._solver.update(Px=2.0 * h[self._rows, self._cols], q=-2.0 * b)
-        self._solver.warm_start(x=self._x_prev, y=self._y_prev)
+    def _solve(self, h: list[list[float]], b: list[float],
+               scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]) -> tuple[BoxQpSolution, float]:
+        """(solution, OSQP's relative objective excess over it; 0 for the active-set backend).
+        ``h``, ``b`` as lists; ``scaled()`` gives (L, t, ε) for the enumeration and OSQP."""
+        gap = 0.0
+        if self._solver is None:
+            sol = solve_warm(h, b, self._x_warm, self._fixed_warm) or _enumerated(scaled)
+        else:
+            sol, gap = self._solve_osqp(h, b, scaled)
+        self._x_warm = sol.x.tolist()
+        self._fixed_warm = list(sol.working_set)
+        return sol, gap
+
+    def _solve_osqp(self, h: list[list[float]], b: list[float],
+                    scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]) -> tuple[BoxQpSolution, float]:
+        n = self.n_coils
+        # An interior optimum (the ridge solution inside the box) needs no QP; OSQP's C library
+        # would also print "Polishing not needed" for it.
+        ridge = solve_warm(h, b, [0.0] * n, [0.0] * n)
+        if ridge is not None and ridge.iterations == 1:
+            return ridge, 0.0
+        h_arr, b_arr = np.array(h), np.array(b)
+        self._solver.update(Px=2.0 * h_arr[self._rows, self._cols], q=-2.0 * b_arr)
+        self._solver.warm_start(x=np.asarray(self._x_warm), y=self._y_prev)
         res = self._solver.solve(raise_error=False)
-        x = np.array(res.x, dtype=float)
-        solved = res.info.status_val == self._solved
-        if solved and np.isfinite(x).all():
-            self._x_prev, self._y_prev = x, np.array(res.y, dtype=float)
-        else:  # a failed solve: restart the next one from zero
-            self._x_prev, self._y_prev = np.zeros(self.n_coils), np.zeros(self.n_coils)
-        return x, bool(solved)
+        x_qp = np.array(res.x, dtype=float)
+        solved = res.info.status_val == self._solved and bool(np.isfinite(x_qp).all())
+        sol = None
+        if solved:
+            self._y_prev = np.array(res.y, dtype=float)
+            x0 = np.clip(x_qp, -1.0, 1.0)
+            fixed0 = [float(np.sign(v)) if abs(v) >= 1.0 - OSQP_BOUND_TOL else 0.0 for v in x0]
+            sol = solve_warm(h, b, x0.tolist(), fixed0)
+        else:  # a failed solve: OSQP restarts from zero, the active-set method from the origin
+            self._y_prev = np.zeros(n)
+            sol = solve_warm(h, b, [0.0] * n, [0.0] * n)
+        sol = sol or _enumerated(scaled)
+        gap = 0.0
+        if solved:
+            l_scaled, t_scaled, eps = scaled()
+            f_opt = _objective(l_scaled, t_scaled, eps, sol.x)
+            gap = (_objective(l_scaled, t_scaled, eps, np.clip(x_qp, -1.0, 1.0)) - f_opt) / f_opt
+        status = ("solved" if sol.iterations == 1 else "corrected") if solved else "inexact"
+        return BoxQpSolution(sol.x, sol.working_set, sol.iterations, status), gap
+
+
+def _enumerated(scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]) -> BoxQpSolution:
+    l_scaled, t_scaled, eps = scaled()
+    x = enumerate_faces(*normal_equations(l_scaled, t_scaled, eps), l_scaled, t_scaled, eps)[0]
+    return BoxQpSolution(x, working_set_of(x), 0, "enumerated")
+
+
+def _objective(l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float, x: np.ndarray) -> float:
+    r = l_scaled @ x - t_scaled
+    return float(r @ r + eps * (x @ x))
 
 
 # --------------------------------------------------------------------------------------------
@@ -299,7 +329,7 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
 
     ``lam`` (3, C) N m/A, ``tau_nm`` (3,), ``i_max_a`` ī > 0, ``eps`` ε of
     Eq. regularized_allocation, ``solver`` a ``QpAllocator`` kept by the caller between
-    calls (a temporary one is built if None).  See the module docstring for the methods.
+    calls (its warm start; a cold active-set one is used if None).  See the module docstring.
     """
     t0 = time.perf_counter_ns()
     m = _as_matrix(lam)
@@ -309,13 +339,16 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
     if method not in METHODS:
         raise ValueError(f"unknown allocation method {method!r}; expected one of {METHODS}")
     n = m.shape[1]
+    if solver is not None and solver.n_coils != n:
+        raise ValueError(f"solver was built for {solver.n_coils} coils, Λ has {n}")
 
     u, s, vt, rank = _pinv_parts(m)
     i_pinv = _pinv_apply(u, s, vt, rank, t)
-    violation = bool(np.abs(i_pinv).max() > i_max)
+    ml, tl = m.tolist(), t.tolist()
+    violation = max(map(abs, i_pinv.tolist())) > i_max
     status, gap = "", 0.0
 
-    if rank == 0 or not t.any():
+    if rank == 0 or not any(tl):
         # Nothing to realise (τ = 0) or nothing can be realised (Λ = 0): zero currents.
         i, used, active = np.zeros(n), "zero", False
     elif method == "pinv" or not violation:
@@ -323,41 +356,22 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
     elif method == "clip":
         i, used, active = np.clip(i_pinv, -i_max, i_max), "clip", True
     else:
-        if solver is None:
-            solver = QpAllocator(n)
-        elif solver.n_coils != n:
-            raise ValueError(f"solver was built for {solver.n_coils} coils, Λ has {n}")
-        scale = s[0]
-        l_scaled = m / scale
-        t_scaled = t / (scale * i_max)
-        h, b = _normal_equations(l_scaled, t_scaled, eps)
-        x_ex, f_ex = _box_qp_exact(h, b, l_scaled, t_scaled, eps)
-        if np.abs(x_ex).max() < 1.0 - QP_BOUND_TOL:
-            # No bound active at the optimum (pinv violates the bound by less than the
-            # regularisation shrinks it): the ridge solution itself, no QP to solve.
-            x, used, status = x_ex, "exact", "interior"
-        else:
-            x_qp, solved = solver._solve_hb(h, b)
-            status = "solved" if solved else "inexact"
-            ok = solved and np.abs(x_qp).max() <= 1.0 + QP_BOUND_TOL
-            if ok:
-                x_qp = np.minimum(np.maximum(x_qp, -1.0), 1.0)
-                r = l_scaled @ x_qp - t_scaled
-                f_qp = float(r @ r + eps * (x_qp @ x_qp))
-                gap = (f_qp - f_ex) / f_ex
-                ok = gap <= QP_OBJECTIVE_RTOL
-            x, used = (x_qp, "qp") if ok else (x_ex, "exact")
-        i, active = x * i_max, True
+        s0 = float(s[0])
+        h, b = _scaled_normal_equations(ml, tl, s0, i_max, eps)
+        sol, gap = (solver or QpAllocator(n))._solve(h, b, lambda: (m / s0, t / (s0 * i_max), eps))
+        # "interior": no bound active at the optimum (pinv violates the bound by less than
+        # the regularisation shrinks it): the ridge solution itself.
+        status = "interior" if not any(sol.working_set) else sol.status
+        used = "qp" if sol.status == "solved" else "exact"
+        # |x_k| ≤ 1 exactly (free variables inside the box, fixed ones at ±1), and rounding is
+        # monotone, so |x_k ī| ≤ ī: no clip needed.
+        i, active = sol.x * i_max, True
 
-    # Scaling back (x · ī) can overshoot the bound by one ulp; clip so the result never
-    # exceeds ±ī (a no-op at the level of the solver's accuracy).
-    if used != "pinv":
-        i = np.minimum(np.maximum(i, -i_max), i_max)
     return AllocationResult(
         currents_a=i,
         method=used,
         active_constraint=active,
-        residual_rel=_residual_rel(m, i, t),
+        residual_rel=_residual_rel_lists(ml, i.tolist(), tl),
         solve_us=(time.perf_counter_ns() - t0) * 1e-3,
         currents_pinv_a=i_pinv,
         pinv_violation=violation,

@@ -54,11 +54,21 @@ def effective_torque(n: np.ndarray, m_abs_am2: float, lever_m: float, b_t: np.nd
 def allocation_from_actuation(a_8x3: np.ndarray, n: np.ndarray, m_abs_am2: float, lever_m: float) -> np.ndarray:
     """``Λ = J(n) M(|m| n) A`` (3, C) from an actuation matrix A (8, C).
 
-    Evaluated as ``skew(n) (|m| A_b + ℓ M_g(m) A_g)`` (m = |m| n, one cross-product matrix).
+    ``J(n) M(|m| n) = |m| skew(n) [I, ℓ M_g(n)]`` (``m = |m| n``, ``M_g`` linear in m): that
+    (3, 8) matrix is written out in floats and applied in one product (once per control
+    period; ~2× cheaper than composing ``skew`` and ``m_g`` arrays).
     """
-    n = np.asarray(n, dtype=float)
-    m = m_abs_am2 * n
-    return skew(n) @ (m_abs_am2 * a_8x3[:3] + lever_m * (m_g(m) @ a_8x3[3:]))
+    x, y, z = (float(c) for c in n)
+    k = float(m_abs_am2)
+    c = k * float(lever_m)
+    # skew(n) rows times the rows of ℓ M_g(n) = ℓ [[x, y, z, 0, 0], [0, x, 0, y, z], [−z, 0, x, −z, y]].
+    xx, yy, zz, xy, xz, yz = c * x * x, c * y * y, c * z * z, c * x * y, c * x * z, c * y * z
+    w = np.array([
+        [0.0, -k * z, k * y, -yz, -xz, xy, -2.0 * yz, yy - zz],
+        [k * z, 0.0, -k * x, 2.0 * xz, yz, zz - xx, xz, -xy],
+        [-k * y, k * x, 0.0, -xy, xx - yy, -yz, xy, xz],
+    ])
+    return w @ np.asarray(a_8x3, dtype=float)
 
 
 def allocation_matrix(n: np.ndarray, p: np.ndarray, model: MpemModel, m_abs: float, lever_m: float) -> np.ndarray:

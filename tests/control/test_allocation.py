@@ -1,6 +1,6 @@
 """Allocation (paper Eqs. current_to_torque, regularized_allocation, nullspace_current_norm)
-against independent oracles: numpy's pinv, a plain loop over the box faces, scipy's bounded
-least squares, and torques built from ``nᵀΛ = 0``."""
+against independent oracles: numpy's pinv, a plain loop over the box faces and torques built
+from ``nᵀΛ = 0`` (the box-QP solvers themselves: tests/control/test_box_qp.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from itertools import product
 
 import numpy as np
 import pytest
-from scipy.optimize import lsq_linear
 
 from control.allocation import (
     QpAllocator,
@@ -17,7 +16,6 @@ from control.allocation import (
     allocation_matrix,
     constrained_objective,
     nullspace,
-    solve_box_qp_exact,
 )
 from control.config import Config
 from control.magnetics import MpemModel
@@ -111,10 +109,13 @@ def test_nullspace_and_current_norm(config: Config, navion: MpemModel, rng: np.r
             np.testing.assert_allclose(i @ i, i_p @ i_p + eta**2, rtol=1e-12)
 
 
-def test_constrained_equals_exact_enumeration(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
-    """Thousands of saturating cases: constrained (OSQP, verified) matches a plain face
-    enumeration to a relative objective gap ≤ 1e-9, always within ±ī; OSQP carries most."""
-    solver = QpAllocator()
+@pytest.mark.parametrize("backend", QpAllocator.BACKENDS)
+def test_constrained_equals_exact_enumeration(config: Config, navion: MpemModel, rng: np.random.Generator,
+                                              backend: str) -> None:
+    """Thousands of saturating cases: constrained (active set or OSQP, certified) matches a
+    plain face enumeration to a relative objective gap ≤ 1e-9, always within ±ī; with OSQP,
+    OSQP's answer carries most."""
+    solver = QpAllocator(backend=backend)
     methods: dict[str, int] = {}
     for _ in range(2000):
         lam, n = _pose(config, navion, rng)
@@ -128,27 +129,35 @@ def test_constrained_equals_exact_enumeration(config: Config, navion: MpemModel,
         assert (f - f_ref) / f_ref <= 1e-9
         np.testing.assert_allclose(r.residual_rel, np.linalg.norm(lam @ r.currents_a - tau) / np.linalg.norm(tau),
                                    rtol=1e-9)
-    assert set(methods) <= {"qp", "exact"}
-    assert methods.get("qp", 0) >= 0.8 * 2000, methods
+        if r.method == "qp":  # OSQP's own point is close to the certified optimum it was refined to
+            assert -1e-9 <= r.qp_objective_gap_rel <= 1e-3
+    if backend == "osqp":
+        assert set(methods) <= {"qp", "exact"}
+        assert methods.get("qp", 0) >= 0.8 * 2000, methods
+    else:
+        assert set(methods) == {"exact"}
 
 
-def test_exact_solver_against_scipy_bounded_least_squares(rng: np.random.Generator) -> None:
-    """The batched enumeration equals scipy's BVLS on the stacked regularised system
-    ``[L; √ε I] x ≈ [t; 0]``, −1 ≤ x ≤ 1, for rank-2 and full-rank matrices."""
-    for k in range(300):
-        lmat = rng.normal(size=(3, 3))
-        if k % 2 == 0:  # rank 2, like Λ
-            lmat -= np.outer(lmat @ (z := _unit(rng)), z)
-        lmat /= np.linalg.norm(lmat, 2)
-        t = rng.normal(size=3) * rng.uniform(0.1, 5.0)
-        x, f = solve_box_qp_exact(lmat, t, EPS)
-        a = np.vstack([lmat, np.sqrt(EPS) * np.eye(3)])
-        ref = lsq_linear(a, np.concatenate([t, np.zeros(3)]), bounds=(-1.0, 1.0), method="bvls", tol=1e-14)
-        f_ref = float(np.sum((a @ ref.x - np.concatenate([t, np.zeros(3)])) ** 2))
-        assert np.abs(x).max() <= 1.0
-        assert f <= f_ref * (1 + 1e-9) + 1e-15
-        assert abs(f - f_ref) <= 1e-9 * f_ref + 1e-15
-        np.testing.assert_allclose(x, ref.x, atol=1e-6)
+def test_warm_start_along_a_saturating_trajectory(config: Config, navion: MpemModel) -> None:
+    """Successive loop problems are similar: along a 100 Hz trajectory (α swinging, the torque
+    rotating beyond pinv's reach) the previous working set is optimal in most periods, and
+    every period's currents equal the enumeration's."""
+    w2m = config.mpem_to_world.inverse()
+    p_m = w2m.apply(np.array([0.0, 0.0, 0.437]))
+    solver = QpAllocator()
+    statuses: dict[str, int] = {}
+    for k in range(400):
+        t_s = 0.01 * k
+        a = np.radians(5.0) * np.sin(2 * np.pi * 0.75 * t_s)
+        n_m = w2m.apply_vector(np.array([np.sin(a), 0.0, np.cos(a)]))
+        lam = allocation_matrix(n_m, p_m, navion, config.tip.m_abs_am2, config.tip.lever_m)
+        u = np.cross(n_m, [np.cos(0.6 * np.pi * t_s), np.sin(0.6 * np.pi * t_s), 0.0])
+        tau = u * (1.5 * I_MAX / np.abs(np.linalg.pinv(lam) @ u).max())
+        r = allocate(lam, tau, I_MAX, eps=EPS, solver=solver)
+        statuses[r.qp_status] = statuses.get(r.qp_status, 0) + 1
+        _, f_ref = _enumerate_oracle(lam, tau, I_MAX, EPS)
+        assert (constrained_objective(lam, tau, r.currents_a, EPS) - f_ref) / f_ref <= 1e-9
+    assert statuses.get("warm", 0) >= 0.9 * 400, statuses
 
 
 def _realisable_saturating(config: Config, navion: MpemModel, rng: np.random.Generator, n_cases: int):
@@ -210,12 +219,12 @@ def test_clip_never_better_under_active_constraints(config: Config, navion: Mpem
 
 def test_fallback_to_exact_when_osqp_inexact(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
     """An OSQP problem that may not converge (one iteration) falls back to the exact solver."""
-    solver = QpAllocator(max_iter=1)
+    solver = QpAllocator(backend="osqp", max_iter=1)
     for _ in range(50):
         lam, n = _pose(config, navion, rng)
         tau = _saturating_torque(lam, n, rng, 1.2, 3.0)
         r = allocate(lam, tau, I_MAX, solver=solver)
-        assert r.method == "exact"
+        assert r.method == "exact" and r.qp_status in ("inexact", "corrected", "interior")
         _, f_ref = _enumerate_oracle(lam, tau, I_MAX, EPS)
         assert abs(constrained_objective(lam, tau, r.currents_a, EPS) - f_ref) <= 1e-9 * f_ref
 
@@ -223,14 +232,16 @@ def test_fallback_to_exact_when_osqp_inexact(config: Config, navion: MpemModel, 
 def test_temporary_solver_and_zero_torque(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
     lam, n = _pose(config, navion, rng)
     tau = _saturating_torque(lam, n, rng, 1.5, 1.5)
-    r1 = allocate(lam, tau, I_MAX)  # solver=None: a temporary QpAllocator
-    r2 = allocate(lam, tau, I_MAX, solver=QpAllocator())
+    r1 = allocate(lam, tau, I_MAX)  # solver=None: a temporary, cold QpAllocator
+    r2 = allocate(lam, tau, I_MAX, solver=QpAllocator(backend="osqp"))
     np.testing.assert_allclose(r1.currents_a, r2.currents_a, rtol=1e-8, atol=1e-9)
     assert r1.solve_us > 0.0
     z = allocate(lam, np.zeros(3), I_MAX)
     assert z.method == "zero" and z.residual_rel == 0.0 and not z.currents_a.any()
     with pytest.raises(ValueError, match="coils"):
         allocate(lam, tau, I_MAX, solver=QpAllocator(n_coils=2))
+    with pytest.raises(ValueError, match="backend"):
+        QpAllocator(backend="cvxpy")
 
 
 def test_allocate_field(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
