@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import yaml
@@ -23,7 +23,6 @@ from control.schema import Rotation3, StrictModel, format_validation_error
 from control.sysid.multisine import SysidConfig
 from control.tracking.config import CamerasConfig, TrackingConfig
 from control.twin.config import TwinConfig
-from server.config import ServerConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -127,7 +126,9 @@ class Config(StrictModel):
     safety: SafetyConfig = SafetyConfig()
     cameras: CamerasConfig = CamerasConfig()
     tracking: TrackingConfig = TrackingConfig()
-    server: ServerConfig = ServerConfig()
+    # The console's own section (``server:``) belongs to the application layer: control only
+    # carries it along (so every part reads the same file); server.config.AppConfig validates it.
+    server: dict[str, Any] = Field(default_factory=dict)
     sysid: SysidConfig = SysidConfig()
     controllers: ControllersConfig = ControllersConfig()
     estimator: EstimatorConfig = EstimatorConfig()
@@ -147,6 +148,9 @@ class Config(StrictModel):
     @cached_property
     def world_from_holder(self) -> RigidTransform:
         return self.holder.world_from_holder.transform()
+
+
+C = TypeVar("C", bound=Config)
 
 
 class ConfigError(ValueError):
@@ -175,11 +179,12 @@ def _read_yaml(path: Path) -> dict[str, Any]:
 
 
 
-def config_from_dict(data: dict[str, Any]) -> Config:
+def config_from_dict(data: dict[str, Any], model: type[C] = Config) -> C:  # type: ignore[assignment]
+    """``data`` validated as ``model`` (Config or an application's extension of it)."""
     data = dict(data)
     data.setdefault("base_dir", str(CONFIG_DIR))
     try:
-        return Config.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError("invalid configuration: " + format_validation_error(exc)) from exc
 
@@ -194,6 +199,7 @@ def load_config_dict(overlays: list[Path | str] | None = None, extra: dict[str, 
     return data
 
 
-def load_config(overlays: list[Path | str] | None = None, extra: dict[str, Any] | None = None) -> Config:
+def load_config(overlays: list[Path | str] | None = None, extra: dict[str, Any] | None = None,
+                model: type[C] = Config) -> C:  # type: ignore[assignment]
     """Default configuration with each overlay YAML (then ``extra``) deep-merged onto it."""
-    return config_from_dict(load_config_dict(overlays, extra))
+    return config_from_dict(load_config_dict(overlays, extra), model)

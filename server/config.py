@@ -1,24 +1,25 @@
-"""The ``server:`` configuration section (REST/WebSocket server, viser view, recording, registry).
+"""The console's configuration: the control configuration plus its ``server:`` section.
 
-Defaults bind to 127.0.0.1 only.  The optional API key guards ``POST /api/operator/claim`` (and
-trial submission); it is read from the environment variable ``api_key_env`` or the file
-``api_key_file`` and never logged or returned by ``GET /api/config``.
+:class:`AppConfig` extends ``control.config.Config`` (the control layer knows nothing of the
+server; it carries the ``server:`` mapping of ``config/default.yaml`` unvalidated) and validates
+that section as :class:`ServerConfig`.  Defaults bind to 127.0.0.1 only.  The optional API key
+guards ``POST /api/operator/claim`` (and trial submission); it is read from the environment
+variable ``api_key_env`` or the file ``api_key_file`` and never logged or returned by
+``GET /api/config``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-
-class Strict(BaseModel):
-    # Same policy as control.config.Strict (not imported: control.config imports this module).
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+from control.config import Config, config_from_dict, load_config
+from control.schema import StrictModel
 
 
-class ServerConfig(Strict):
+class ServerConfig(StrictModel):
     """Server, viser view, recorder and trial registry settings (units in the names)."""
 
     host: str = "127.0.0.1"
@@ -51,3 +52,21 @@ class ServerConfig(Strict):
     allow_fault_injection: bool = False
     batch_trial_workers: int = Field(1, ge=1, le=8)
     recording_flush_s: float = Field(0.5, gt=0.0, le=1.0)
+
+
+class AppConfig(Config):
+    """The whole system as the console runs it: ``server:`` validated."""
+
+    server: ServerConfig = ServerConfig()  # type: ignore[assignment]
+
+
+def load_app_config(overlays: list[Path | str] | None = None, extra: dict[str, Any] | None = None) -> AppConfig:
+    """``control.config.load_config`` validated as :class:`AppConfig` (ConfigError names bad keys)."""
+    return load_config(overlays, extra, model=AppConfig)
+
+
+def app_config(cfg: Config) -> AppConfig:
+    """``cfg`` as an :class:`AppConfig` (validating its ``server:`` section if it is a plain Config)."""
+    if isinstance(cfg, AppConfig):
+        return cfg
+    return config_from_dict(cfg.model_dump(mode="json"), AppConfig)

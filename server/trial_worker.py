@@ -109,6 +109,7 @@ class TrialManager:
             t.start()
         # realtime trial tracking
         self.realtime_id: str | None = None
+        self._rt_after_seq = -1
         self._rt_last_progress = 0.0
         self._rt_recorder: Any = None
         self._rt_updates: queue.Queue = queue.Queue()
@@ -203,11 +204,14 @@ class TrialManager:
         self._on_event("trial_finished", tid, {"status": final["status"] if final else "?"})
 
     # -- realtime --
-    def realtime_started(self, tid: str) -> None:
+    def realtime_started(self, tid: str, after_seq: int = -1) -> None:
+        """Track realtime trial ``tid``, which the loop attached after publishing frame
+        ``after_seq`` (or earlier): frames up to that one say nothing about its driver."""
         from control.recording import McapRecorder
 
         self._rt_recorder = McapRecorder(self.out_dir(tid) / "recording.mcap",
                                          metadata={"kind": "realtime_trial", "trial_id": tid})
+        self._rt_after_seq = after_seq
         self.realtime_id = tid
         self._rt_last_progress = 0.0
 
@@ -225,22 +229,26 @@ class TrialManager:
         return str(rec.path)
 
     def on_frame(self, frame: dict, fetch_result: Callable[[], dict | None]) -> None:
-        """Track the realtime trial from a telemetry frame (hub thread: never blocks)."""
+        """Track the realtime trial from a telemetry frame (hub thread: never blocks).
+
+        The driver's end shows as a frame without it (finished or cancelled: the loop drops the
+        driver in the period it ends, after setting its final state) or with a terminal status (a
+        fault or e-stop).  A frame published before the loop attached the driver has no driver
+        either: the hub may hand it over after the trial started, so frames up to the start's
+        ``after_seq`` are not taken as the end (they were, and the result was fetched from a driver
+        still running).  The result is fetched after a real end, when the driver's state is final."""
         tid = self.realtime_id
         if tid is None:
             return
         tr = frame.get("trial")
-        if tr is None:
-            # the driver is gone from the loop: it finished, was cancelled or the loop reset
+        if tr is None and frame.get("seq", -1) <= self._rt_after_seq:
+            return
+        if tr is None or tr.get("status") in TERMINAL:
             self.realtime_id = None
             self._rt_updates.put(("finish", tid, fetch_result))
             return
-        status = tr.get("status")
         now = time.monotonic()
-        if status in TERMINAL:
-            self.realtime_id = None
-            self._rt_updates.put(("finish", tid, fetch_result))
-        elif now - self._rt_last_progress >= 0.5:
+        if now - self._rt_last_progress >= 0.5:
             self._rt_last_progress = now
             self._rt_updates.put(("progress", tid, float(tr.get("progress") or 0.0)))
 

@@ -27,8 +27,8 @@ def run(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from control.config import load_config
     from server.app import create_app
+    from server.config import load_app_config
 
     extra: dict = {}
     for key, val in (("host", args.host), ("port", args.port), ("viser_port", args.viser_port),
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
             extra[key] = val
     if args.no_viser:
         extra["viser_enabled"] = False
-    cfg = load_config(args.config, {"server": extra} if extra else None)
+    cfg = load_app_config(args.config, {"server": extra} if extra else None)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     app = create_app(cfg)
     s = cfg.server

@@ -16,8 +16,8 @@ import pytest
 from websockets.sync.client import connect
 
 import server.auth as auth_mod
-from control.config import load_config
 from server.auth import ClaimError, ClaimManager
+from server.config import load_app_config
 from tests.harness import Server, operator_ws, record_figure, ws_send
 
 KEY = "emns-" + secrets.token_urlsafe(24)
@@ -58,7 +58,7 @@ def listening_addresses(port: int) -> set[str]:
 
 
 def test_default_bind_is_loopback(server: Server) -> None:
-    s = load_config().server
+    s = load_app_config().server
     assert s.host == "127.0.0.1" and s.viser_host == "127.0.0.1"
     # the server was started without --host: it listens on loopback only
     addrs = listening_addresses(server.port)

@@ -1,0 +1,180 @@
+"""What the routes and WebSockets share: :class:`ServerState`, one per app (docs/architecture.md §7).
+
+It owns the loop process handle, the telemetry hub, the live-session recorder, the trial
+registry and manager, the operator claim and the event log; :meth:`ServerState.watch` is the
+claim-timeout and loop-death watcher the lifespan runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from fastapi import HTTPException
+
+from control.recording import McapRecorder
+from server.auth import ClaimManager, load_api_key
+from server.config import AppConfig
+from server.loop_process import LoopDiedError, LoopProcess
+from server.models import Ack
+from server.registry import TrialRegistry
+from server.telemetry_hub import TelemetryHub
+from server.trial_worker import TrialManager
+
+log = logging.getLogger("emns.server")
+
+
+class ServerState:
+    """Everything the routes share (one instance per app)."""
+
+    def __init__(self, cfg: AppConfig, start_loop: bool = True) -> None:
+        self.cfg = cfg
+        s = cfg.server
+        self.cfg_dict = cfg.model_dump(mode="json")
+        self.start_loop = start_loop
+        self.record_dir = Path(s.record_dir).resolve()
+        self.record_dir.mkdir(parents=True, exist_ok=True)
+        self.claims = ClaimManager(s.claim_timeout_s, load_api_key(s.api_key_env, s.api_key_file))
+        self.loop = LoopProcess(self.cfg_dict, seed=s.loop_seed, allow_fault_injection=s.allow_fault_injection,
+                                start_timeout_s=s.loop_start_timeout_s)
+        self.hub = TelemetryHub(lambda: self.loop.ring, max_hz=s.telemetry_max_hz)
+        reg_path = Path(s.registry_file)
+        self.registry = TrialRegistry(reg_path if reg_path.is_absolute() else self.record_dir / reg_path)
+        self.recovered = self.registry.recover()
+        self.recorder: McapRecorder | None = None
+        self.trials = TrialManager(self.registry, self.cfg_dict, self.record_dir / "trials",
+                                   workers=s.batch_trial_workers, on_event=self.event)
+        self.events: deque[dict] = deque(maxlen=500)
+        self.t_start = time.time()
+        self.n_operator_ws = 0
+        self.loop_was_alive = False
+        self.viser: Any = None
+        self._seen_events: deque[tuple] = deque(maxlen=64)
+
+    # -- events and recording --
+    def event(self, kind: str, message: str, data: dict | None = None) -> None:
+        ev = {"t": time.time(), "kind": kind, "message": message, "data": data or {}}
+        self.events.append(ev)
+        if self.recorder is not None:
+            self.recorder.write("/events", ev)
+        log.info("event %s: %s", kind, message)
+
+    def start_recording(self) -> None:
+        """The live-session MCAP (``record_dir/live/session-….mcap``) when ``server.record_live``."""
+        s = self.cfg.server
+        if s.record_live:
+            self.recorder = McapRecorder(self.record_dir / "live" / time.strftime("session-%Y%m%d-%H%M%S.mcap"),
+                                         flush_interval_s=s.recording_flush_s,
+                                         metadata={"kind": "live", "config": json.dumps(self.cfg_dict)})
+
+    def record_command(self, source: str, command: dict, ack: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.write("/commands", {"source": source, "command": command, "ack": ack})
+
+    def on_frame_bytes(self, idx: int, wall_t: float, data: bytes) -> None:
+        if self.recorder is not None:
+            self.recorder.write("/telemetry", data, int(wall_t * 1e9))
+        self.trials.on_frame_bytes(wall_t, data)
+
+    def on_frame(self, frame: dict) -> None:
+        for ev in frame.get("events") or ():
+            key = (ev.get("t"), ev.get("code"), ev.get("message"))
+            if key not in self._seen_events:
+                self._seen_events.append(key)
+                if self.recorder is not None:
+                    self.recorder.write("/events", {"t": time.time(), "kind": f"loop.{ev.get('code')}",
+                                                    "message": str(ev.get("message")), "data": ev})
+        self.trials.on_frame(frame, self._fetch_trial_result)
+
+    def _fetch_trial_result(self) -> dict | None:
+        return self.loop.call("trial_result").result(timeout=self.cfg.server.loop_call_timeout_s)
+
+    def newest_loop_seq(self) -> int:
+        """``seq`` of the newest frame the loop has published (read from its ring, not the hub,
+        which may still be behind); -1 before the first frame."""
+        ring = self.loop.ring
+        got = ring.latest() if ring is not None else None
+        if got is None:
+            return -1
+        try:
+            return int(json.loads(got[2]).get("seq", -1))
+        except (ValueError, TypeError, AttributeError):
+            return -1
+
+    # -- loop calls --
+    async def call(self, op: str, payload: Any = None, timeout_s: float | None = None) -> dict:
+        """One loop operation (504 when it does not answer in time, 409 when the loop is dead)."""
+        fut = self.loop.call(op, payload)
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s or self.cfg.server.loop_call_timeout_s)
+        except TimeoutError:
+            raise HTTPException(504, f"the control loop did not answer {op!r} in time") from None
+        except LoopDiedError as exc:
+            raise HTTPException(409, f"{exc}; POST /api/reset restarts it") from None
+
+    async def submit(self, command: dict, source: str) -> dict:
+        ack = await self.call("submit", {"command": command, "source": source})
+        self.record_command(source, command, ack)
+        return ack
+
+    async def submit_or_409(self, command: dict, source: str) -> Ack:
+        ack = await self.submit(command, source)
+        if not ack.get("ok"):
+            raise HTTPException(409, ack.get("error") or "refused by the control loop")
+        return Ack(ok=True, error=None, seq=ack.get("seq"))
+
+    async def release_operator(self, why: str) -> None:
+        """Zero the operator's command and give the currents back (owner None)."""
+        with contextlib.suppress(HTTPException):
+            await self.submit({"type": "command", "enable": False}, "operator")
+        with contextlib.suppress(HTTPException):
+            await self.submit({"type": "claim", "owner": None}, "server")
+        self.event("release", why)
+
+    def state_now(self) -> tuple[str, str | None]:
+        if not self.loop.alive:
+            return "fault", self.loop.death_reason or "loop process is not running"
+        f = self.hub.latest_frame()
+        return (f.get("state", "idle") if f else "idle"), None
+
+    # -- the loop process's life --
+    async def restart_loop(self, why: str) -> None:
+        """Start a fresh loop process (the realtime trial, if any, is lost); 500 if it fails."""
+        self.trials.realtime_lost("the loop process died during the trial")
+        aloop = asyncio.get_running_loop()
+        try:
+            await aloop.run_in_executor(None, self.loop.restart)
+        except LoopDiedError as exc:
+            raise HTTPException(500, f"loop restart failed: {exc}") from None
+        self.hub.reset_ring()
+        self.loop_was_alive = True
+        self.event("loop_restarted", f"{why}; pid {self.loop.pid}")
+        if self.claims.current is not None:
+            await self.submit({"type": "claim", "owner": "operator"}, "server")
+
+    async def watch(self) -> None:
+        """Claim timeout and loop-death watcher (every 0.2 s; runs for the app's lifetime)."""
+        while True:
+            await asyncio.sleep(0.2)
+            try:
+                expired = self.claims.expire()
+                if expired is not None and self.loop.alive:
+                    await self.release_operator(f"claim of {expired.name!r} timed out "
+                                                f"({self.claims.claim_timeout_s} s without a message)")
+                elif expired is not None:
+                    self.event("release", f"claim of {expired.name!r} timed out")
+                if self.loop_was_alive and not self.loop.alive:
+                    self.loop_was_alive = False
+                    self.event("loop_died", self.loop.death_reason or "loop process died")
+                    self.trials.realtime_lost("the loop process died during the trial")
+                    if self.cfg.server.loop_auto_restart:
+                        with contextlib.suppress(HTTPException):
+                            await self.restart_loop("automatic restart")
+            except Exception:
+                log.exception("watcher")
