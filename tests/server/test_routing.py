@@ -1,4 +1,4 @@
-"""Routing-only tests: the app in process (``TestClient``), no loop process.
+"""Routing-only tests: the app in process (the ``client`` fixture: ``TestClient``), no loop process.
 
 What a rejected request must do (the status and a message naming the problem) and that it
 changes nothing, for the 400/401/403/409/413/415/422 paths; the ClaimError handler behind
@@ -9,7 +9,6 @@ of docs/architecture.md §7.3 and the server's own state read back (claim, event
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,16 +18,7 @@ from starlette.websockets import WebSocketDisconnect
 from server.app import create_app
 from server.config import load_app_config
 from server.state import ServerState
-
-MAX_BODY_B = 4096
-
-
-@pytest.fixture
-def client(tmp_path: Path) -> Iterator[TestClient]:
-    cfg = load_app_config(extra={"server": {"record_dir": str(tmp_path), "viser_enabled": False,
-                                            "record_live": False, "max_body_bytes": MAX_BODY_B}})
-    with TestClient(create_app(cfg, start_loop=False)) as c:
-        yield c
+from tests.server.conftest import ROUTING_MAX_BODY_B as MAX_BODY_B
 
 
 def state_of(client: TestClient) -> ServerState:
