@@ -79,6 +79,12 @@ cameras:
     bubble_prob: 0.05            # per frame and view
     refraction_prob: 0.05
     noise_bank: 8
+    artefact_on_magnet_prob: 0.1 # share of bubbles/smudges placed over the magnet (touch or merge)
+    calibration_error_px: 0.3    # images formed by cameras this far (RMS px) from the tracker's calibration
+    refraction:                  # planar air/water interface in front of the magnet (not in the tracker)
+      enabled: null              # null: in water for every guidewire preset except air
+      index: 1.333               # water, 20 C
+      water_path_m: 0.02         # water in front of the holder origin along each camera's axis
   opencv:                        # type opencv: device indices or video/image-sequence paths
     left: 0
     right: 1

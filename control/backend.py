@@ -1,6 +1,7 @@
 """The backend the runtime drives: clock, coil and advancer drivers, a pose source, and (for the
 digital twin) the truth.  ``build_backend`` is the factory from the configuration
-(docs/architecture.md §5)."""
+(docs/architecture.md §5): it builds the twin's physics (``control.twin.system``) and then its
+devices through the driver registry (``control.twin.devices``)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
 
     clock = MonotonicClock() if realtime else SimClock()
     use_images = cfg.loop.pose_source == "images"
-    twin = TwinSystem(cfg, seed=seed, preset=preset, clock=clock, cameras=use_images)
+    twin = TwinSystem(cfg, seed=seed, preset=preset, clock=clock)
     coils = make_device("coils", "twin", twin=twin)
     advancer = make_device("advancer", "twin", twin=twin)
     for d in (coils, advancer):
@@ -51,11 +52,16 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
         if not st.ok:
             raise RuntimeError(f"device failed to connect: {st.message}")
     if use_images:
+        import cv2
+
         from control.pose_source import ImagePoseSource
         from control.tracking.camera_model import StereoCalibration
         from control.tracking.registration import HolderRegistration
         from control.tracking.tracker import StereoTracker
 
+        # OpenCV on one thread: the areas of interest are ~200 × 100 px, where a thread pool costs
+        # more than it saves (and the loop process is single-threaded for its scheduling anyway).
+        cv2.setNumThreads(1)
         cams = make_device("cameras", "twin", twin=twin)
         cams.connect()
         mocap = make_device("mocap", "twin", twin=twin)

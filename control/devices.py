@@ -92,12 +92,16 @@ class CoilDriver(Device):
 
 @dataclass(frozen=True)
 class StereoFrame:
-    """A synchronously triggered image pair (8-bit grey, H × W) and its capture time."""
+    """A synchronously triggered image pair (8-bit grey) and its capture time.  Each image is the
+    full frame or an area of interest whose top-left pixel is ``origin_*_px`` = (x, y) of the
+    full frame (cameras read out a window when asked, ``StereoCamera.set_windows``)."""
 
     left: np.ndarray
     right: np.ndarray
     t_capture_s: float
     index: int
+    origin_left_px: tuple[int, int] = (0, 0)
+    origin_right_px: tuple[int, int] = (0, 0)
 
 
 class StereoCamera(Device):
@@ -108,6 +112,13 @@ class StereoCamera(Device):
 
     @abstractmethod
     def grab(self, t_s: float) -> StereoFrame | None: ...
+
+    def set_windows(self, windows: tuple[tuple[int, int, int, int] | None, tuple[int, int, int, int] | None]
+                    | None) -> None:
+        """Read out only these areas of interest (x, y, w, h per view; None = full frame) from the
+        next capture on; the tracker asks for a window around its predicted tip.  Optional:
+        a camera without areas of interest ignores it and keeps delivering full frames."""
+        return None
 
     @abstractmethod
     def background(self) -> tuple[np.ndarray, np.ndarray] | None:

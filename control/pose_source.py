@@ -80,6 +80,7 @@ class ImagePoseSource(PoseSource):
         if frame is None:
             return None
         m = self.tracker.track(frame)
+        self.cameras.set_windows(self.tracker.next_windows())
         T = self.registration.transform
         if T is None:
             return PoseMeasurement(np.zeros(3), np.array([0.0, 0.0, 1.0]), m.t_capture_s, False,

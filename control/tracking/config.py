@@ -46,8 +46,19 @@ class CameraCalibration(StrictModel):
 
 
 
+class RefractionConfig(StrictModel):
+    """The planar air/water interface between each twin camera and the magnet
+    (``control.twin.optics``).  ``enabled: null`` = on wherever the wire is in water (every
+    guidewire preset except ``air``)."""
+
+    enabled: bool | None = None
+    index: float = Field(1.333, ge=1.0, le=2.0)               # water at 20 °C (sodium D line)
+    water_path_m: float = Field(0.02, ge=0.0, le=0.2)         # water in front of the holder origin
+
+
 class TwinRenderConfig(StrictModel):
-    """Image formation of the twin's backlit cameras (8-bit grey levels, DN)."""
+    """Image formation of the twin's backlit cameras (8-bit grey levels, DN) and the optics the
+    tracker does not model (calibration error, refraction; ``control.twin.optics``)."""
 
     background_dn: float = Field(210.0, ge=1.0, le=255.0)     # LED backlight at the image centre
     vignetting: float = Field(0.12, ge=0.0, lt=1.0)           # relative fall-off at the corners
@@ -60,6 +71,12 @@ class TwinRenderConfig(StrictModel):
     noise_bank: int = Field(8, ge=4, le=64)                   # precomputed noisy backgrounds
     magnet_length_m: float = Field(0.009, gt=0.0)
     magnet_diameter_m: float = Field(0.0006, gt=0.0)
+    # Fraction of artefacts placed over the magnet's window (they touch or merge with it).
+    artefact_on_magnet_prob: float = Field(0.1, ge=0.0, le=1.0)
+    # RMS image displacement (px) between the cameras that form the images and the tracker's
+    # calibration: a good stereo calibration's reprojection error is a few tenths of a pixel.
+    calibration_error_px: float = Field(0.3, ge=0.0, le=20.0)
+    refraction: RefractionConfig = RefractionConfig()
 
 
 class OpenCVSourcesConfig(StrictModel):

@@ -19,7 +19,7 @@ from control.devices import StereoFrame
 from control.frames import rotation_angle_deg
 from control.tracking.camera_model import StereoCalibration
 from control.tracking.config import TrackingConfig
-from control.tracking.segmentation import Blob, Segmentation, segment
+from control.tracking.segmentation import Blob, Segmentation, segment, segment_window
 from control.tracking.triangulation import triangulate_axis
 
 _NAN3 = np.full(3, np.nan)
@@ -60,7 +60,8 @@ class StereoTracker:
         self.cfg = cfg
         self._bg: tuple[np.ndarray, np.ndarray] | None = None
         self._last_blobs: list[Blob | None] = [None, None]
-        self._prev_sample: tuple[np.ndarray, np.ndarray] | None = None
+        self._shift_px: list[np.ndarray] = [np.zeros(2), np.zeros(2)]   # blob motion per frame
+        self._prev_sample: tuple | None = None
         self._last_t: float = -np.inf
         self._last_index: int | None = None
         self._ref: tuple[np.ndarray, np.ndarray, float] | None = None   # jump/sign reference (p, n, t)
@@ -82,6 +83,9 @@ class StereoTracker:
     def refresh_background(self, frame: StereoFrame, exclude_magnet: bool = True, pad_px: int = 24) -> None:
         """Take a new reference from ``frame``; with ``exclude_magnet`` the old reference is kept in
         a window around the last blob (the magnet must not become background)."""
+        for img, cam in ((frame.left, self.cameras.left), (frame.right, self.cameras.right)):
+            if img.shape != (cam.height, cam.width):
+                raise ValueError("a new background reference needs full frames, not areas of interest")
         if self._bg is None or not exclude_magnet:
             self.set_background(frame.left, frame.right)
             return
@@ -103,6 +107,7 @@ class StereoTracker:
     def reset(self) -> None:
         """Forget the temporal state (search windows, last pose, frozen-image sample)."""
         self._last_blobs = [None, None]
+        self._shift_px = [np.zeros(2), np.zeros(2)]
         self._prev_sample = None
         self._last_t = -np.inf
         self._last_index = None
@@ -115,9 +120,29 @@ class StereoTracker:
         return TipMeasurement(p, n, False, reason, reproj, float(frame.t_capture_s), int(frame.index), length,
                               time.perf_counter() - t0)
 
-    def _segment_view(self, k: int, image: np.ndarray) -> Segmentation:
+    def next_windows(self) -> tuple[tuple[int, int, int, int] | None, tuple[int, int, int, int] | None] | None:
+        """The areas of interest (x, y, w, h per view) the cameras should read out next: the last
+        blob's box moved by its last per-frame motion, grown by ``roi_margin_px``; None for a view
+        where the magnet is lost (full frame: re-acquisition), None overall without ``use_roi``."""
+        if not self.cfg.use_roi:
+            return None
+        m = self.cfg.roi_margin_px
+        out: list[tuple[int, int, int, int] | None] = []
+        for k in range(2):
+            b = self._last_blobs[k]
+            if b is None:
+                out.append(None)
+                continue
+            x, y, w, h = b.bbox
+            dx, dy = (round(float(v)) for v in self._shift_px[k])
+            out.append((x - m + min(dx, 0), y - m + min(dy, 0), w + 2 * m + abs(dx), h + 2 * m + abs(dy)))
+        return None if out[0] is None and out[1] is None else (out[0], out[1])
+
+    def _segment_view(self, k: int, image: np.ndarray, origin: tuple[int, int]) -> Segmentation:
         assert self._bg is not None
         cam = (self.cameras.left, self.cameras.right)[k]
+        if image.shape != (cam.height, cam.width):      # an area of interest: all there is
+            return segment_window(image, self._bg[k], origin, self.cfg)
         last = self._last_blobs[k]
         if self.cfg.use_roi and last is not None:
             x, y, w, h = last.bbox
@@ -134,21 +159,27 @@ class StereoTracker:
         return segment(image, self._bg[k], self.cfg, None)
 
     def _frozen(self, frame: StereoFrame) -> bool:
-        sample = (frame.left[::8], frame.right[::8])
+        sample = (frame.left[::8, ::4].copy(), frame.right[::8, ::4].copy(), frame.origin_left_px,
+                  frame.origin_right_px)
         prev = self._prev_sample
-        self._prev_sample = (sample[0].copy(), sample[1].copy())
+        self._prev_sample = sample
         if prev is None or not self.cfg.detect_frozen:
             return False
-        return bool(np.array_equal(prev[0], sample[0]) or np.array_equal(prev[1], sample[1]))
+        same = [prev[2 + k] == sample[2 + k] and prev[k].shape == sample[k].shape
+                and bool(np.array_equal(prev[k], sample[k])) for k in range(2)]
+        return same[0] or same[1]
 
     def track(self, frame: StereoFrame) -> TipMeasurement:
         """Measure the tip in one stereo frame (H frame)."""
         t0 = time.perf_counter()
         if self._bg is None:
             return self._invalid(frame, "no background reference", t0)
-        for name, img, cam in (("left", frame.left, self.cameras.left), ("right", frame.right, self.cameras.right)):
-            if img.shape != (cam.height, cam.width) or img.dtype != np.uint8:
-                raise ValueError(f"{name} image must be uint8 {cam.height}x{cam.width}, got {img.dtype} {img.shape}")
+        for name, img, cam, (ox, oy) in (("left", frame.left, self.cameras.left, frame.origin_left_px),
+                                         ("right", frame.right, self.cameras.right, frame.origin_right_px)):
+            if (img.dtype != np.uint8 or img.ndim != 2 or ox < 0 or oy < 0 or img.shape[0] < 8 or img.shape[1] < 8
+                    or oy + img.shape[0] > cam.height or ox + img.shape[1] > cam.width):
+                raise ValueError(f"{name} image must be uint8 {cam.height}x{cam.width} or a window of it "
+                                 f"(at least 8x8), got {img.dtype} {img.shape} at {(ox, oy)}")
         t_cap = float(frame.t_capture_s)
         if t_cap <= self._last_t or (self._last_index is not None and frame.index <= self._last_index):
             return self._invalid(frame, "stale frame (not newer than the previous one)", t0)
@@ -156,10 +187,14 @@ class StereoTracker:
         if self._frozen(frame):
             return self._invalid(frame, "frozen image (identical to the previous frame)", t0)
 
-        segs = [self._segment_view(0, frame.left), self._segment_view(1, frame.right)]
+        segs = [self._segment_view(0, frame.left, frame.origin_left_px),
+                self._segment_view(1, frame.right, frame.origin_right_px)]
         missing = [name for name, s in zip(("left", "right"), segs, strict=True) if s.blob is None]
         for k in range(2):
-            self._last_blobs[k] = segs[k].blob
+            new, old = segs[k].blob, self._last_blobs[k]
+            self._shift_px[k] = new.centroid_px - old.centroid_px if new is not None and old is not None \
+                else np.zeros(2)
+            self._last_blobs[k] = new
         if missing:
             why = "; ".join(f"{name}: {segs[k].reason}" for k, name in enumerate(("left", "right"))
                             if segs[k].blob is None)

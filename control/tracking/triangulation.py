@@ -34,23 +34,33 @@ def view_plane(cam: PinholeCamera, blob: Blob) -> np.ndarray:
 
 
 def _line_param(x0: np.ndarray, d: np.ndarray, origin: np.ndarray, ray: np.ndarray) -> float:
-    """Parameter s of the point x0 + s d closest to the ray origin + a · ray."""
-    a = np.array([[d @ d, -(d @ ray)], [d @ ray, -(ray @ ray)]])
-    b = np.array([(origin - x0) @ d, (origin - x0) @ ray])
-    return float(np.linalg.solve(a, b)[0])
+    """Parameter s of the point x0 + s d closest to the ray origin + a · ray (closed form of the
+    2 × 2 normal equations)."""
+    dd, dr, rr = float(d @ d), float(d @ ray), float(ray @ ray)
+    w = origin - x0
+    wd, wr = float(w @ d), float(w @ ray)
+    det = dr * dr - dd * rr
+    return (wr * dr - wd * rr) / det
 
 
 def silhouette_centroid_px(cam: PinholeCamera, p_h: np.ndarray, n_h: np.ndarray, length_m: float,
                            samples: int = 33) -> np.ndarray:
     """Area centroid (2,) px of a thin cylinder's projection (width ∝ 1/depth), which differs
     from ``project(p)`` under perspective."""
+    return _centroid_and_projection(cam, p_h, n_h, length_m, samples)[0]
+
+
+def _centroid_and_projection(cam: PinholeCamera, p_h: np.ndarray, n_h: np.ndarray, length_m: float,
+                             samples: int = 33) -> tuple[np.ndarray, np.ndarray]:
+    """``silhouette_centroid_px`` and ``project(p)`` from one projection of the samples."""
     s = np.linspace(-0.5, 0.5, samples) * length_m
-    pts = p_h[None, :] + s[:, None] * n_h[None, :]
-    uv = cam.project(pts)
-    z = cam.to_camera(pts)[:, 2]
+    pts = np.vstack([p_h[None, :] + s[:, None] * n_h[None, :], p_h[None, :]])
+    pc = pts @ cam.R.T + cam.t
+    uv_all = cam.distort_normalised(pc[:, :2] / pc[:, 2:3])
+    uv, z = uv_all[:-1], pc[:-1, 2]
     mid = 0.5 * (uv[1:] + uv[:-1])
     w = np.linalg.norm(np.diff(uv, axis=0), axis=1) * (2.0 / (z[1:] + z[:-1]))
-    return (mid * w[:, None]).sum(axis=0) / w.sum()
+    return (mid * w[:, None]).sum(axis=0) / w.sum(), uv_all[-1]
 
 
 def triangulate_axis(left: PinholeCamera, right: PinholeCamera, blob_l: Blob, blob_r: Blob,
@@ -67,17 +77,21 @@ def triangulate_axis(left: PinholeCamera, right: PinholeCamera, blob_l: Blob, bl
     if sin_ang < 1e-6:
         return None
     d = d / sin_ang
+    # The point of both planes nearest the origin: minimum-norm solution of A x = b (A: 2 × 3).
     a = np.vstack(normals)
     b = np.array([normals[k] @ centres[k] for k in range(2)])
-    x0 = np.linalg.lstsq(a, b, rcond=None)[0]
+    x0 = a.T @ np.linalg.solve(a @ a.T, b)
     s_c = [_line_param(x0, d, centres[k], rays[k][2]) for k in range(2)]
-    p = x0 + float(np.mean(s_c)) * d
+    p = x0 + 0.5 * (s_c[0] + s_c[1]) * d
     centroids = [b_.centroid_px for b_ in blobs]
     if correct_perspective:
-        shifts = [silhouette_centroid_px(c, p, d, length_m) - c.project(p)[0] for c in cams]
+        shifts = []
+        for c in cams:
+            sil, proj = _centroid_and_projection(c, p, d, length_m)
+            shifts.append(sil - proj)
         centroids = [centroids[k] - shifts[k] for k in range(2)]
         s_c = [_line_param(x0, d, centres[k], cams[k].rays_h(centroids[k])[0]) for k in range(2)]
-        p = x0 + float(np.mean(s_c)) * d
+        p = x0 + 0.5 * (s_c[0] + s_c[1]) * d
     err = [float(np.linalg.norm(cams[k].project(p)[0] - centroids[k])) for k in range(2)]
     lengths = [abs(_line_param(x0, d, centres[k], rays[k][1]) - _line_param(x0, d, centres[k], rays[k][0]))
                for k in range(2)]

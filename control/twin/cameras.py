@@ -26,6 +26,7 @@ from control.devices import DeviceStatus, Status, StereoCamera, StereoFrame
 from control.tracking.camera_model import PinholeCamera, StereoCalibration
 from control.tracking.config import CamerasConfig, TwinRenderConfig
 from control.twin.faults import FaultKnobs
+from control.twin.optics import apparent_segment, perturbed_calibration
 
 PoseSource = Callable[[float], tuple[np.ndarray, np.ndarray]]
 
@@ -96,15 +97,41 @@ def _sigma(level: np.ndarray, cfg: TwinRenderConfig) -> np.ndarray:
     return np.sqrt(cfg.read_noise_dn ** 2 + cfg.shot_noise_gain_dn * np.maximum(level, 0.0)).astype(np.float32)
 
 
+Window = tuple[int, int, int, int]   # x, y, w, h in full-image pixels
+
+
+def clip_window(win: Window | None, width: int, height: int) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)`` of a window clipped to the image; the whole image for None or for a
+    window that lies entirely outside it."""
+    if win is None:
+        return 0, 0, width, height
+    x, y, w, h = (int(v) for v in win)
+    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, width), min(y + h, height)
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return 0, 0, width, height
+    return x0, y0, x1, y1
+
+
+def _on_canvas(img: np.ndarray, x0: int, y0: int, size: int) -> bool:
+    """Whether a ``size``-square patch at canvas position (x0, y0) overlaps the canvas."""
+    return x0 < img.shape[1] and y0 < img.shape[0] and x0 + size > 0 and y0 + size > 0
+
+
 class StereoRenderer:
     """Renders stereo pairs of the magnet at a given pose (holder frame H).  Deterministic: frame k
-    draws from ``default_rng([seed, k])``."""
+    draws from ``default_rng([seed, k])``, and a window render (``windows``) is pixel-for-pixel
+    the crop of the full render (every random draw is made over the full frame's geometry).
+
+    ``cameras`` is the calibration the IMAGES are formed with; with ``cfg.calibration_error_px``
+    > 0 it is the tracker's calibration perturbed once (``control.twin.optics``), and with
+    ``cfg.refraction.enabled`` the magnet is seen through the planar water interface."""
 
     def __init__(self, cameras: StereoCalibration, cfg: TwinRenderConfig, seed: int = 0) -> None:
-        self.cameras = cameras
+        self.nominal = cameras
         self.cfg = cfg
         self.seed = int(seed)
-        self._cams = (cameras.left, cameras.right)
+        self.cameras = perturbed_calibration(cameras, cfg.calibration_error_px, self.seed)
+        self._cams = (self.cameras.left, self.cameras.right)
         self._clean = [background_level(c, cfg, phase=float(k)) for k, c in enumerate(self._cams)]
         rng = np.random.default_rng([self.seed, 1 << 30])
         self._bank: list[list[np.ndarray]] = []
@@ -130,29 +157,46 @@ class StereoRenderer:
         # Consecutive frames never share a bank entry: idx_k − idx_{k−1} ∈ {1, 2, 3} (mod N ≥ 4).
         return int((2 * k + rng.integers(2)) % self.cfg.noise_bank)
 
+    def magnet_images(self, p_h: np.ndarray, n_h: np.ndarray) -> tuple[MagnetImage, MagnetImage]:
+        """The magnet's silhouette geometry in each view as the twin's optics form it."""
+        cfg = self.cfg
+        out = []
+        for cam in self._cams:
+            p, n, length = p_h, n_h, cfg.magnet_length_m
+            if cfg.refraction.enabled:   # None (unresolved, see resolve_render) counts as air
+                p, n, length = apparent_segment(cam, p_h, n_h, cfg.magnet_length_m, cfg.refraction)
+            out.append(magnet_image(cam, p, n, length, cfg.magnet_diameter_m))
+        return out[0], out[1]
+
     def render(self, k: int, p_h: np.ndarray, n_h: np.ndarray, artefacts: bool = True,
-               outlier_offset_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+               outlier_offset_m: float = 0.0,
+               windows: tuple[Window | None, Window | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Frame k of the magnet centred at ``p_h`` (m) with axis ``n_h`` in H (8-bit pair).  A
-        non-zero ``outlier_offset_m`` renders the magnet displaced that far in a random direction."""
+        non-zero ``outlier_offset_m`` renders the magnet displaced that far in a random direction.
+        ``windows`` (per view, None = full frame): render only that area of interest; the images
+        returned are the windows clipped to the frame (origin ``clip_window(...)[:2]``)."""
         rng = np.random.default_rng([self.seed, int(k)])
         idx = self._bank_index(k, rng)
         p = np.asarray(p_h, dtype=float)
         if outlier_offset_m > 0.0:
             off = rng.standard_normal(3)
             p = p + outlier_offset_m * off / np.linalg.norm(off)
+        mags = self.magnet_images(p, np.asarray(n_h, float))
         out = []
         for c, cam in enumerate(self._cams):
-            img = self._bank[c][idx].copy()
-            roi = self._draw_magnet(img, cam, self._clean[c], p, np.asarray(n_h, float), rng)
+            x0, y0, x1, y1 = clip_window(None if windows is None else windows[c], cam.width, cam.height)
+            img = self._bank[c][idx][y0:y1, x0:x1].copy()
+            roi = self._draw_magnet(img, x0, y0, cam, self._clean[c], mags[c], rng)
             if artefacts:
-                self._artefacts(img, self._clean[c], roi, rng)
+                self._artefacts(img, x0, y0, cam, roi, rng)
             out.append(img)
         return out[0], out[1]
 
-    def _draw_magnet(self, img: np.ndarray, cam: PinholeCamera, clean: np.ndarray, p: np.ndarray,
-                     n: np.ndarray, rng: np.random.Generator) -> tuple[int, int, int, int] | None:
+    def _draw_magnet(self, img: np.ndarray, ox: int, oy: int, cam: PinholeCamera, clean: np.ndarray,
+                     m: MagnetImage, rng: np.random.Generator) -> tuple[int, int, int, int] | None:
+        """Composite the magnet into ``img`` (a canvas whose top-left pixel is (ox, oy) of the
+        frame); returns the magnet's window in the frame.  Noise is drawn over the whole window."""
         cfg = self.cfg
-        m = magnet_image(cam, p, n, cfg.magnet_length_m, cfg.magnet_diameter_m)
         if not m.visible:
             return None
         pad = max(m.r_a_px, m.r_b_px) + 4.0 * cfg.blur_sigma_px + 3.0
@@ -162,68 +206,84 @@ class StereoRenderer:
         x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
         if x1 - x0 <= 0 or y1 - y0 <= 0:
             return None
-        # Coverage on a window padded by the blur support, blurred, then cropped to the image.
-        bx0, by0 = lo[0], lo[1]
-        cov = magnet_coverage(m, bx0, by0, hi[0] - lo[0], hi[1] - lo[1])
-        if cfg.blur_sigma_px > 0:
-            cov = cv2.GaussianBlur(cov, (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_CONSTANT)
-        cov = cov[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
-        bg = clean[y0:y1, x0:x1]
-        level = bg - cov * (bg - np.float32(cfg.magnet_dn))
-        noisy = level + _sigma(level, cfg) * rng.standard_normal(level.shape, dtype=np.float32)
-        img[y0:y1, x0:x1] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        noise = rng.standard_normal((y1 - y0, x1 - x0), dtype=np.float32)
+        # The part of the magnet's window on the canvas.
+        cx0, cy0 = max(x0, ox), max(y0, oy)
+        cx1, cy1 = min(x1, ox + img.shape[1]), min(y1, oy + img.shape[0])
+        if cx1 > cx0 and cy1 > cy0:
+            # Coverage on a window padded by the blur support, blurred, then cropped.
+            cov = magnet_coverage(m, lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1])
+            if cfg.blur_sigma_px > 0:
+                cov = cv2.GaussianBlur(cov, (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_CONSTANT)
+            cov = cov[cy0 - lo[1]:cy1 - lo[1], cx0 - lo[0]:cx1 - lo[0]]
+            bg = clean[cy0:cy1, cx0:cx1]
+            level = bg - cov * (bg - np.float32(cfg.magnet_dn))
+            noisy = level + _sigma(level, cfg) * noise[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
+            img[cy0 - oy:cy1 - oy, cx0 - ox:cx1 - ox] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         return x0, y0, x1 - x0, y1 - y0
 
-    def _artefacts(self, img: np.ndarray, clean: np.ndarray, roi: tuple[int, int, int, int] | None,
-                   rng: np.random.Generator) -> None:
+    def _artefacts(self, img: np.ndarray, ox: int, oy: int, cam: PinholeCamera,
+                   roi: tuple[int, int, int, int] | None, rng: np.random.Generator) -> None:
         cfg = self.cfg
-        h, w = img.shape
+        w, h = cam.width, cam.height
         draws = rng.random(2)
         if draws[0] < cfg.bubble_prob:
             radius = float(rng.uniform(3.0, 14.0))
             contrast = float(rng.uniform(60.0, 130.0))
             size = int(np.ceil(radius + 4))
             cx, cy = self._place(rng, w, h, size, roi)
-            if cx is not None:
+            if _on_canvas(img, cx - size - ox, cy - size - oy, 2 * size + 1):
                 yy, xx = np.mgrid[-size:size + 1, -size:size + 1].astype(np.float32)
                 rr = np.sqrt(xx * xx + yy * yy)
                 if radius < 6.0:   # small bubble: a dark disc
                     cov = np.clip(radius + 0.5 - rr, 0.0, 1.0)
                 else:              # large bubble: a dark ring with a bright-ish centre
                     cov = np.clip(1.5 - np.abs(rr - radius), 0.0, 1.0)
-                self._darken(img, cx - size, cy - size, cov * contrast)
+                self._darken(img, cx - size - ox, cy - size - oy, cov * contrast)
         if draws[1] < cfg.refraction_prob:
             s_a, s_b = float(rng.uniform(12.0, 45.0)), float(rng.uniform(2.0, 6.0))
             contrast = float(rng.uniform(12.0, 45.0))
             ang = float(rng.uniform(0.0, np.pi))
             size = int(np.ceil(3.0 * s_a))
             cx, cy = self._place(rng, w, h, size, roi)
-            if cx is not None:
+            if _on_canvas(img, cx - size - ox, cy - size - oy, 2 * size + 1):
                 yy, xx = np.mgrid[-size:size + 1, -size:size + 1].astype(np.float32)
                 u = xx * np.cos(ang) + yy * np.sin(ang)
                 v = -xx * np.sin(ang) + yy * np.cos(ang)
                 prof = np.exp(-0.5 * ((u / s_a) ** 2 + (v / s_b) ** 2)).astype(np.float32)
-                self._darken(img, cx - size, cy - size, prof * contrast)
+                self._darken(img, cx - size - ox, cy - size - oy, prof * contrast)
 
-    @staticmethod
-    def _place(rng: np.random.Generator, w: int, h: int, size: int,
-               roi: tuple[int, int, int, int] | None) -> tuple[int | None, int | None]:
-        """A random centre whose artefact window stays clear of the magnet's window (an artefact
-        over the magnet is an occlusion, not an artefact)."""
-        for _ in range(10):
-            cx, cy = int(rng.integers(size, w - size)), int(rng.integers(size, h - size))
-            if roi is None:
-                return cx, cy
+    def _place(self, rng: np.random.Generator, w: int, h: int, size: int,
+               roi: tuple[int, int, int, int] | None) -> tuple[int, int]:
+        """A random centre for an artefact of half-size ``size``.  With probability
+        ``artefact_on_magnet_prob`` (and the magnet in view) it is placed so that it overlaps the
+        magnet's window (it can touch or merge with the silhouette, as bubbles and refraction
+        through the phantom do in the lab); otherwise uniformly over the frame."""
+        u = rng.random(3)
+        if roi is not None and u[0] < self.cfg.artefact_on_magnet_prob:
             x, y, rw, rh = roi
-            if cx + size < x - 4 or cx - size > x + rw + 4 or cy + size < y - 4 or cy - size > y + rh + 4:
-                return cx, cy
-        return None, None
+            cx = int(x + u[1] * rw)
+            cy = int(y + u[2] * rh)
+            return min(max(cx, size), w - size - 1), min(max(cy, size), h - size - 1)
+        return int(rng.integers(size, w - size)), int(rng.integers(size, h - size))
 
     @staticmethod
     def _darken(img: np.ndarray, x0: int, y0: int, amount: np.ndarray) -> None:
+        """Subtract ``amount`` at canvas position (x0, y0); clipped to the canvas."""
         h, w = amount.shape
-        sub = img[y0:y0 + h, x0:x0 + w]
-        sub[:] = np.clip(sub.astype(np.float32) - amount, 0, 255).astype(np.uint8)
+        xa, ya = max(x0, 0), max(y0, 0)
+        xb, yb = min(x0 + w, img.shape[1]), min(y0 + h, img.shape[0])
+        if xb <= xa or yb <= ya:
+            return
+        sub = img[ya:yb, xa:xb]
+        sub[:] = np.clip(sub.astype(np.float32) - amount[ya - y0:yb - y0, xa - x0:xb - x0], 0, 255).astype(np.uint8)
+
+
+def resolve_render(cfg: TwinRenderConfig, in_water: bool) -> TwinRenderConfig:
+    """``cfg`` with ``refraction.enabled: null`` resolved (on when the wire is in water)."""
+    if cfg.refraction.enabled is not None:
+        return cfg
+    return cfg.model_copy(update={"refraction": cfg.refraction.model_copy(update={"enabled": bool(in_water)})})
 
 
 class TwinStereoCamera(StereoCamera):
@@ -232,10 +292,12 @@ class TwinStereoCamera(StereoCamera):
     ``pose_source(t_s) -> (p_h_m (3,), n_h (3,))``: the TRUE magnet centre and axis direction in
     the holder frame at a (past) time ``t_s``.  Frame k: captured at ``k / rate_hz`` (mid-exposure),
     delivered at ``k / rate_hz + latency_s``.  ``grab(t_s)`` returns the newest delivered frame not
-    yet returned (older undelivered-by-then frames are skipped), rendered lazily from
-    ``pose_source(t_capture)``; None if there is none.  Faults (``FaultKnobs``): ``camera_dropout``
-    (nothing delivered; frames captured meanwhile are lost), ``camera_freeze`` (the last image pair
-    again, with a new index and time), ``pose_outlier_prob``/``pose_outlier_offset_m``.
+    yet returned (older undelivered-by-then frames are skipped), rendered from
+    ``pose_source(t_capture)`` — in the window set by ``set_windows`` (the area of interest a
+    real camera reads out), else the full frame; None if there is none.  Faults
+    (``FaultKnobs``): ``camera_dropout`` (nothing delivered; frames captured meanwhile are lost),
+    ``camera_freeze`` (the last image pair again, with a new index and time),
+    ``pose_outlier_prob``/``pose_outlier_offset_m``.
     """
 
     def __init__(self, cameras_cfg: CamerasConfig, render_cfg: TwinRenderConfig | None = None,
@@ -255,7 +317,8 @@ class TwinStereoCamera(StereoCamera):
             raise ValueError("rate_hz must be > 0 and latency_s ≥ 0")
         self._renderer: StereoRenderer | None = None
         self._last_k = -1
-        self._last_images: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_frame: StereoFrame | None = None
+        self._windows: tuple[Window | None, Window | None] | None = None
         self._connected = False
         self.last_truth: tuple[int, np.ndarray, np.ndarray, bool] | None = None  # k, p, n, outlier
 
@@ -280,28 +343,48 @@ class TwinStereoCamera(StereoCamera):
             return DeviceStatus(Status.ERROR, "no frames delivered (camera dropout)")
         return DeviceStatus()
 
+    def set_windows(self, windows: tuple[Window | None, Window | None] | None) -> None:
+        self._windows = None if windows is None or (windows[0] is None and windows[1] is None) else windows
+
     def capture_time(self, k: int) -> float:
         return k / self.rate_hz
 
+    def newest_capture(self, t_s: float) -> int:
+        """Index of the newest capture delivered by ``t_s`` (−1 before the first)."""
+        return int(np.floor((t_s - self.latency_s) * self.rate_hz + 1e-9))
+
+    def capture(self, k: int, p_h: np.ndarray, n_h: np.ndarray) -> StereoFrame | None:
+        """Expose frame k with the magnet at (p_h, n_h) (the true pose at its capture time) and read
+        it out (honouring the faults and the area of interest).  None while the camera drops out."""
+        if self.faults.camera_dropout:
+            return None
+        t_cap = self.capture_time(k)
+        last = self._last_frame
+        if self.faults.camera_freeze and last is not None:
+            return StereoFrame(last.left.copy(), last.right.copy(), t_cap, k, last.origin_left_px,
+                               last.origin_right_px)
+        rng = np.random.default_rng([self.seed, k, 7])
+        outlier = self.faults.pose_outlier_prob > 0 and rng.random() < self.faults.pose_outlier_prob
+        r = self.renderer
+        win = self._windows
+        left, right = r.render(k, p_h, n_h, outlier_offset_m=self.faults.pose_outlier_offset_m if outlier else 0.0,
+                               windows=win)
+        origins = [clip_window(None if win is None else win[c], cam.width, cam.height)[:2]
+                   for c, cam in enumerate((r.cameras.left, r.cameras.right))]
+        frame = StereoFrame(left, right, t_cap, k, origins[0], origins[1])
+        self._last_frame = frame
+        self.last_truth = (k, np.asarray(p_h, float).copy(), np.asarray(n_h, float).copy(), bool(outlier))
+        return frame
+
     def grab(self, t_s: float) -> StereoFrame | None:
-        k_new = int(np.floor((t_s - self.latency_s) * self.rate_hz + 1e-9))
+        k_new = self.newest_capture(t_s)
         if k_new < 0 or k_new <= self._last_k:
             return None
         self._last_k = k_new
         if self.faults.camera_dropout:
             return None
-        t_cap = self.capture_time(k_new)
-        if self.faults.camera_freeze and self._last_images is not None:
-            left, right = self._last_images
-            return StereoFrame(left.copy(), right.copy(), t_cap, k_new)
-        p, n = self.pose_source(t_cap)
-        rng = np.random.default_rng([self.seed, k_new, 7])
-        outlier = self.faults.pose_outlier_prob > 0 and rng.random() < self.faults.pose_outlier_prob
-        left, right = self.renderer.render(k_new, p, n, outlier_offset_m=self.faults.pose_outlier_offset_m
-                                           if outlier else 0.0)
-        self._last_images = (left, right)
-        self.last_truth = (k_new, np.asarray(p, float).copy(), np.asarray(n, float).copy(), bool(outlier))
-        return StereoFrame(left, right, t_cap, k_new)
+        p, n = self.pose_source(self.capture_time(k_new))
+        return self.capture(k_new, p, n)
 
     def background(self) -> tuple[np.ndarray, np.ndarray] | None:
         return self.renderer.background()

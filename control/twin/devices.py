@@ -1,12 +1,15 @@
 """The twin's devices: coil drivers, motion capture, advancer and the camera wrapper.
 
 Each device calls ``TwinSystem.sync(t_s)`` with the backend clock's time on every read/write and
-is registered as type ``"twin"``: ``make_device(kind, "twin", twin=system)`` returns the
-system's device of that kind.  Fault knobs (``system.faults``) act on the next call.
+is registered once as type ``"twin"``: ``make_device(kind, "twin", twin=system)`` builds the
+system's device of that kind on first use and returns the same one after (the backend factory,
+``control.backend``, builds the devices; the physics, ``control.twin.system``, imports nothing
+from here).  Fault knobs (``system.faults``) act on the next call.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -181,6 +184,9 @@ class TwinCameraDevice(StereoCamera):
         self._twin.sync(t_s)
         return self.inner.grab(t_s)
 
+    def set_windows(self, windows: Any) -> None:
+        self.inner.set_windows(windows)
+
     def background(self) -> tuple[np.ndarray, np.ndarray] | None:
         return self.inner.background()
 
@@ -191,31 +197,42 @@ def _need(twin: TwinSystem | None, kind: str) -> TwinSystem:
     return twin
 
 
-def register_twin_drivers() -> None:
-    """(Re-)register the twin's factories (idempotent)."""
+def _one_per_twin(kind: str, build: Callable[[TwinSystem], Device]) -> Callable[..., Device]:
+    """A factory returning the twin's single device of ``kind`` (built on first use)."""
 
-    @register_driver("coils", "twin")
-    def _coils(twin: TwinSystem | None = None, **_: Any) -> Device:
-        return _need(twin, "coils").coils
+    def factory(twin: TwinSystem | None = None, **_: Any) -> Device:
+        t = _need(twin, kind)
+        dev = t._devices.get(kind)
+        if dev is None:
+            dev = t._devices[kind] = build(t)
+        return dev
 
-    @register_driver("mocap", "twin")
-    def _mocap(twin: TwinSystem | None = None, **_: Any) -> Device:
-        return _need(twin, "mocap").mocap
-
-    @register_driver("advancer", "twin")
-    def _advancer(twin: TwinSystem | None = None, **_: Any) -> Device:
-        return _need(twin, "advancer").advancer
-
-    @register_driver("cameras", "twin")
-    def _cameras(twin: TwinSystem | None = None, **kwargs: Any) -> Device:
-        if twin is None:  # stand-alone camera (control.twin.cameras's own signature)
-            from control.twin.cameras import TwinStereoCamera
-
-            return TwinStereoCamera(**kwargs)
-        t = twin
-        if t.cameras is None:
-            raise ValueError("the twin has no cameras (control.twin.cameras unavailable or twin.cameras disabled)")
-        return t.cameras
+    return factory
 
 
-register_twin_drivers()
+def _build_cameras(twin: TwinSystem) -> Device:
+    from control.twin.cameras import TwinStereoCamera, resolve_render
+
+    cfg = twin.cfg.cameras
+    # the wire is in water (refraction at the phantom's wall) in every preset except air
+    render = resolve_render(cfg.render, in_water=twin.preset_name != "air")
+    inner = TwinStereoCamera(cfg, render, twin.true_tip_pose_holder, twin.faults, twin.camera_seed,
+                             twin.camera_rate_hz, twin.delays.camera_latency_s)
+    return TwinCameraDevice(twin, inner)
+
+
+def _cameras(twin: TwinSystem | None = None, **kwargs: Any) -> Device:
+    if twin is None:  # stand-alone camera (control.twin.cameras's own signature)
+        from control.twin.cameras import TwinStereoCamera
+
+        return TwinStereoCamera(**kwargs)
+    return _one_per_twin("cameras", _build_cameras)(twin)
+
+
+# Registered once, when the registry first imports this module (control.devices.register_lazy).
+register_driver("coils", "twin")(_one_per_twin("coils", TwinCoilDriver))
+register_driver("advancer", "twin")(_one_per_twin("advancer", lambda t: TwinAdvancer(
+    t, t.cfg.twin.advancer.max_speed_mm_s, t.cfg.twin.advancer.max_accel_mm_s2)))
+register_driver("mocap", "twin")(_one_per_twin("mocap", lambda t: TwinMotionCapture(
+    t, np.asarray(t.cfg.twin.mocap.markers_h_m, dtype=float), t.cfg.twin.mocap.noise_m)))
+register_driver("cameras", "twin")(_cameras)

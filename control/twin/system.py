@@ -1,8 +1,9 @@
-"""The digital twin (docs/architecture.md §3): amplifiers, true field, guidewire tip, advancer, vessel phantom,
-motion capture and (if available) the rendered stereo cameras, advanced on a fixed substep.
+"""The digital twin (docs/architecture.md §3): amplifiers, true field, guidewire tip, advancer, vessel phantom
+and holder, advanced on a fixed substep — physics only.
 
-``TwinSystem(cfg, seed, preset)`` holds all physical state.  Its devices (``coils``, ``cameras``,
-``mocap``, ``advancer``; also through ``make_device(kind, "twin", twin=system)``) call
+``TwinSystem(cfg, seed, preset)`` holds all physical state.  Its devices (coils, cameras, mocap,
+advancer: ``control.twin.devices``, built by the backend factory ``control.backend`` through
+``make_device(kind, "twin", twin=system)``, or ``system.device(kind)``) call
 ``sync(t_s)`` with the backend clock's time on every read/write, so the same twin runs in real
 time (``MonotonicClock``) or as fast as possible (``SimClock``).  Physics time is an integer
 number of substeps (no drift); events (command arrival) act at the nearest substep boundary.
@@ -25,20 +26,19 @@ rounding after it).  air: 30 ms age + 4 ms transport; water and vessel: 0 ms + 1
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from control.config import Config
-from control.devices import Clock
+from control.devices import Clock, Device, make_device
 from control.frames import RigidTransform, n_from_angles
 from control.magnetics import load_mpem
 from control.magnetics.wrench import effective_torque
 from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
 from control.twin.clock import SimClock
-from control.twin.devices import TwinAdvancer, TwinCameraDevice, TwinCoilDriver, TwinMotionCapture
 from control.twin.physics import TipParams, amplifier_chunk, make_amp_params, tip_chunk
 from control.twin.vessel import VesselPath, VesselTree, rotation_between
 
@@ -118,7 +118,7 @@ class TwinSystem:
         self._rng_coils = np.random.default_rng(seeds[0])
         self._rng_mocap = np.random.default_rng(seeds[1])
         self._rng_pose = np.random.default_rng(seeds[2])
-        self._camera_seed = int(seeds[3].generate_state(1)[0])
+        self.camera_seed = int(seeds[3].generate_state(1)[0])
 
         # Amplifiers.
         amp = tw.amplifier
@@ -178,33 +178,29 @@ class TwinSystem:
         self.camera_rate_hz = tw.cameras.rate_hz or getattr(cams_cfg, "rate_hz", 100.0)
         self._pose_frame_last: PoseFrame | None = None
 
-        # Devices.
-        self.coils = TwinCoilDriver(self)
-        self.mocap = TwinMotionCapture(self, np.asarray(tw.mocap.markers_h_m, dtype=float), tw.mocap.noise_m)
-        self.advancer = TwinAdvancer(self, adv.max_speed_mm_s, adv.max_accel_mm_s2)
-        self.cameras: TwinCameraDevice | None = None
-        want = tw.cameras.enabled if cameras is None else cameras
-        if want:
-            self.cameras = self._make_cameras(cams_cfg)
+        # No devices here: the backend factory (control.backend) builds them through the driver
+        # registry (control.twin.devices); ``device(kind)`` is the same for scripts and tests.
+        self._devices: dict[str, Device] = {}
+        del cameras   # accepted for old callers: cameras are the backend's choice (loop.pose_source)
 
-    # --- cameras --------------------------------------------------------------------------------
+    def device(self, kind: str) -> Device:
+        """This twin's device of ``kind`` (coils, mocap, advancer, cameras), built once through
+        ``make_device(kind, "twin", twin=self)``."""
+        if kind not in self._devices:
+            self._devices[kind] = make_device(kind, "twin", twin=self)
+        return self._devices[kind]
 
-    @staticmethod
-    def cameras_available() -> bool:
-        return importlib.util.find_spec("control.twin.cameras") is not None
+    @property
+    def coils(self) -> Any:
+        return self.device("coils")
 
-    def _make_cameras(self, cams_cfg: object) -> TwinCameraDevice | None:
-        if not self.cameras_available() or cams_cfg is None:
-            return None
-        from control.twin import cameras as cam_mod
-        from control.twin.devices import register_twin_drivers
+    @property
+    def mocap(self) -> Any:
+        return self.device("mocap")
 
-        register_twin_drivers()  # the system owns its camera device (see control.twin.devices)
-        inner = cam_mod.TwinStereoCamera(
-            cams_cfg, cams_cfg.render, self.true_tip_pose_holder, self.faults, self._camera_seed,
-            self.camera_rate_hz, self.delays.camera_latency_s,
-        )
-        return TwinCameraDevice(self, inner)
+    @property
+    def advancer(self) -> Any:
+        return self.device("advancer")
 
     # --- time -----------------------------------------------------------------------------------
 
@@ -520,4 +516,4 @@ class TwinSystem:
 
     def markers_w(self) -> np.ndarray:
         """True marker positions (K, 3) m in W."""
-        return self._world_from_holder.apply(self.mocap.markers_h_m)
+        return self._world_from_holder.apply(np.asarray(self.cfg.twin.mocap.markers_h_m, dtype=float))

@@ -18,7 +18,10 @@ def calib(config: Config) -> StereoCalibration:
 
 @pytest.fixture(scope="session")
 def renderer(config: Config, calib: StereoCalibration) -> StereoRenderer:
-    return StereoRenderer(calib, config.cameras.render, seed=7)
+    # Ideal optics (no calibration error, no artefacts over the magnet): these tests measure the
+    # tracker's algorithm; the realism knobs are measured in tests/control/twin/test_cameras.py.
+    ideal = config.cameras.render.model_copy(update={"calibration_error_px": 0.0, "artefact_on_magnet_prob": 0.0})
+    return StereoRenderer(calib, ideal, seed=7)
 
 
 @pytest.fixture

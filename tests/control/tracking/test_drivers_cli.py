@@ -31,7 +31,8 @@ def recording(tmp_path_factory: pytest.TempPathFactory, config: Config) -> tuple
     from control.tracking.camera_model import StereoCalibration
 
     d = tmp_path_factory.mktemp("rec")
-    r = StereoRenderer(StereoCalibration.from_config(config.cameras), config.cameras.render, seed=9)
+    ideal = config.cameras.render.model_copy(update={"calibration_error_px": 0.0, "artefact_on_magnet_prob": 0.0})
+    r = StereoRenderer(StereoCalibration.from_config(config.cameras), ideal, seed=9)
     truth = []
     for k in range(8):
         n = n_from_angles(0.3 * np.sin(0.4 * k), 0.2 * np.cos(0.3 * k), np.eye(3))

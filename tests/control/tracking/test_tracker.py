@@ -52,7 +52,8 @@ def test_accuracy_over_random_poses(tracker: StereoTracker, renderer: StereoRend
 
 def test_artefacts_are_rejected_without_losing_the_magnet(config: Config, calib: StereoCalibration,
                                                           tracker: StereoTracker) -> None:
-    noisy = config.cameras.render.model_copy(update={"bubble_prob": 1.0, "refraction_prob": 1.0})
+    noisy = config.cameras.render.model_copy(update={"bubble_prob": 1.0, "refraction_prob": 1.0,
+                                                     "calibration_error_px": 0.0, "artefact_on_magnet_prob": 0.0})
     r = StereoRenderer(calib, noisy, seed=11)
     tracker.set_background(*r.background())
     rng = np.random.default_rng(5)
@@ -203,7 +204,9 @@ def test_bad_input_is_refused(tracker: StereoTracker) -> None:
     with pytest.raises(ValueError, match="calibration says"):
         tracker.set_background(np.zeros((100, 100), np.uint8), np.zeros((100, 100), np.uint8))
     with pytest.raises(ValueError, match="image must be"):
-        tracker.track(StereoFrame(np.zeros((10, 10), np.uint8), np.zeros((10, 10), np.uint8), 1.0, 1))
+        tracker.track(StereoFrame(np.zeros((6, 6), np.uint8), np.zeros((6, 6), np.uint8), 1.0, 1))
+    with pytest.raises(ValueError, match="window of it"):     # an area of interest outside the frame
+        tracker.track(StereoFrame(np.zeros((10, 10), np.uint8), np.zeros((10, 10), np.uint8), 1.0, 1, (1435, 0)))
     fresh = StereoTracker(tracker.cameras, tracker.cfg)
     img = np.zeros((1080, 1440), np.uint8)
     assert fresh.track(StereoFrame(img, img, 0.0, 0)).reason == "no background reference"

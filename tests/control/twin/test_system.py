@@ -1,5 +1,5 @@
 """TwinSystem plumbing: device factory, sync, pose history, placement, delay budget, clocks,
-configuration errors, and the camera device when control.twin.cameras is present."""
+configuration errors, and the camera device built through the registry."""
 
 from __future__ import annotations
 
@@ -20,8 +20,7 @@ def test_make_device_returns_the_systems_devices(config: Config) -> None:
     assert make_device("coils", "twin", twin=s) is s.coils
     assert make_device("mocap", "twin", twin=s) is s.mocap
     assert make_device("advancer", "twin", twin=s) is s.advancer
-    with pytest.raises(ValueError, match="no cameras"):
-        make_device("cameras", "twin", twin=s)
+    assert make_device("cameras", "twin", twin=s) is s.device("cameras")
     with pytest.raises(ValueError, match="twin="):
         make_device("coils", "twin")
 
@@ -124,12 +123,9 @@ def test_config_errors() -> None:
         TwinSystem(cfg, preset="honey")
 
 
-def test_camera_device_wired_when_available(config: Config) -> None:
-    if not TwinSystem.cameras_available():
-        pytest.fail("control.twin.cameras is missing")
+def test_camera_device_is_built_by_the_registry(config: Config) -> None:
     s = TwinSystem(config, seed=0, preset="air")
     cam = make_device("cameras", "twin", twin=s)
-    assert cam is s.cameras
     cam.connect()
     frame = cam.grab(0.2)
     assert frame is not None and frame.left.shape == (1080, 1440)
