@@ -1,4 +1,6 @@
-"""Allocation benchmark: pinv, constrained (OSQP path, warm-started; exact path), Λ per pose.
+"""Allocation benchmark: pinv, constrained (the active-set solver, warm-started; OSQP with the
+KKT acceptance test; the face enumeration alone), Λ per pose, and the loop's ``allocate``
+section (Λ from the MPEM model at the pose and the allocation) inside a batch run.
 
 Targets on one core: constrained p99 ≤ 150 µs; field + Λ evaluation ≤ 50 µs per pose.
 The trajectory cases follow the paper's Fig. allocation_limit: the tip 437 mm from the
@@ -17,8 +19,9 @@ import numpy as np
 
 from benchmarks.timing import summary_us, time_calls
 from control.allocation import QpAllocator, allocate, allocate_field, allocation_matrix, solve_box_qp_exact
-from control.config import load_config
+from control.config import CONFIG_DIR, load_config
 from control.frames import body_rotation
+from control.headroom import headroom_directions, torque_headroom
 from control.magnetics import load_mpem
 from control.workspace import exact_max_torque_along_nm, pinv_max_torque_along_nm
 
@@ -70,6 +73,42 @@ def _cycling(cases, fn):
     return call
 
 
+def _in_loop(config_overlays: list | None, backend: str, duration_s: float) -> dict:
+    """The ``allocate`` section (µs) of every period of the α trial at 437 mm (config/trials/
+    alpha_437mm.yaml, constrained allocation beyond pinv's reach in part of each cycle) on the
+    batch twin with ``pose_source: twin_pose``, with the given QP backend."""
+    from control.config import config_from_dict
+    from control.runtime import BatchRunner, build_runtime
+    from control.trials import TrialDriver, load_spec, spec_config
+
+    spec = load_spec(CONFIG_DIR / "trials" / "alpha_437mm.yaml").model_copy(update={"duration_s": duration_s})
+    data = spec_config(spec, config_overlays).model_dump(mode="json")
+    data["loop"]["pose_source"] = "twin_pose"
+    cfg = config_from_dict(data)
+    rt = build_runtime(cfg, seed=spec.seed, realtime=False, preset=spec.environment)
+    rt.qp = QpAllocator(cfg.coils.n_coils, backend=backend)
+    rt.backend.twin.place_tip(spec.tip_position_w())
+    sections, active, methods = [], [], {}
+
+    def on_frame(frame: dict) -> None:
+        al = frame["allocation"]
+        if frame["state"] == "running" and al["method"] != "none":
+            sections.append(frame["timing"]["sections_us"]["allocate"])
+            active.append(al["active_constraint"])
+            methods[al["method"]] = methods.get(al["method"], 0) + 1
+
+    try:
+        rt.submit({"type": "claim", "owner": "trial"}, source="trial")
+        rt.owner = None
+        rt.start_trial(TrialDriver(spec))
+        BatchRunner(rt).run(round(duration_s / rt.period_s) + 2, on_frame=on_frame)
+    finally:
+        rt.close()
+    out = summary_us(np.asarray(sections), target_p99_us=150.0)
+    out.update(active_fraction=round(float(np.mean(active)), 3), methods=methods)
+    return out
+
+
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     cfg = load_config(config_overlays)
     model = load_mpem(cfg.resolve(cfg.magnetics.model_file))
@@ -80,21 +119,28 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     traj = _trajectory_cases(cfg, model, reps)
     rand_sat = _random_cases(cfg, model, rng, 500 if quick else 2000, saturating=True)
     rand_ok = _random_cases(cfg, model, rng, 200, saturating=False)
-
     lam_cols = traj[0][0].shape[1]
-    solver = QpAllocator(lam_cols)
-    results = [allocate(lam, tau, i_max, eps=eps, solver=solver) for lam, tau in traj]
-    methods = {m: sum(r.method == m for r in results) for m in ("qp", "exact", "pinv")}
-    active = np.array([r.active_constraint for r in results])
-    residual = np.array([r.residual_rel for r in results])
-    clip_res = np.array([allocate(lam, tau, i_max, method="clip").residual_rel for lam, tau in traj])
+    out: dict = {}
 
-    solver = QpAllocator(lam_cols)
-    t_traj = time_calls(_cycling(traj, lambda lam, tau: allocate(lam, tau, i_max, eps=eps, solver=solver)), reps)
-    solver_r = QpAllocator(lam_cols)
-    rand_results = [allocate(lam, tau, i_max, eps=eps, solver=solver_r) for lam, tau in rand_sat]
-    t_rand = time_calls(_cycling(rand_sat, lambda lam, tau: allocate(lam, tau, i_max, eps=eps, solver=solver_r)),
-                        reps)
+    for backend in QpAllocator.BACKENDS:
+        solver = QpAllocator(lam_cols, backend=backend)
+        results = [allocate(lam, tau, i_max, eps=eps, solver=solver) for lam, tau in traj]
+        solver = QpAllocator(lam_cols, backend=backend)
+        t_traj = time_calls(_cycling(traj, lambda lam, tau, q=solver: allocate(lam, tau, i_max, eps=eps, solver=q)),
+                            reps)
+        solver = QpAllocator(lam_cols, backend=backend)
+        rand_results = [allocate(lam, tau, i_max, eps=eps, solver=solver) for lam, tau in rand_sat]
+        t_rand = time_calls(_cycling(rand_sat, lambda lam, tau, q=solver: allocate(lam, tau, i_max, eps=eps,
+                                                                                   solver=q)), reps)
+        out[f"constrained_trajectory_437mm_warm_{backend}"] = summary_us(t_traj, target_p99_us=150.0)
+        out[f"constrained_random_saturating_{backend}"] = summary_us(t_rand, target_p99_us=150.0)
+        out[f"trajectory_status_{backend}"] = _count(r.qp_status for r in results)
+        out[f"random_status_{backend}"] = _count(r.qp_status for r in rand_results)
+        if backend == "active_set":
+            active = np.array([r.active_constraint for r in results])
+            residual = np.array([r.residual_rel for r in results])
+
+    clip_res = np.array([allocate(lam, tau, i_max, method="clip").residual_rel for lam, tau in traj])
 
     def exact_only(lam: np.ndarray, tau: np.ndarray) -> object:
         s0 = np.linalg.norm(lam, 2)
@@ -110,25 +156,37 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     a_b = model.actuation_matrix(p_m)[:3]
     b_sp = np.array([0.0, 0.003, 0.0])
     t_field = time_calls(lambda: allocate_field(a_b, b_sp, i_max), reps)
+    solver = QpAllocator(lam_cols)
 
     def full(lam_tau: tuple) -> object:
         lam = allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
         return allocate(lam, lam_tau[1], i_max, eps=eps, solver=solver)
 
     t_full = time_calls(_cycling(traj, lambda lam, tau: full((lam, tau))), reps)
-    return {
+    lam0 = allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
+    r_b = cfg.world_from_holder.rotation
+    dirs = headroom_directions(w2m.apply_vector(r_b[:, 0]), w2m.apply_vector(r_b[:, 1]))
+    t_headroom = time_calls(lambda: torque_headroom(lam0, n_m, dirs, i_max, np.zeros(lam_cols)), reps // 5)
+    out.update({
+        "torque_headroom_36_directions": summary_us(t_headroom),
         "pinv_feasible": summary_us(t_pinv),
-        "constrained_trajectory_437mm_warm": summary_us(t_traj, target_p99_us=150.0),
-        "constrained_random_saturating": summary_us(t_rand, target_p99_us=150.0),
-        "exact_solver_only": summary_us(t_exact),
+        "exact_enumeration_only": summary_us(t_exact),
         "lambda_per_pose": summary_us(t_lambda, target_p99_us=50.0),
         "field_alignment_allocation": summary_us(t_field),
         "lambda_plus_constrained_per_period": summary_us(t_full),
-        "trajectory_methods": methods,
         "trajectory_active_fraction": round(float(active.mean()), 3),
         "trajectory_residual_rel_median_active": float(np.median(residual[active])),
         "trajectory_residual_rel_max_active": float(residual[active].max()),
         "trajectory_clip_residual_rel_median_active": float(np.median(clip_res[active])),
-        "random_saturating_exact_fallback_fraction": round(
-            float(np.mean([r.method == "exact" for r in rand_results])), 4),
-    }
+    })
+    for backend in QpAllocator.BACKENDS:
+        out[f"loop_allocate_section_alpha_437mm_{backend}"] = _in_loop(config_overlays, backend,
+                                                                       4.0 if quick else 20.0)
+    return out
+
+
+def _count(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return out
