@@ -26,7 +26,14 @@ import numpy as np
 
 from control.frames import skew
 
-__all__ = ["HEADROOM_DIRECTIONS", "TorqueHeadroom", "headroom_directions", "torque_headroom"]
+__all__ = [
+    "HEADROOM_DIRECTIONS",
+    "TorqueHeadroom",
+    "headroom_directions",
+    "torque_headroom",
+    "zonotope_facets",
+    "zonotope_radial_nm",
+]
 
 HEADROOM_DIRECTIONS = 36
 # Directions must be ⟂ n to within this (unit vectors); Λ must satisfy ‖nᵀΛ‖ ≤ this · ‖Λ‖.
@@ -89,18 +96,7 @@ def torque_headroom(lam: np.ndarray, n: np.ndarray, directions: np.ndarray, i_li
     if float(np.linalg.norm(nv @ m)) > PERP_TOL * float(np.linalg.norm(m)):
         raise ValueError("lam does not satisfy nᵀΛ = 0 for this n (Λ and n in different frames?)")
 
-    # constrained: the radial function of the zonotope Z in the plane n⊥
-    g = m * lim  # (3, C): generators g_k = ī_k Λ e_k as columns
-    w = (skew(nv) @ g).T  # (C, 3): n × g_k, in-plane normals of the edges parallel to g_k
-    wn = np.sqrt((w * w).sum(axis=1))
-    keep = wn > 1e-12 * float(wn.max())
-    w = w[keep] / wn[keep, None]
-    h = np.abs(w @ g).sum(axis=1)  # (F,) support values on the facet normals
-    wu = np.abs(w @ u.T)  # (F, D)
-    ok = wu > 1e-12
-    ratio = np.where(ok, h[:, None] / np.where(ok, wu, 1.0), np.inf)  # inf: facet parallel to û
-    support = np.abs(u @ g).sum(axis=1)  # (D,) Σ_j |û · g_j|
-    torque_max = np.minimum(ratio.min(axis=0, initial=np.inf), support)
+    torque_max = zonotope_radial_nm(*zonotope_facets(m, nv, lim), u)
 
     # pinv: i = s Λ⁺ û within the limits, where Λ realises û at all
     p = np.linalg.pinv(m, rcond=1e-9) @ u.T  # (C, D): currents per N m along each û
@@ -110,6 +106,28 @@ def torque_headroom(lam: np.ndarray, n: np.ndarray, directions: np.ndarray, i_li
     with np.errstate(divide="ignore"):
         torque_pinv = np.where(in_range & (worst > 0.0), 1.0 / worst, 0.0)
     return TorqueHeadroom(u, torque_max, np.minimum(torque_pinv, torque_max), lim - _abs_currents(currents_a, c))
+
+
+def zonotope_facets(lam: np.ndarray, n: np.ndarray, i_limit_a: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray]:
+    """The torque zonotope ``Z = {Λ i : |i_k| ≤ ī_k}`` in the plane n⊥ (n unit, ``nᵀΛ = 0``):
+    its generators ``g`` (3, C) N m, the unit in-plane normals ``w`` (F, 3) of its edges
+    (``n × g_k``, zero generators left out) and its support values ``h`` (F,) N m on them."""
+    g = np.asarray(lam, dtype=float) * np.asarray(i_limit_a, dtype=float)  # columns g_k = ī_k Λ e_k
+    w = (skew(n) @ g).T
+    wn = np.sqrt((w * w).sum(axis=1))
+    keep = wn > 1e-12 * float(wn.max())
+    w = w[keep] / wn[keep, None]
+    return g, w, np.abs(w @ g).sum(axis=1)
+
+
+def zonotope_radial_nm(g: np.ndarray, w: np.ndarray, h: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Z's radial function (N m) along unit directions (D, 3) in its plane:
+    ``min(min_k h_k / |w_k · û|, Σ_j |û · g_j|)`` (a facet parallel to û does not bound it)."""
+    wu = np.abs(w @ directions.T)  # (F, D)
+    ok = wu > 1e-12
+    ratio = np.where(ok, h[:, None] / np.where(ok, wu, 1.0), np.inf)
+    return np.minimum(ratio.min(axis=0, initial=np.inf), np.abs(directions @ g).sum(axis=1))
 
 
 def _abs_currents(currents_a: np.ndarray | None, c: int) -> np.ndarray:

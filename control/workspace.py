@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control.headroom import zonotope_facets, zonotope_radial_nm
 from control.magnetics import MpemModel, allocation_from_actuation
 
 
@@ -49,37 +50,28 @@ def pinv_max_torque_along_nm(lam: np.ndarray, u: np.ndarray, i_max_a: float) -> 
     return np.inf if worst == 0.0 else float(i_max_a) / worst
 
 
-def _zonotope_2d(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Generators (C, 2) of the torque zonotope in the basis of n⊥, their unit facet normals
-    (F, 2) and the support values h (F,) on those normals."""
-    basis = plane_basis(n)
-    g = float(i_max_a) * (basis.T @ np.asarray(lam, dtype=float)).T  # (C, 2)
-    w = np.stack([-g[:, 1], g[:, 0]], axis=1)
-    norm = np.linalg.norm(w, axis=1)
-    keep = norm > 1e-12 * max(float(norm.max()), 1e-300)
-    w = w[keep] / norm[keep, None]
-    h = np.abs(w @ g.T).sum(axis=1)
-    return g, w, h
+def _facets(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The unit n and the torque zonotope's generators, facet normals and support values
+    (``control.headroom.zonotope_facets``) for a uniform limit ī."""
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n)
+    m = np.asarray(lam, dtype=float)
+    return (n, *zonotope_facets(m, n, np.full(m.shape[1], float(i_max_a))))
 
 
 def exact_isotropic_torque_nm(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> float:
     """Largest |τ| (N m) realisable with ``‖i‖∞ ≤ ī`` in every direction ⟂ n (inradius of Z)."""
-    h = _zonotope_2d(lam, n, i_max_a)[2]
+    h = _facets(lam, n, i_max_a)[3]
     return float(h.min()) if h.size else 0.0
 
 
 def exact_max_torque_along_nm(lam: np.ndarray, n: np.ndarray, u: np.ndarray, i_max_a: float) -> float:
-    """Largest s ≥ 0 (N m) such that some ``‖i‖∞ ≤ ī`` gives ``Λ i = s û`` (û ⟂ n): the radial
-    function of Z, ``min over facets with w·û > 0 of h(w) / (w·û)``."""
-    basis = plane_basis(n)
-    u2 = basis.T @ np.asarray(u, dtype=float)
-    u2 /= np.linalg.norm(u2)
-    _, w, h = _zonotope_2d(lam, n, i_max_a)
-    if not h.size:
-        return 0.0
-    c = np.abs(w @ u2)  # facets come in ± pairs with equal h: use |w·û|
-    ok = c > 1e-15
-    return float((h[ok] / c[ok]).min()) if ok.any() else np.inf
+    """Largest s ≥ 0 (N m) such that some ``‖i‖∞ ≤ ī`` gives ``Λ i = s û`` (û: u projected on
+    n⊥): the radial function of Z (``control.headroom.zonotope_radial_nm``)."""
+    n, g, w, h = _facets(lam, n, i_max_a)
+    u = np.asarray(u, dtype=float)
+    u = u - (u @ n) * n
+    return float(zonotope_radial_nm(g, w, h, (u / np.linalg.norm(u))[None, :])[0])
 
 
 def isotropic_field_t(a_b: np.ndarray, i_max_a: float) -> float:
