@@ -187,8 +187,11 @@ estimator:                       # delay-aware Kalman filter on (alpha, beta), r
 
 twin:
   # The digital twin (docs/architecture.md §3; control/twin/). Its true field model is independent of
-  # magnetics.model_file (the controller's), so model mismatch can be studied.
-  truth_model_file: navion/Navion_2_Calibration_24-02-2020.yaml
+  # magnetics.model_file (the controller's). Default: the model fitted to the real Navion
+  # measurements, while the controller keeps the shipped 2020 calibration (A_b differs by ~13.5 %
+  # at 437 mm, ~18 % at 549 mm), as the real field differs from the calibration the lab used.
+  # config/overlays/ideal_twin.yaml sets the truth back to the controller's model.
+  truth_model_file: navion/Navion_2_fit_dipole3.yaml
   substep_s: 0.001               # fixed physics substep
   history_s: 2.0                 # true-pose ring buffer (cameras render past capture times)
   field_cache_tol_m: 0.0005      # re-evaluate the per-ampere field when the magnet moved this far
@@ -202,6 +205,11 @@ twin:
     bus_voltage_v: 400.0
     output_limit_a: 45.0
     noise_rms_a: 0.02            # measurement noise of the current readback
+    # error of the DELIVERED current that the readback does not show (the drive regulates its own,
+    # offset, sensor): white noise per substep and a per-coil offset drawn once per seed, N(0, rms).
+    # No figure in the paper: of the order of a servo drive's current-sensing error (0.1 % of 45 A).
+    output_noise_rms_a: 0.01
+    output_offset_rms_a: 0.05
     watchdog_ms: 50.0            # no command for longer -> setpoints ramp to 0
     watchdog_ramp_a_per_s: 200.0
     # Field gain saturation per coil: identity up to the knee, then knee + w tanh((|i|-knee)/w):
@@ -209,6 +217,11 @@ twin:
     saturation_knee_a: 40.0
     saturation_width_a: 4.5
     command_latency_s: null      # null: from the preset's delay budget (control/twin/system.py)
+  tip:
+    # the TRUE lever arm from the centre of rotation (the pivot on the centreline) to the magnet
+    # centre; the controller assumes tip.lever_m = 10 mm. 12 mm: the magnet's half-length plus the
+    # free wire behind it (the paper: a characteristic, configuration-dependent constant). null: 10 mm.
+    lever_m: 0.012
   guidewire:
     preset: vessel               # air | water | vessel (the live console: in the vessel phantom)
     # G(s) = exp(-s T_d) K w0^2 / (s^2 + 2 D w0 s + w0^2) (paper Fig. sysid_beta); the twin uses
@@ -218,14 +231,23 @@ twin:
       air:    {K_rad_per_nm: 9.8e5, f0_hz: 4.8, damping: 0.035, delay_s: 0.048}
       water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015}
       # In the fluid-filled vascular model (paper Figs. allocation_limit, max_distance). The free
-      # wire needs ~0.1 uN m for 5 deg, the pseudoinverse realises ~2.3 uN m (alpha, 437 mm) and
-      # ~3.6 uN m (beta, 549 mm). Walls stiffen the wire 20x (K = 4.1e4, same inertia as in water:
-      # f0 = 13 Hz) and hold it at alpha = -0.25 deg, beta = 2.5 deg: tracking alpha = 5 deg sin
-      # (0.75 Hz) at 437 mm and beta = 5.5 deg sin at 549 mm (about the holder axis) then needs
-      # up to ~47 A with the pseudoinverse for ~10 % of each cycle, while the nullspace keeps
-      # every coil below ~43 A (tests/control/twin/test_vessel_preset.py).
-      vessel: {K_rad_per_nm: 4.1e4, f0_hz: 13.0, damping: 0.5, delay_s: 0.015,
-               rest_alpha_deg: -0.25, rest_beta_deg: 2.5}
+      # wire needs ~0.1 uN m for 5 deg; walls stiffen it 19x (K = 4.4e4, about the inertia in
+      # water: f0 = 13 Hz) and hold it at beta = 2.3 deg. Chosen against the default truth (the
+      # fitted field) with the controller on the shipped calibration: alpha = 5 deg sin(0.75 Hz)
+      # at 437 mm and beta = 5.5 deg sin at 549 mm (about the holder axis) drive the controller's
+      # pseudoinverse past 45 A in part of each cycle (4-7 % in the trials), while an exact
+      # allocation needs at most 42.1 A of field (42.3 A of current through the saturation):
+      # a margin of >= 5 % below 45 A (tests/control/twin/test_vessel_preset.py).
+      # Contact mechanics (control/twin/physics.py; not in the paper, which gives no figure):
+      # Coulomb friction mu = 0.02 of the restoring torque (the wall's normal load; the low end of
+      # what coated guidewires show on silicone in water), breakaway 1.5x, a level drifting +-30 %
+      # over ~0.5 s (non-repeatable), and the wall: the magnet touches it at
+      # asin((r_vessel - r_magnet) / lever) from the centreline, there a 50x stiffer restoring torque.
+      vessel: {K_rad_per_nm: 4.4e4, f0_hz: 13.0, damping: 0.5, delay_s: 0.015,
+               rest_alpha_deg: 0.0, rest_beta_deg: 2.3,
+               friction_coefficient: 0.02, friction_torque_nm: 0.0, stiction_ratio: 1.5,
+               friction_variation: 0.3, friction_correlation_s: 0.5,
+               wall_contact: true, wall_stiffness_ratio: 50.0}
   cameras:
     enabled: true
     rate_hz: null                # null: cameras.rate_hz
@@ -237,7 +259,7 @@ twin:
   advancer:
     max_speed_mm_s: 10.0
     max_accel_mm_s2: 50.0
-    initial_insertion_mm: 120.0  # pivot at (0, 0, -10) mm in H: the magnet at the holder origin
+    initial_insertion_mm: 118.0  # pivot at (0, 0, -12) mm in H: the magnet (true lever 12 mm) at the holder origin
   vessel:
     tangent_window_mm: 3.0
     # Centreline tree in the holder frame (mm); each child starts at its parent's last point.

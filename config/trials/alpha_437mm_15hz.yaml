@@ -10,7 +10,7 @@ current_limit_a: 45
 pose_rate_hz: 15
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
 repetitive: {enabled: true, gain: 2.0, lead_ms: 100, window: 17}   # lead grows by ~half a frame at 15 Hz
-gains: {kp_nm_per_rad: 1.2e-5}   # half the 100 Hz gain: the 15 Hz pose cannot support k_p K ≈ 1
+gains: {kp_nm_per_rad: 1.1e-5}   # half the 100 Hz gain: the 15 Hz pose cannot support k_p K ≈ 1
 estimator_model: constant_acceleration   # predicts the sinusoid through the delay (stiff wire)
 duration_s: 40
 seed: 1

@@ -9,7 +9,7 @@ current_limit_a: 45
 pose_rate_hz: 100
 reference: {axis: beta, amplitude_deg: 5.5, offset_deg: 0.0, frequency_hz: 0.75}
 repetitive: {enabled: true, gain: 1.0, lead_ms: 65, window: 17}
-gains: {kp_nm_per_rad: 2.5e-5}   # k_p K ≈ 1 on the 20x stiffer in-vessel wire
+gains: {kp_nm_per_rad: 2.3e-5}   # k_p K ≈ 1 on the 19x stiffer in-vessel wire
 estimator_model: constant_acceleration   # predicts the sinusoid through the delay (stiff wire)
 duration_s: 40
 seed: 2

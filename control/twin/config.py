@@ -33,6 +33,19 @@ class GuidewirePreset(StrictModel):
     delay_s: float = Field(ge=0.0, le=1.0)
     rest_alpha_deg: float = Field(0.0, ge=-45.0, le=45.0)
     rest_beta_deg: float = Field(0.0, ge=-45.0, le=45.0)
+    # Contact mechanics the controller does not model (control.twin.physics): Coulomb friction
+    # τ_f = ν (friction_torque_nm + friction_coefficient |τ_restoring|) with stick-slip
+    # (stiction_ratio: breakaway / sliding), ν a slowly varying level (Ornstein-Uhlenbeck, relative
+    # σ friction_variation, correlation time friction_correlation_s), and the vessel wall.
+    friction_coefficient: float = Field(0.0, ge=0.0, le=1.0)
+    friction_torque_nm: float = Field(0.0, ge=0.0)
+    stiction_ratio: float = Field(1.0, ge=1.0, le=5.0)
+    friction_variation: float = Field(0.0, ge=0.0, le=1.0)
+    friction_correlation_s: float = Field(0.5, gt=0.0, le=60.0)
+    # wall contact: the magnet touches the vessel wall (tube radius at the pivot); the wall's
+    # angular stiffness relative to the preset's (1/K)
+    wall_contact: bool = False
+    wall_stiffness_ratio: float = Field(50.0, gt=0.0, le=1000.0)
 
     @property
     def stiffness_nm_per_rad(self) -> float:
@@ -56,13 +69,25 @@ def _default_presets() -> dict[str, GuidewirePreset]:
         # Paper Fig. sysid_beta (beta direction).
         "air": GuidewirePreset(K_rad_per_nm=9.8e5, f0_hz=4.8, damping=0.035, delay_s=0.048),
         "water": GuidewirePreset(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015),
-        # In the fluid-filled vascular model: walls stiffen the effective restoring torque
-        # (K = water / 20.2, same inertia: f0 = 2.9 Hz * sqrt(20.2) = 13 Hz) and hold a rest
-        # deflection; chosen so that the 437 mm alpha and 549 mm beta trials need > 45 A with the
-        # pseudoinverse in part of each cycle while the nullspace still realises them (see
-        # config/default.yaml and tests/control/twin/test_vessel_preset.py).
+        # In the fluid-filled vascular model (paper Figs. allocation_limit, max_distance): walls
+        # stiffen the effective restoring torque (K = water / 19, about the inertia in water,
+        # f0 = 13 Hz) and hold a rest deflection beta = 2.3 deg from the centreline.  Chosen
+        # against the DEFAULT truth (the field fitted to the measurements) with the controller
+        # allocating on the shipped calibration, so that the 437 mm alpha (5 deg) and 549 mm
+        # beta (5.5 deg) trials at 0.75 Hz have an active current constraint in part of each
+        # cycle (controller's pinv > 45 A in ~12 % of each cycle statically, 4-7 % in the closed-loop
+        # trials) while an exact allocation under the truth needs at most 42.1 A of field
+        # (42.3 A of current through the gain saturation above 40 A): a current margin of >= 5 %
+        # below 45 A at both distances
+        # (tests/control/twin/test_vessel_preset.py).
+        # Friction and wall (not in the paper, which gives no figure): μ = 0.02 of the restoring
+        # torque (the wall's normal load) -- the low end of what is reported for hydrophilic-coated
+        # guidewires on silicone in water -- a 1.5x breakaway torque and a ±30 % level that drifts
+        # over ~0.5 s; it uses part of the margin above (≈ 2 % of the torque while sliding).
         "vessel": GuidewirePreset(
-            K_rad_per_nm=4.1e4, f0_hz=13.0, damping=0.5, delay_s=0.015, rest_alpha_deg=-0.25, rest_beta_deg=2.5
+            K_rad_per_nm=4.4e4, f0_hz=13.0, damping=0.5, delay_s=0.015, rest_alpha_deg=0.0, rest_beta_deg=2.3,
+            friction_coefficient=0.02, stiction_ratio=1.5, friction_variation=0.3, friction_correlation_s=0.5,
+            wall_contact=True,
         ),
     }
 
@@ -95,7 +120,13 @@ class AmplifierConfig(StrictModel):
     inductance_h: float = Field(0.15, gt=0.0)
     bus_voltage_v: float = Field(400.0, gt=0.0)
     output_limit_a: float = Field(45.0, gt=0.0)
-    noise_rms_a: float = Field(0.02, ge=0.0)
+    noise_rms_a: float = Field(0.02, ge=0.0)                 # readback (measurement) noise
+    # Error of the DELIVERED current, which the readback does not show (the drive regulates its
+    # own, offset, current sensor): white noise per substep and a constant per-coil offset drawn
+    # once per seed (N(0, σ)).  The paper gives no figure; defaults of the order of a servo
+    # drive's current-sensing error (0.1 % of the 45 A range).
+    output_noise_rms_a: float = Field(0.01, ge=0.0, le=5.0)
+    output_offset_rms_a: float = Field(0.05, ge=0.0, le=5.0)
     watchdog_ms: float = Field(50.0, gt=0.0)
     watchdog_ramp_a_per_s: float = Field(200.0, gt=0.0)
     saturation_knee_a: float = Field(40.0, gt=0.0)
@@ -103,6 +134,18 @@ class AmplifierConfig(StrictModel):
     # Command transport latency (s); None: the remainder of the preset's delay budget below one
     # loop period (control.twin.system.delay_budget).
     command_latency_s: float | None = Field(None, ge=0.0, le=1.0)
+
+
+class TipTruthConfig(StrictModel):
+    """The twin's true tip geometry where it differs from the controller's (``tip:``).
+
+    ``lever_m``: the true lever arm from the centre of rotation C (the pivot on the centreline)
+    to the magnet centre; the controller assumes ``tip.lever_m`` (10 mm, r ≈ ℓ n).  Default
+    12 mm: the magnet's half-length (4.5 mm) plus the free wire proximal to it; the paper calls ℓ
+    a characteristic, configuration-dependent constant and gives no true value.  It sets the
+    true force moment and the radius the magnet swings on.  None: the controller's value."""
+
+    lever_m: float | None = Field(0.012, gt=0.0, le=0.05)
 
 
 class TwinCamerasConfig(StrictModel):
@@ -141,7 +184,7 @@ class AdvancerConfig(StrictModel):
 
     max_speed_mm_s: float = Field(10.0, gt=0.0)
     max_accel_mm_s2: float = Field(50.0, gt=0.0)
-    initial_insertion_mm: float = Field(120.0, ge=0.0)
+    initial_insertion_mm: float = Field(118.0, ge=0.0)
 
 
 class VesselBranch(StrictModel):
@@ -165,7 +208,7 @@ class VesselBranch(StrictModel):
 
 def _default_branches() -> list[VesselBranch]:
     # A small ventricle-like tree.  The root runs along e_Hz through the holder origin so that at
-    # the initial insertion (120 mm) the pivot is at (0, 0, -10) mm and the magnet (lever 10 mm)
+    # the initial insertion (118 mm) the pivot is at (0, 0, -12) mm and the magnet (true lever 12 mm)
     # at the holder origin; bifurcations at z = 20 mm and at the end of "left".
     def br(name: str, parent: str | None, pts: list[tuple[float, float, float]], r: float) -> VesselBranch:
         return VesselBranch(name=name, parent=parent, points_h_mm=pts, radius_mm=r)
@@ -208,13 +251,17 @@ class VesselConfig(StrictModel):
 class TwinConfig(StrictModel):
     """The digital twin (docs/architecture.md §3)."""
 
-    # The twin's true field: independent of magnetics.model_file (the controller's model).
-    truth_model_file: Path = Path("navion/Navion_2_Calibration_24-02-2020.yaml")
+    # The twin's true field: independent of magnetics.model_file (the controller's model).  By
+    # default the model fitted to the real Navion measurements (emns calibrate, sensor axes),
+    # while the controller allocates with the shipped 2020 calibration: the real field differs
+    # from the calibration the lab controlled with (A_b by ~13.5 % at 437 mm, ~18 % at 549 mm).
+    truth_model_file: Path = Path("navion/Navion_2_fit_dipole3.yaml")
     substep_s: float = Field(0.001, gt=0.0, le=0.005)
     history_s: float = Field(2.0, gt=0.1, le=60.0)
     # The cached per-ampere field at the magnet is re-evaluated when the magnet moved this far.
     field_cache_tol_m: float = Field(5e-4, gt=0.0, le=0.01)
     amplifier: AmplifierConfig = AmplifierConfig()
+    tip: TipTruthConfig = TipTruthConfig()
     guidewire: GuidewireConfig = GuidewireConfig()
     cameras: TwinCamerasConfig = TwinCamerasConfig()
     mocap: MocapConfig = MocapConfig()

@@ -12,6 +12,18 @@
   ``k n × r``).  Symplectic Euler with implicit damping; n is advanced by the exact rotation
   about ω_new.  For a small-angle torque input the scheme leads the exact ZOH response by half a
   substep (accounted for in the delay budget, control.twin.system.delay_budget).
+
+  Contact mechanics the controller does not model (both off unless the preset sets them):
+  a wall: when ψ = ∠(n, t) from the local centreline tangent t exceeds ψ_w (the magnet touches
+  the vessel wall, ψ_w = asin((r_vessel − r_magnet)/ℓ)), a stiff restoring torque
+  ``k_w (ψ − ψ_w) n × t / |n × t|``; Coulomb friction with stick-slip: a sliding tip feels
+  ``τ_f = ν (τ_0 + μ |τ_el + τ_wall|)`` against its angular velocity (μ: the friction
+  coefficient on the restoring torque, i.e. on the wall's normal load), a stuck tip stays put
+  while the rest of the torque ⟂ n stays within ``s τ_f`` (s: stiction ratio).  ν is a slowly
+  varying level (drawn by the system per chunk), so the stick band moves from cycle to cycle:
+  an error repetitive control cannot learn.  Implicit (velocity-level) friction step: the
+  trial velocity after all other torques either falls inside the friction impulse (stick,
+  ω = 0) or is reduced by it along its own direction.
 """
 
 from __future__ import annotations
@@ -126,13 +138,33 @@ class TipParams:
     inertia_kg_m2: float
     damping_nms_per_rad: float
     dt_s: float
+    friction_coefficient: float = 0.0           # μ on the restoring torque
+    friction_torque_nm: float = 0.0             # τ_0
+    stiction_ratio: float = 1.0                 # s ≥ 1
+    wall_stiffness_nm_per_rad: float = 0.0      # k_w (0: no wall)
+
+    @property
+    def has_friction(self) -> bool:
+        return self.friction_coefficient > 0.0 or self.friction_torque_nm > 0.0
+
+
+@dataclass
+class ContactState:
+    """Mutable contact state of the tip: stuck flag, friction level ν, wall angle ψ_w (rad) and
+    the local centreline tangent t (H)."""
+
+    stuck: bool = False
+    level: float = 1.0
+    wall_angle_rad: float = math.pi
+    tangent_h: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
 
 def tip_chunk(
     prm: TipParams, n_h: list[float], w_h: list[float], rest_h: list[float],
-    field_rows: list[list[float]], pivot_h_m: list[float], k0: int,
+    field_rows: list[list[float]], pivot_h_m: list[float], k0: int, contact: ContactState | None = None,
 ) -> tuple[list[tuple[float, ...]], tuple[float, float, float]]:
-    """Advance the tip ``len(field_rows)`` substeps in place (n, ω lists, holder frame).
+    """Advance the tip ``len(field_rows)`` substeps in place (n, ω lists, holder frame;
+    ``contact`` updated in place when the preset has a wall or friction).
 
     ``field_rows[k]`` = (b_x, b_y, b_z, g_xx, g_xy, g_xz, g_yy, g_yz, g_zz): the true field (T)
     and gradient (T/m) at the magnet during substep k (holder frame).  Returns the history rows
@@ -150,6 +182,15 @@ def tip_chunk(
     out: list[tuple[float, ...]] = []
     tcx = tcy = tcz = 0.0
     lev_n = prm.lever_m
+    kw = prm.wall_stiffness_nm_per_rad if contact is not None else 0.0
+    fric = contact is not None and prm.has_friction
+    if contact is not None:
+        qx, qy, qz = contact.tangent_h
+        psi_w = contact.wall_angle_rad
+        stuck = contact.stuck
+        f_mu = prm.friction_coefficient * contact.level
+        f_0 = prm.friction_torque_nm * contact.level
+        f_s = prm.stiction_ratio
     for bx, by, bz, gxx, gxy, gxz, gyy, gyz, gzz in field_rows:
         # τ_c = m × b + ℓ n × f,  m = |m| n,  f = G m = |m| G n.
         fx = gxx * nx + gxy * ny + gxz * nz
@@ -164,14 +205,40 @@ def tip_chunk(
         cz = nx * ry - ny * rx
         s = math.sqrt(cx * cx + cy * cy + cz * cz)
         fac = kel * math.atan2(s, nx * rx + ny * ry + nz * rz) / s if s > 1e-12 else kel
-        tx = tcx + fac * cx
-        ty = tcy + fac * cy
-        tz = tcz + fac * cz
+        rx_ = fac * cx
+        ry_ = fac * cy
+        rz_ = fac * cz
+        if kw > 0.0:
+            # Wall: stiff restoring torque towards the tangent beyond ψ_w.
+            dx = ny * qz - nz * qy
+            dy = nz * qx - nx * qz
+            dz = nx * qy - ny * qx
+            sd = math.sqrt(dx * dx + dy * dy + dz * dz)
+            psi = math.atan2(sd, nx * qx + ny * qy + nz * qz)
+            if psi > psi_w and sd > 1e-12:
+                fw = kw * (psi - psi_w) / sd
+                rx_ += fw * dx
+                ry_ += fw * dy
+                rz_ += fw * dz
+        tx = tcx + rx_
+        ty = tcy + ry_
+        tz = tcz + rz_
         tn = tx * nx + ty * ny + tz * nz
         wx = (wx + hj * (tx - tn * nx)) * inv
         wy = (wy + hj * (ty - tn * ny)) * inv
         wz = (wz + hj * (tz - tn * nz)) * inv
         wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if fric:
+            # Coulomb friction, implicit: stick if the trial velocity is within the impulse.
+            tf = f_0 + f_mu * math.sqrt(rx_ * rx_ + ry_ * ry_ + rz_ * rz_)
+            imp = hj * tf * inv
+            if wn <= (f_s * imp if stuck else imp):
+                wx = wy = wz = wn = 0.0
+                stuck = True
+            else:
+                sc = 1.0 - imp / wn
+                wx, wy, wz, wn = wx * sc, wy * sc, wz * sc, wn - imp
+                stuck = False
         if wn > 1e-15:
             ph = wn * dt
             cp, sp = math.cos(ph), math.sin(ph) / wn
@@ -188,4 +255,6 @@ def tip_chunk(
         out.append((k, px + lev_n * nx, py + lev_n * ny, pz + lev_n * nz, nx, ny, nz))
     n_h[:] = (nx, ny, nz)
     w_h[:] = (wx, wy, wz)
+    if fric:
+        contact.stuck = stuck
     return out, (tcx, tcy, tcz)

@@ -15,13 +15,15 @@ with the cached gradient at the start of every 10-substep chunk, the gradient he
 from the cover (|∇b|/|b| ≈ 5 /m) this errs by < 1e-5 relative in b and < 0.3 % in the
 gradient, i.e. < 0.03 % of τ_c (the force moment is 2–8 % of it).
 
-Delay budget (``delay_budget``), for the 100 Hz loop sampling frames on its tick grid:
-``T_d = T/2 (command hold) + 2ζ/ωn (amplifier, 9.2 ms) + command transport + camera frame age
-− dt/2 (integrator lead)``.  The camera frame age is the largest multiple of the loop period
-that fits; the sub-period remainder is the command transport latency (rounded to the substep),
-because a frame latency between ticks would only be seen at the next tick.  The camera's
-delivery latency is the frame age minus 0.5 ms (so a frame is ready at the tick, not a float
-rounding after it).  air: 30 ms age + 4 ms transport; water and vessel: 0 ms + 1 ms.
+Delay budget: ``control.twin.delays`` (the preset's T_d split over command hold, amplifier,
+command transport and camera frame age; the total stays the paper's T_d per preset).
+
+Truth the controller does not share (each a knob, docs/architecture.md §3): the true field
+(``twin.truth_model_file``: by default the model fitted to the measurements, the controller
+allocates with the shipped calibration), the true lever arm (``twin.tip.lever_m``, 12 mm against
+the controller's 10 mm: a different centre of rotation), the vessel's friction and wall
+(``control.twin.physics``, per preset), the delivered-current noise and per-coil offset that the
+readback does not show (``twin.amplifier.output_*``) and the field gain saturation above 40 A.
 """
 
 from __future__ import annotations
@@ -39,47 +41,13 @@ from control.magnetics import load_mpem
 from control.magnetics.wrench import effective_torque
 from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
 from control.twin.clock import SimClock
-from control.twin.physics import TipParams, amplifier_chunk, make_amp_params, tip_chunk
+from control.twin.delays import DelayBudget, delay_budget
+from control.twin.physics import ContactState, TipParams, amplifier_chunk, make_amp_params, tip_chunk
 from control.twin.vessel import VesselPath, VesselTree, rotation_between
 
 CHUNK_STEPS = 10
-_FRAME_MARGIN_S = 5e-4
 
-
-@dataclass(frozen=True)
-class DelayBudget:
-    """Contributions (s) to the commanded-torque → measured-angle delay at the loop."""
-
-    total_s: float
-    hold_s: float
-    amplifier_s: float
-    command_s: float
-    frame_age_s: float
-    camera_latency_s: float
-    integrator_s: float
-
-    @property
-    def realised_s(self) -> float:
-        return self.hold_s + self.amplifier_s + self.command_s + self.frame_age_s + self.integrator_s
-
-
-def delay_budget(
-    delay_s: float, loop_period_s: float, amplifier_delay_s: float, substep_s: float,
-    camera_latency_s: float | None = None, command_latency_s: float | None = None,
-) -> DelayBudget:
-    """Split a preset's total delay over the chain (see the module docstring); floors at 0."""
-    hold = 0.5 * loop_period_s
-    lead = -0.5 * substep_s
-    rem = max(delay_s - hold - amplifier_delay_s - lead, 0.0)
-    if camera_latency_s is None:
-        age = math.floor(rem / loop_period_s + 1e-9) * loop_period_s
-        cam = max(age - _FRAME_MARGIN_S, 0.0)
-    else:
-        cam = camera_latency_s
-        age = math.ceil(cam / loop_period_s - 1e-9) * loop_period_s
-    cmd = command_latency_s if command_latency_s is not None else max(rem - age, 0.0)
-    cmd = round(cmd / substep_s) * substep_s
-    return DelayBudget(delay_s, hold, amplifier_delay_s, cmd, age, cam, lead)
+__all__ = ["CHUNK_STEPS", "DelayBudget", "PoseFrame", "TwinSystem", "delay_budget"]
 
 
 @dataclass(frozen=True)
@@ -114,11 +82,13 @@ class TwinSystem:
             raise ValueError(f"truth model has {self.n_coils} coils, coils.n_coils is {cfg.coils.n_coils}")
         self.dt_s = tw.substep_s
         self._k = 0
-        seeds = np.random.SeedSequence(seed).spawn(4)
+        seeds = np.random.SeedSequence(seed).spawn(6)
         self._rng_coils = np.random.default_rng(seeds[0])
         self._rng_mocap = np.random.default_rng(seeds[1])
         self._rng_pose = np.random.default_rng(seeds[2])
         self.camera_seed = int(seeds[3].generate_state(1)[0])
+        self._rng_output = np.random.default_rng(seeds[4])      # delivered-current noise and offsets
+        self._rng_contact = np.random.default_rng(seeds[5])     # friction level
 
         # Amplifiers.
         amp = tw.amplifier
@@ -135,13 +105,21 @@ class TwinSystem:
         self._last_cmd_k: int | None = None
         self._sat_knee_a = amp.saturation_knee_a
         self._sat_width_a = amp.saturation_width_a
+        self._out_noise_a = amp.output_noise_rms_a
+        self._out_offset_a = amp.output_offset_rms_a * self._rng_output.standard_normal(self.n_coils)
+        self._out_last_a = self._out_offset_a.copy()   # delivered − regulated, last substep
 
-        # Tip.
+        # Tip: the TRUE lever arm (twin.tip.lever_m) and the preset's contact mechanics.
         p = self.preset
+        lever = tw.tip.lever_m if tw.tip.lever_m is not None else cfg.tip.lever_m
         self._tip = TipParams(
-            cfg.tip.m_abs_am2, cfg.tip.lever_m, p.stiffness_nm_per_rad, p.inertia_kg_m2, p.damping_nms_per_rad,
-            self.dt_s,
+            cfg.tip.m_abs_am2, lever, p.stiffness_nm_per_rad, p.inertia_kg_m2, p.damping_nms_per_rad,
+            self.dt_s, p.friction_coefficient, p.friction_torque_nm, p.stiction_ratio,
+            p.wall_stiffness_ratio * p.stiffness_nm_per_rad if p.wall_contact else 0.0,
         )
+        self._contact = ContactState() if (p.wall_contact or self._tip.has_friction) else None
+        self._magnet_radius_m = 0.5 * cfg.tip.magnet_diameter_m
+        self._ou_x = 0.0   # friction level ν = max(0, 1 + x), x Ornstein-Uhlenbeck
         self._rest_local = n_from_angles(math.radians(p.rest_alpha_deg), math.radians(p.rest_beta_deg), np.eye(3))
 
         # Frames.
@@ -291,15 +269,39 @@ class TwinSystem:
         f_0 = self._cache_f0 + self._cache_df0 @ dp
 
         cur = amplifier_chunk(self._amp, self._i, self._w, self._u, n, ramp, fault, stuck, switch)
+        cur = self._delivered(cur, fault)
         if float(np.abs(cur).max()) > self._sat_knee_a:
             cur = effective_current_a(cur, self._sat_knee_a, self._sat_width_a)
         field_rows = (cur @ f_c + f_0).tolist()
-        rows, tau = tip_chunk(self._tip, self._n, self._omega, self._rest_list, field_rows, piv, self._k)
+        if self._contact is not None:
+            self._step_friction_level(n * self.dt_s)
+        rows, tau = tip_chunk(self._tip, self._n, self._omega, self._rest_list, field_rows, piv, self._k,
+                              self._contact)
         self._tau_h = tau
         self._k += n
         self._record(rows)
         if self._v_m_s != 0.0 or self._v_target_m_s != 0.0:
             self._advance_advancer(n * self.dt_s)
+
+    def _delivered(self, cur: np.ndarray, fault: int | None) -> np.ndarray:
+        """Delivered currents (n, C) A: the regulated ones plus the per-coil offset and white
+        noise (a faulted coil's output stage is off: neither)."""
+        if self._out_noise_a == 0.0 and not self._out_offset_a.any():
+            return cur
+        err = self._out_offset_a + self._out_noise_a * self._rng_output.standard_normal(cur.shape)
+        if fault is not None:
+            err[:, fault] = 0.0
+        self._out_last_a = err[-1]
+        return cur + err
+
+    def _step_friction_level(self, h_s: float) -> None:
+        """Advance the Ornstein-Uhlenbeck friction level over ``h_s`` (exact discretisation)."""
+        p = self.preset
+        if p.friction_variation > 0.0:
+            a = math.exp(-h_s / p.friction_correlation_s)
+            self._ou_x = a * self._ou_x + p.friction_variation * math.sqrt(1.0 - a * a) * float(
+                self._rng_contact.standard_normal())
+        self._contact.level = max(0.0, 1.0 + self._ou_x)
 
     # --- advancer / vessel ----------------------------------------------------------------------
 
@@ -309,6 +311,10 @@ class TwinSystem:
         tangent = self._path.tangent_at(self._s_m)
         self._rest_h = rotation_between(np.array([0.0, 0.0, 1.0]), tangent) @ self._rest_local
         self._rest_list = self._rest_h.tolist()
+        if getattr(self, "_contact", None) is not None:
+            room = self._path.radius_at(self._s_m) - self._magnet_radius_m
+            self._contact.tangent_h = (float(tangent[0]), float(tangent[1]), float(tangent[2]))
+            self._contact.wall_angle_rad = math.asin(min(max(room, 0.0) / self._tip.lever_m, 1.0))
 
     def _advance_advancer(self, h: float) -> None:
         a = self.cfg.twin.advancer.max_accel_mm_s2 * 1e-3
@@ -445,6 +451,11 @@ class TwinSystem:
 
     # --- truth accessors ------------------------------------------------------------------------
 
+    @property
+    def lever_m(self) -> float:
+        """The TRUE lever arm (m): pivot → magnet centre (``twin.tip.lever_m``)."""
+        return self._tip.lever_m
+
     def magnet_position_h(self) -> np.ndarray:
         return self._pivot_h + self._tip.lever_m * np.asarray(self._n)
 
@@ -459,8 +470,18 @@ class TwinSystem:
         return math.atan2(nx, nz), math.asin(max(-1.0, min(1.0, -ny)))
 
     def true_currents_a(self) -> np.ndarray:
-        """The amplifiers' true output currents (A), without measurement noise or saturation."""
+        """The currents the amplifiers regulate (A): what their current sensors report before
+        readback noise; the coils carry ``delivered_currents_a()``."""
         return np.asarray(self._i, dtype=float)
+
+    def delivered_currents_a(self) -> np.ndarray:
+        """The currents in the coils (A) in the last substep: regulated + offset + output noise
+        (before the field gain saturation)."""
+        return np.asarray(self._i, dtype=float) + self._out_last_a
+
+    def contact_state(self) -> ContactState | None:
+        """The tip's contact state (stuck, friction level, wall angle), None without contact."""
+        return self._contact
 
     def setpoint_currents_a(self) -> np.ndarray:
         """The setpoint the current loops follow now (after the watchdog ramp)."""
@@ -468,12 +489,12 @@ class TwinSystem:
 
     def true_field_at_tip(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact true field b (3,) T and gradient 5-vector g (5,) T/m at the magnet, in W
-        (truth model at the effective currents, offset included)."""
+        (truth model at the effective delivered currents, field offset included)."""
         p_w, _ = self.true_tip_pose_w()
         t = self._mpem_to_world
         p_m = t.inverse().apply(p_w)
         amp = self.cfg.twin.amplifier
-        eff = effective_current_a(self.true_currents_a(), amp.saturation_knee_a, amp.saturation_width_a)
+        eff = effective_current_a(self.delivered_currents_a(), amp.saturation_knee_a, amp.saturation_width_a)
         b_m, g_m = self.truth.field(p_m, eff)
         r = t.rotation
         g_w = r @ g_m @ r.T

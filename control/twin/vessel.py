@@ -132,6 +132,12 @@ class VesselPath:
         k = int(np.searchsorted(self._starts, s, side="right") - 1)
         return self.tree.branches[self.branches[k]].point_at(s - self._starts[k])
 
+    def radius_at(self, s_m: float) -> float:
+        """Tube radius (m) of the branch at insertion ``s_m`` along the current path."""
+        s = min(max(s_m, 0.0), self.end_m)
+        k = int(np.searchsorted(self._starts, s, side="right") - 1)
+        return self.tree.branches[self.branches[k]].radius_m
+
     def tangent_at(self, s_m: float) -> np.ndarray:
         """Unit tangent (3,) at ``s_m``: central difference over the tangent window along the path."""
         h = 0.5 * self.tree.tangent_window_m

@@ -208,7 +208,9 @@ def test_attitude_step_matches_the_linear_closed_loop() -> None:
     """P-only reduced attitude on the water preset: the α step settles to k_p K/(1 + k_p K) of the
     setpoint with the overshoot of the independent linear closed loop (G(s) with delay, scipy)."""
     kp = 1.0e-6
-    rt = _runtime({"controllers": {"repetitive": {"enabled": False}, "attitude": {"kp_nm_per_rad": kp}}},
+    # the ideal twin (truth = the controller's field model): the oracle knows the plant exactly
+    rt = _runtime({"controllers": {"repetitive": {"enabled": False}, "attitude": {"kp_nm_per_rad": kp}},
+                   "twin": {"truth_model_file": "navion/Navion_2_Calibration_24-02-2020.yaml"}},
                   preset="water", distance_m=0.30)
     rt.owner = "trial"
     rt.set_mode("attitude")
@@ -253,7 +255,7 @@ def _linear_closed_loop_step(K: float, w0: float, D: float, Td: float, kp: float
 def test_repetitive_control_reduces_error_five_fold() -> None:
     spec = TrialSpec(name="rc", environment="vessel", tip_distance_m=0.30, controller="attitude",
                      reference={"axis": "alpha", "amplitude_deg": 5.0, "frequency_hz": 0.75},
-                     repetitive={"enabled": True, "gain": 0.5}, gains={"kp_nm_per_rad": 2.5e-5},
+                     repetitive={"enabled": True, "gain": 0.5}, gains={"kp_nm_per_rad": 2.3e-5},  # k_p K ≈ 1 (vessel)
                      duration_s=12 / 0.75, pose_source="twin_pose", seed=7)
     res = _cycle_rmse(spec)
     assert res[10] < res[0] / 5.0, res

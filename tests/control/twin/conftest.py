@@ -1,12 +1,13 @@
-"""Helpers for the twin tests: a pinv torque allocation with the TRUE model (an independent
-evaluation of the physics the twin simulates) and a sine fit."""
+"""Helpers for the twin tests: a pinv torque allocation with the TRUE model and lever arm (an
+independent evaluation of the physics the twin simulates), the ideal twin's configuration
+(truth = what the controller assumes, config/overlays/ideal_twin.yaml) and a sine fit."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from control.config import Config
+from control.config import CONFIG_DIR, Config, load_config
 from control.magnetics import MpemModel, allocation_matrix, load_mpem
 from control.twin.system import TwinSystem
 
@@ -16,13 +17,21 @@ def truth(config: Config) -> MpemModel:
     return load_mpem(config.resolve(config.twin.truth_model_file))
 
 
-def allocation_w(system: TwinSystem, model: MpemModel) -> np.ndarray:
-    """Λ (3, C) at the twin's TRUE pose, mapping currents to τ_c in W (N m per A)."""
+@pytest.fixture(scope="session")
+def ideal_config() -> Config:
+    """The ideal twin: no field mismatch, the controller's lever arm, no friction, no wall, no
+    delivered-current error (the linear oracles hold exactly)."""
+    return load_config([CONFIG_DIR / "overlays" / "ideal_twin.yaml"])
+
+
+def allocation_w(system: TwinSystem, model: MpemModel, lever_m: float | None = None) -> np.ndarray:
+    """Λ (3, C) at the twin's TRUE pose, mapping currents to τ_c in W (N m per A), with the
+    twin's TRUE lever arm unless ``lever_m`` is given."""
     cfg = system.cfg
     p_w, n_w = system.true_tip_pose_w()
     t = cfg.mpem_to_world
     lam_m = allocation_matrix(t.inverse().apply_vector(n_w), t.inverse().apply(p_w), model, cfg.tip.m_abs_am2,
-                              cfg.tip.lever_m)
+                              system.lever_m if lever_m is None else lever_m)
     return t.rotation @ lam_m
 
 

@@ -16,7 +16,7 @@ from .conftest import pinv_currents_for_body_torque
 def test_speed_limit_acceleration_and_integration(config: Config) -> None:
     s = TwinSystem(config, seed=0, cameras=False)
     s0 = s.insertion_mm
-    assert s0 == pytest.approx(120.0)
+    assert s0 == pytest.approx(118.0)
     assert s.advancer.write(50.0, 0.0) == 10.0                      # clamped to max speed
     r = s.advancer.read(0.1)
     assert r.speed_mm_s == pytest.approx(5.0, abs=1e-9)             # 50 mm/s² × 0.1 s
@@ -35,7 +35,7 @@ def test_speed_limit_acceleration_and_integration(config: Config) -> None:
 
 def test_pivot_on_centreline_and_rest_along_tangent(config: Config) -> None:
     s = TwinSystem(config, seed=0, preset="water", cameras=False)  # the free wire: no rest deflection
-    assert np.allclose(s.pivot_h(), [0.0, 0.0, -0.010])
+    assert np.allclose(s.pivot_h(), [0.0, 0.0, -0.012])   # the true lever arm, twin.tip.lever_m
     assert np.allclose(s.rest_direction_h(), [0.0, 0.0, 1.0])
     p_w, n_w = s.true_tip_pose_w()
     assert np.allclose(p_w, [0.0, 0.0, 0.437], atol=1e-12) and np.allclose(n_w, [1.0, 0.0, 0.0])

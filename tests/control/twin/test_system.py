@@ -39,7 +39,7 @@ def test_sync_never_goes_backwards_and_history_interpolates(config: Config) -> N
     p_w, n_w = s.true_tip_pose_w()
     h = s.world_from_holder
     assert np.allclose(h.apply(p_now), p_w) and np.allclose(h.apply_vector(n_now), n_w)
-    assert np.linalg.norm(p_now - s.pivot_h()) == pytest.approx(config.tip.lever_m)
+    assert np.linalg.norm(p_now - s.pivot_h()) == pytest.approx(config.twin.tip.lever_m)
     with pytest.raises(ValueError, match="sync first"):
         s.true_tip_pose_holder(0.5)
     s.sync(3.0)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from control.config import Config
-from control.magnetics import MpemModel
+from control.magnetics import MpemModel, load_mpem
 from control.twin.system import TwinSystem
 
 from .conftest import fit_sines, pinv_currents_for_body_torque
@@ -52,8 +52,12 @@ def _measure(config: Config, truth: MpemModel, preset: str, axis: int) -> np.nda
 
 
 @pytest.mark.parametrize(("preset", "axis"), [("air", 0), ("water", 0), ("water", 1), ("vessel", 0)])
-def test_frequency_response_matches_identified_model(config: Config, truth: MpemModel, preset: str, axis: int) -> None:
-    h = _measure(config, truth, preset, axis)
+def test_frequency_response_matches_identified_model(config: Config, ideal_config: Config, preset: str,
+                                                      axis: int) -> None:
+    # The linear part, on the ideal twin (no friction, wall or delivered-current noise; the
+    # default twin's knobs have their own tests, tests/control/twin/test_realism.py).
+    cfg = ideal_config
+    h = _measure(cfg, load_mpem(cfg.resolve(cfg.twin.truth_model_file)), preset, axis)
     g = _g(config.twin.guidewire.presets[preset], F_HZ)
     gain_err = np.abs(np.abs(h) / np.abs(g) - 1.0)
     phase_err = np.degrees(np.abs(np.angle(h / g)))

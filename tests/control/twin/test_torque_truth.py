@@ -24,7 +24,7 @@ def _expected_torque_w(system: TwinSystem, truth: MpemModel, eff_a: np.ndarray) 
         return float(m_m @ truth.field(p, eff_a)[0])
 
     f_m = np.array([(energy(p_m + h * e) - energy(p_m - h * e)) / (2 * h) for e in np.eye(3)])
-    tau_m = np.cross(m_m, b_m) + cfg.tip.lever_m * np.cross(n_m, f_m)
+    tau_m = np.cross(m_m, b_m) + system.lever_m * np.cross(n_m, f_m)   # the TRUE lever arm
     return t.rotation @ tau_m
 
 
@@ -34,8 +34,9 @@ def test_applied_torque_equals_true_model(config: Config, truth: MpemModel, curr
     for j in range(1, 41):
         s.coils.write(currents, j * 0.01)
     s.sync(0.4)
-    i = s.true_currents_a()
-    assert np.allclose(i, currents, atol=1e-3)
+    assert np.allclose(s.true_currents_a(), currents, atol=1e-3)   # regulated
+    i = s.delivered_currents_a()                                    # + offset + output noise
+    assert 0 < np.abs(i - currents).max() < 0.5
     knee, w = 40.0, 4.5
     eff = np.where(np.abs(i) > knee, np.sign(i) * (knee + w * np.tanh((np.abs(i) - knee) / w)), i)
     expected = _expected_torque_w(s, truth, eff)
@@ -64,6 +65,6 @@ def test_torque_follows_the_field_model_file(config: Config, truth: MpemModel, t
     s = TwinSystem(cfg2, seed=0, cameras=False)
     s.coils.write(np.array([10.0, 0.0, 0.0]), 0.0)
     s.sync(0.2)
-    expected = _expected_torque_w(s, flipped, s.true_currents_a())
+    expected = _expected_torque_w(s, flipped, s.delivered_currents_a())
     assert np.linalg.norm(s.true_torque_w() - expected) < 1e-6 * np.linalg.norm(expected)
     assert cfg2.magnetics.model_file == config.magnetics.model_file
