@@ -291,3 +291,18 @@ def test_field_input_validation() -> None:
         allocate_field(np.eye(4), np.ones(3), 45.0)
     with pytest.raises(ValueError, match="i_max"):
         allocate_field(np.eye(3), np.ones(3), 0.0)
+
+
+@pytest.mark.parametrize("eps", [1e-10, 1e-6, 1e-2])
+def test_constrained_across_scales_and_regularisation(config: Config, navion: MpemModel, rng: np.random.Generator,
+                                                      eps: float) -> None:
+    """Torques from just beyond pinv's reach (1 + 1e-6) to 1e4 times it, warm-started from
+    unrelated previous problems, for ε from 1e-10 to 1e-2: the enumeration's optimum."""
+    solver = QpAllocator()
+    for k in range(300):
+        lam, n = _pose(config, navion, rng)
+        tau = _saturating_torque(lam, n, rng, 1.0, 1.0) * (1.0 + 1e-6 if k % 3 == 0 else 10 ** rng.uniform(0, 4))
+        r = allocate(lam, tau, I_MAX, eps=eps, solver=solver)
+        assert r.pinv_violation and np.abs(r.currents_a).max() <= I_MAX
+        _, f_ref = _enumerate_oracle(lam, tau, I_MAX, eps)
+        assert (constrained_objective(lam, tau, r.currents_a, eps) - f_ref) / f_ref <= 1e-9
