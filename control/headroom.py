@@ -29,6 +29,7 @@ from control.frames import skew
 __all__ = [
     "HEADROOM_DIRECTIONS",
     "TorqueHeadroom",
+    "headroom_at_pose",
     "headroom_directions",
     "torque_headroom",
     "zonotope_facets",
@@ -106,6 +107,18 @@ def torque_headroom(lam: np.ndarray, n: np.ndarray, directions: np.ndarray, i_li
     with np.errstate(divide="ignore"):
         torque_pinv = np.where(in_range & (worst > 0.0), 1.0 / worst, 0.0)
     return TorqueHeadroom(u, torque_max, np.minimum(torque_pinv, torque_max), lim - _abs_currents(currents_a, c))
+
+
+def headroom_at_pose(lam_m: np.ndarray, n_w: np.ndarray, r_wb: np.ndarray, r_wm: np.ndarray,
+                     i_limit_a: float | np.ndarray, currents_a: np.ndarray | None = None,
+                     count: int = HEADROOM_DIRECTIONS) -> TorqueHeadroom:
+    """The loop's headroom, directions in W: ``count`` directions at the body frame's polar
+    angles (``headroom_directions`` of e_Bx, e_By, the first two columns of ``r_wb`` (3, 3),
+    whose third is n_w), with Λ (3, C) from the model's frame M rotated to W by ``r_wm``
+    (torques rotate, currents do not)."""
+    r_wb = np.asarray(r_wb, dtype=float)
+    lam_w = np.asarray(r_wm, dtype=float) @ np.asarray(lam_m, dtype=float)
+    return torque_headroom(lam_w, n_w, headroom_directions(r_wb[:, 0], r_wb[:, 1], count), i_limit_a, currents_a)
 
 
 def zonotope_facets(lam: np.ndarray, n: np.ndarray, i_limit_a: np.ndarray) -> tuple[np.ndarray, np.ndarray,

@@ -11,7 +11,7 @@ from scipy.optimize import linprog
 
 from control.allocation import allocate, allocation_matrix
 from control.config import Config
-from control.headroom import HEADROOM_DIRECTIONS, headroom_directions, torque_headroom
+from control.headroom import HEADROOM_DIRECTIONS, headroom_at_pose, headroom_directions, torque_headroom
 from control.magnetics import MpemModel
 from control.workspace import plane_basis
 
@@ -137,3 +137,29 @@ def test_headroom_cost_printed(config: Config, navion: MpemModel, rng: np.random
     for _ in range(200):
         torque_headroom(lam, n, d, I_MAX, np.zeros(3))
     print(f"torque_headroom: {(time.perf_counter() - t0) / 200 * 1e6:.1f} µs per call (36 directions)")
+
+
+def test_headroom_at_pose_in_world_frame(config: Config, navion: MpemModel, rng: np.random.Generator) -> None:
+    """The loop's form: Λ in M, directions at the body frame's polar angles in W.  The
+    figures do not depend on the frame (the same as in M with the directions rotated), and
+    direction 0 is e_Bx, direction 9 (90°) is e_By."""
+    from control.frames import body_rotation
+
+    m2w = config.mpem_to_world
+    r_wm = m2w.rotation
+    for _ in range(10):
+        r_wb = body_rotation(rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), config.world_from_holder.rotation)
+        n_w = r_wb[:, 2]
+        p_m = m2w.inverse().apply(np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.437]))
+        lam_m = allocation_matrix(r_wm.T @ n_w, p_m, navion, config.tip.m_abs_am2, config.tip.lever_m)
+        i = rng.uniform(-45.0, 45.0, 3)
+        hr = headroom_at_pose(lam_m, n_w, r_wb, r_wm, I_MAX, i)
+        np.testing.assert_allclose(hr.directions[0], r_wb[:, 0], atol=1e-15)
+        np.testing.assert_allclose(hr.directions[9], r_wb[:, 1], atol=1e-15)
+        ref = torque_headroom(lam_m, r_wm.T @ n_w, hr.directions @ r_wm, I_MAX, i)
+        np.testing.assert_allclose(hr.torque_max_nm, ref.torque_max_nm, rtol=1e-9)
+        np.testing.assert_allclose(hr.torque_max_pinv_nm, ref.torque_max_pinv_nm, rtol=1e-9)
+        np.testing.assert_allclose(hr.coil_margin_a, I_MAX - np.abs(i))
+        for j in (0, 17, 30):
+            assert hr.torque_max_nm[j] == pytest.approx(_lp_max_torque(lam_m, r_wm.T @ hr.directions[j],
+                                                                       np.full(3, I_MAX)), rel=1e-6)
