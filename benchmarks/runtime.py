@@ -18,13 +18,14 @@ from control.config import config_from_dict, deep_merge, load_config_dict
 
 def _runtime(overlays: list | None, pose_source: str, realtime: bool):
     from control.runtime import build_runtime
+    from control.trials import TrialDriver, TrialSpec
 
     cfg = config_from_dict(deep_merge(load_config_dict(overlays), {"loop": {"pose_source": pose_source}}))
     rt = build_runtime(cfg, seed=0, realtime=realtime, preset="water")
     rt.backend.twin.place_tip(np.array([0.0, 0.0, 0.30]))
-    rt.owner = "trial"
-    rt.set_mode("attitude")
-    rt.reference_fn = lambda t: (np.radians(3.0) * np.sin(2 * np.pi * 0.75 * t), 0.0)
+    # a ±3° α sine at 0.75 Hz on the attitude controller, run as a trial (rows kept, as live trials do)
+    rt.start_trial(TrialDriver(TrialSpec(name="bench", controller="attitude", duration_s=3600.0,
+                                         reference={"axis": "alpha", "amplitude_deg": 3.0, "frequency_hz": 0.75})))
     return rt
 
 
@@ -43,13 +44,14 @@ def _compute(overlays, pose_source: str, n: int) -> dict:
         frame = rt.step()
         total.append((time.perf_counter() - t0) * 1e3)
         # the loop's own sections, without the twin's physics/rendering inside the device calls
-        loop_only.append(sum(v for s, v in frame["timing"]["sections_us"].items() if s not in ("read", "write")) * 1e-3)
+        loop_only.append(sum(v for s, v in frame.timing.sections_us.items() if s not in ("read", "write")) * 1e-3)
     rt.close()
-    return {"step_ms": _pct(total[20:]), "sections_without_device_io_ms": _pct(loop_only[20:])}
+    return {"step_ms": _pct(total[20:]), "sections_without_device_io_ms": _pct(loop_only[20:]),
+            "sections_us": rt.timer.summary()}
 
 
 def _realtime(overlays, seconds: float) -> dict:
-    from control.runtime import RealTimeRunner
+    from control.runners import RealTimeRunner
 
     rt = _runtime(overlays, "twin_pose", realtime=True)
     runner = RealTimeRunner(rt)

@@ -53,9 +53,10 @@ def n_from_angles(alpha_rad: float, beta_rad: float, r_wh: np.ndarray) -> np.nda
 
 def angles_from_n(n_w: np.ndarray, r_wh: np.ndarray) -> tuple[float, float]:
     """Tip angles (α, β) in rad of a direction n in W (inverse of n_from_angles)."""
-    n_h = np.asarray(r_wh).T @ (np.asarray(n_w, dtype=float) / np.linalg.norm(n_w))
-    beta = float(np.arcsin(np.clip(-n_h[1], -1.0, 1.0)))
-    alpha = float(np.arctan2(n_h[0], n_h[2]))
+    x, y, z = (np.asarray(n_w, dtype=float) @ np.asarray(r_wh)).tolist()  # R_WH^T n, as floats
+    norm = math.sqrt(x * x + y * y + z * z)
+    beta = math.asin(max(-1.0, min(1.0, -y / norm)))
+    alpha = math.atan2(x / norm, z / norm)
     return alpha, beta
 
 

@@ -1,6 +1,7 @@
 """MCAP recordings of live sessions and trials (JSON channels with JSON schemas, Foxglove-readable).
 
-Channels: ``/telemetry`` (one telemetry frame per control period, docs/architecture.md §7.4), ``/commands``
+Channels: ``/telemetry`` (one telemetry frame per control period, docs/architecture.md §7.4; its
+JSON Schema is derived from ``control.telemetry.TelemetryFrame``), ``/commands``
 (every command offered to the loop and its ack), ``/events`` (claims, faults, loop restarts,
 trial state changes), ``/camera`` (optional, downsampled).  With ``foxglove=`` the recorder also
 writes Foxglove's well-known channels (``/tf``, ``/scene``, plots, ``/log``; see
@@ -30,21 +31,11 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from control.foxglove_messages import FrameDiff, SceneStatic, encoded, frame_messages, static_scene
+from control.telemetry import frame_json_schema
 
 _OBJECT = {"type": "object"}
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "/telemetry": {
-        "title": "emns.TelemetryFrame",
-        "description": "One control period of the loop (docs/architecture.md §7.4); SI units unless named otherwise.",
-        "type": "object",
-        "properties": {
-            "seq": {"type": "integer"}, "t": {"type": "number"}, "state": {"type": "string"},
-            "mode": {"type": "string"}, "owner": {"type": ["string", "null"]}, "faults": {"type": "array"},
-            "tip": _OBJECT, "ref": _OBJECT, "currents": _OBJECT, "field": _OBJECT, "torque": _OBJECT,
-            "allocation": _OBJECT, "advancer": _OBJECT, "thermal": _OBJECT, "timing": _OBJECT,
-            "operator": _OBJECT, "trial": {"type": ["object", "null"]}, "truth": {"type": ["object", "null"]},
-        },
-    },
+    "/telemetry": frame_json_schema(),
     "/commands": {
         "title": "emns.Command",
         "description": "A command offered to the loop (control.messages) with its source and ack.",

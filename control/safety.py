@@ -20,6 +20,7 @@ States: ``idle | running | hold | fault | estop``.  Only an explicit ``reset`` c
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,8 +40,12 @@ class Fault:
 
 def clamp_currents(currents_a: np.ndarray, limit_a: np.ndarray | float) -> np.ndarray:
     """Componentwise hard clamp to ±limit (A); NaN becomes 0 (never write a NaN to an amplifier)."""
-    i = np.nan_to_num(np.asarray(currents_a, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(i, -np.asarray(limit_a), np.asarray(limit_a))
+    i = np.asarray(currents_a, dtype=float)
+    finite = np.isfinite(i)
+    if not finite.all():
+        i = np.where(finite, i, 0.0)
+    lim = np.asarray(limit_a, dtype=float)
+    return np.minimum(np.maximum(i, -lim), lim)  # np.clip's result, without its Python-level overhead
 
 
 def slew_limit(currents_a: np.ndarray, previous_a: np.ndarray, max_step_a: float | np.ndarray) -> np.ndarray:
@@ -62,13 +67,13 @@ def drive_slew_step_a(previous_a: np.ndarray, wanted_a: np.ndarray, resistance_o
 def thermal_step(theta: np.ndarray, currents_a: np.ndarray, i_cont_a: float, tau_s: float, dt_s: float) -> np.ndarray:
     """One exact step of ``θ̇ = (i²/i_cont² − θ)/τ`` with the current held over dt (dimensionless θ)."""
     target = (np.asarray(currents_a) / i_cont_a) ** 2
-    a = np.exp(-dt_s / tau_s)
+    a = math.exp(-dt_s / tau_s)
     return target + (theta - target) * a
 
 
 def thermal_derating(theta: np.ndarray, start: float) -> np.ndarray:
     """Current-limit factor in [0, 1]: 1 below ``start``, falling as √((1 − θ)/(1 − start)) to 0 at θ = 1."""
-    return np.sqrt(np.clip((1.0 - theta) / (1.0 - start), 0.0, 1.0))
+    return np.sqrt(np.minimum(np.maximum((1.0 - theta) / (1.0 - start), 0.0), 1.0))
 
 
 @dataclass
@@ -196,7 +201,10 @@ class Supervisor:
         """Advance the I²t model with the MEASURED currents (a stuck coil heats whatever is
         commanded); the derated limit keeps commanded currents below the fault, so the fault
         means the coil does not follow its command."""
-        i = np.nan_to_num(np.asarray(measured_a, dtype=float), nan=0.0)
+        i = np.asarray(measured_a, dtype=float)
+        nan = np.isnan(i)
+        if nan.any():
+            i = np.where(nan, 0.0, i)  # NaN reads as 0; ±inf stays (and latches the thermal fault)
         self.theta = thermal_step(self.theta, i, self.cfg.continuous_current_a, self.cfg.thermal_time_constant_s,
                                   self.period_s)
         if np.any(self.theta >= 1.0):

@@ -9,7 +9,6 @@ pinv solution, residuals, active-constraint intervals shaded) and ``recording.mc
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import threading
@@ -21,15 +20,9 @@ from pydantic import Field, model_validator
 
 from control.config import Config, config_from_dict, deep_merge, load_config_dict
 from control.schema import StrictModel
-
-TIMESERIES_COLUMNS = [
-    "t_s", "alpha_deg", "beta_deg", "alpha_ref_deg", "beta_ref_deg",
-    "i0_a", "i1_a", "i2_a", "i0_meas_a", "i1_meas_a", "i2_meas_a", "i0_pinv_a", "i1_pinv_a", "i2_pinv_a",
-    "b_x_t", "b_y_t", "b_z_t", "tau_x_nm", "tau_y_nm", "residual_rel", "clip_residual_rel",
-    "constraint_active", "pinv_violation", "pose_valid", "state",
-    "field_dipole_deg", "force_moment_ratio", "alpha_true_deg", "beta_true_deg", "compute_ms",
-]
-
+from control.telemetry import TelemetryFrame, TrialStatus, encode_frame
+from control.trial_hooks import HookDefaults, TrialOverrides
+from control.trial_outputs import TIMESERIES_COLUMNS, compute_metrics, write_outputs
 
 # What only a batch run can choose (it builds its own twin); the live system keeps its own.
 LIVE_FIXED_FIELDS = ("environment", "tip_distance_m", "tip_position_m", "pose_rate_hz", "pose_source",
@@ -207,199 +200,111 @@ def load_spec(path: str | Path) -> TrialSpec:
 
 
 class TrialDriver:
-    """Drives the runtime for one trial and records one row per period."""
+    """Drives the runtime for one trial (a :class:`~control.trial_hooks.TrialHooks`) and records
+    one row per period."""
 
     def __init__(self, spec: TrialSpec, out_dir: Path | None = None, recorder=None) -> None:
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.recorder = recorder
         self.rows: list[dict] = []
-        self.t0: float | None = None
         self.state = "queued"
         self.progress = 0.0
         self.result: dict | None = None
         self.error: str | None = None
+        self._torque = None
+        self._dt_s: float | None = None
+        self._t0 = 0.0
 
-    # called by Runtime.start_trial
-    def attach(self, rt) -> None:
+    # --- TrialHooks ---------------------------------------------------------------------------
+    def overrides(self, cfg: Config) -> TrialOverrides:
+        """What the trial sets for its duration (the live system keeps its own twin environment
+        and placement: those shape a batch twin only)."""
         spec = self.spec
-        if spec.realtime:
-            # The live system keeps its own twin environment and placement; what a trial may change live:
-            rt.allocation_method = spec.allocation
-            rt.supervisor.current_limit_a = min(spec.current_limit_a, rt.cfg.coils.current_limit_a)
+        dt = 1.0 / cfg.loop.rate_hz
+        if spec.torque_profile is not None and dt != self._dt_s:
+            self._torque, self._dt_s = spec.torque_profile.torque_fn(dt), dt
         kp = spec.gains.kp_nm_per_rad
         if spec.gains.kp_match_field_mt is not None:
-            kp = rt.m_abs * spec.gains.kp_match_field_mt * 1e-3
-        if kp is not None:
-            rt.attitude.kp_nm_per_rad = kp
-        if spec.gains.kd_nms_per_rad is not None:
-            from control.controllers.attitude import damping_matrix
-
-            rt.attitude.kd = damping_matrix(spec.gains.kd_nms_per_rad)
-        rt.repetitive_enabled = spec.repetitive.enabled
-        rt.repetitive.gain = spec.repetitive.gain
-        rt.repetitive.set_reference(spec.reference.period_s())
-        rt.field_alignment.field_t = spec.field_alignment.field_mt * 1e-3
-        rt.field_alignment.gain = spec.repetitive.gain if spec.repetitive.enabled else 0.0
-        rt.field_alignment.set_reference(spec.reference.period_s())
+            kp = cfg.tip.m_abs_am2 * spec.gains.kp_match_field_mt * 1e-3
         self.state = "running"
+        return TrialOverrides(
+            mode=spec.controller, allocation_method=spec.allocation, current_limit_a=spec.current_limit_a,
+            kp_nm_per_rad=kp, kd_nms_per_rad=spec.gains.kd_nms_per_rad, repetitive_enabled=spec.repetitive.enabled,
+            repetitive_gain=spec.repetitive.gain, field_t=spec.field_alignment.field_mt * 1e-3,
+            reference_period_s=spec.reference.period_s())
 
-    def before_step(self, rt, t_s: float) -> None:
-        if self.t0 is None:
-            self.t0 = t_s
-            spec = self.spec
-            t0 = self.t0
-            rt.set_mode(spec.controller)  # the controller names are the mode names
-            rt.set_reference(*spec.reference.angles_rad(0.0))
-            rt.repetitive.set_reference(spec.reference.period_s(), t0)
-            rt.field_alignment.set_reference(spec.reference.period_s(), t0)
-            rt.reference_fn = lambda t: spec.reference.angles_rad(t - t0)
-            if spec.torque_profile is not None:
-                fn = spec.torque_profile.torque_fn(rt.period_s)
-                rt.torque_profile_fn = lambda t: fn(t - t0)
-        elapsed = t_s - self.t0
-        self.progress = min(1.0, elapsed / self.spec.duration_s)
-        if elapsed >= self.spec.duration_s - 1e-9 and self.state == "running":
-            self.finish(rt)
+    def reference_rad(self, elapsed_s: float) -> tuple[float, float]:
+        return self.spec.reference.angles_rad(elapsed_s)
 
-    def after_step(self, rt, frame: dict) -> None:
+    def torque_body_nm(self, elapsed_s: float) -> np.ndarray | None:
+        return None if self._torque is None else self._torque(elapsed_s)
+
+    def finished(self, elapsed_s: float) -> bool:
+        self.progress = min(1.0, elapsed_s / self.spec.duration_s)
+        return self.state == "running" and elapsed_s >= self.spec.duration_s - 1e-9
+
+    def record(self, frame: TelemetryFrame) -> None:
         if self.state != "running":
             return
-        self.rows.append(frame_to_row(frame, self.t0 or 0.0))
+        if not self.rows:
+            self._t0 = frame.t_s
+        self.rows.append(frame_to_row(frame, self._t0))
         if self.recorder is not None:
-            self.recorder.write("/telemetry", frame)
+            self.recorder.write("/telemetry", encode_frame(frame))
 
-    def status(self) -> dict:
-        return {"name": self.spec.name, "progress": round(self.progress, 4), "status": self.state}
+    def status(self) -> TrialStatus:
+        return TrialStatus(self.spec.name, round(self.progress, 4), self.state)
 
-    def cancel(self, rt) -> None:
+    def cancel(self) -> None:
         self.state = "cancelled"
-        rt.end_trial()
 
-    def finish(self, rt, loop_stats: dict | None = None) -> dict:
+    def fail(self, error: str) -> None:
+        """The system left the running state (fault, e-stop): the data would be meaningless."""
+        self.error = error
+        self.state = "failed"
+
+    def finish(self, overruns: int, loop_stats: dict | None = None) -> dict:
         self.state = "done"
         self.progress = 1.0
-        stats = loop_stats if loop_stats is not None else {"overruns": rt.overruns}
+        stats = loop_stats if loop_stats is not None else {"overruns": overruns}
         self.result = {"metrics": compute_metrics(self.rows, self.spec, stats)}
-        rt.end_trial()
         if self.out_dir is not None:
             self.result["paths"] = write_outputs(self.out_dir, self.spec, self.rows, self.result["metrics"])
         return self.result
 
 
-def frame_to_row(frame: dict, t0: float) -> dict:
+def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
     """One timeseries row (TIMESERIES_COLUMNS) from a telemetry frame."""
-    tip, cur, fld, tq, al = frame["tip"], frame["currents"], frame["field"], frame["torque"], frame["allocation"]
-    truth = frame.get("truth") or {}
+    tip, cur, fld, tq, al, truth = frame.tip, frame.currents, frame.field, frame.torque, frame.allocation, frame.truth
+    nan = float("nan")
     row = {
-        "t_s": round(frame["t"] - t0, 5),
-        "alpha_deg": tip["alpha_deg"] if tip["alpha_deg"] is not None else float("nan"),
-        "beta_deg": tip["beta_deg"] if tip["beta_deg"] is not None else float("nan"),
-        "alpha_ref_deg": frame["ref"]["alpha_deg"],
-        "beta_ref_deg": frame["ref"]["beta_deg"],
-        "residual_rel": tq["residual_rel"],
-        "clip_residual_rel": tq["clip_residual_rel"],
-        "constraint_active": int(al["active_constraint"]),
-        "pinv_violation": int(al["pinv_violation"]),
-        "pose_valid": int(bool(tip["valid"])),
-        "state": frame["state"],
-        "field_dipole_deg": fld["field_dipole_deg"],
-        "force_moment_ratio": tq["force_moment_ratio"],
-        "alpha_true_deg": truth.get("alpha_deg", float("nan")),
-        "beta_true_deg": truth.get("beta_deg", float("nan")),
-        "compute_ms": frame["timing"]["compute_ms"],
-        "tau_x_nm": tq["cmd_body_nm"][0],
-        "tau_y_nm": tq["cmd_body_nm"][1],
+        "t_s": round(frame.t_s - t0_s, 5),
+        "alpha_deg": tip.alpha_deg if tip.alpha_deg is not None else nan,
+        "beta_deg": tip.beta_deg if tip.beta_deg is not None else nan,
+        "alpha_ref_deg": frame.ref.alpha_deg,
+        "beta_ref_deg": frame.ref.beta_deg,
+        "residual_rel": tq.residual_rel,
+        "clip_residual_rel": tq.clip_residual_rel,
+        "constraint_active": int(al.active_constraint),
+        "pinv_violation": int(al.pinv_violation),
+        "pose_valid": int(tip.valid),
+        "state": frame.state,
+        "field_dipole_deg": fld.field_dipole_deg,
+        "force_moment_ratio": tq.force_moment_ratio,
+        "alpha_true_deg": truth.alpha_deg if truth is not None else nan,
+        "beta_true_deg": truth.beta_deg if truth is not None else nan,
+        "compute_ms": frame.timing.compute_ms,
+        "tau_x_nm": tq.cmd_body_nm[0],
+        "tau_y_nm": tq.cmd_body_nm[1],
     }
     for k in range(3):
-        row[f"i{k}_a"] = cur["cmd"][k]
-        row[f"i{k}_meas_a"] = cur["meas"][k]
-        row[f"i{k}_pinv_a"] = cur["pinv"][k]
+        row[f"i{k}_a"] = cur.cmd_a[k]
+        row[f"i{k}_meas_a"] = cur.meas_a[k]
+        row[f"i{k}_pinv_a"] = cur.pinv_a[k]
     for k, ax in enumerate("xyz"):
-        row[f"b_{ax}_t"] = fld["b"][k]
+        row[f"b_{ax}_t"] = fld.b_w_t[k]
     return row
-
-
-def _series(rows: list[dict], key: str) -> np.ndarray:
-    return np.array([r[key] for r in rows], dtype=float)
-
-
-def compute_metrics(rows: list[dict], spec: TrialSpec, loop: dict) -> dict:
-    """The metrics of docs/architecture.md §7.2 (RMSE over the last ``rmse_periods`` reference periods)."""
-    if not rows:
-        raise ValueError("trial produced no samples")
-    t = _series(rows, "t_s")
-    period = spec.reference.period_s()
-    window = t >= (t[-1] - spec.rmse_periods * period)
-    if spec.controller == "manual":
-        window = np.ones_like(t, dtype=bool)
-    rmse = {}
-    rmse_true = {}
-    for ax in ("alpha", "beta"):
-        e = _series(rows, f"{ax}_deg")[window] - _series(rows, f"{ax}_ref_deg")[window]
-        rmse[ax] = float(np.sqrt(np.nanmean(e**2))) if np.isfinite(e).any() else None
-        et = _series(rows, f"{ax}_true_deg")[window] - _series(rows, f"{ax}_ref_deg")[window]
-        rmse_true[ax] = float(np.sqrt(np.nanmean(et**2))) if np.isfinite(et).any() else None
-    i = np.column_stack([_series(rows, f"i{k}_a") for k in range(3)])
-    i_pinv = np.column_stack([_series(rows, f"i{k}_pinv_a") for k in range(3)])
-    active = _series(rows, "constraint_active") > 0.5
-    res = _series(rows, "residual_rel")
-    clip = _series(rows, "clip_residual_rel")
-    fda = _series(rows, "field_dipole_deg")
-    fmr = _series(rows, "force_moment_ratio")
-    norm = np.linalg.norm(i, axis=1)
-    driving = np.array([r["state"] == "running" for r in rows])
-
-    def stat(fn, a: np.ndarray):
-        return float(fn(a)) if a.size else None
-
-    limit = spec.current_limit_a
-    return {
-        "name": spec.name,
-        "controller": spec.controller,
-        "allocation": spec.allocation,
-        "samples": len(rows),
-        "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
-        "rmse_deg": rmse,
-        "rmse_true_deg": rmse_true,
-        "max_abs_current_a": float(np.abs(i).max()),
-        "mean_current_norm_a": float(norm[window].mean()),
-        "constraint_active_fraction": float(active.mean()),
-        "torque_residual_rel_max_active": stat(np.max, res[active]),
-        "torque_residual_rel_median_active": stat(np.median, res[active]),
-        "torque_residual_rel_median_inactive": stat(np.median, res[~active & driving]),
-        "clip_residual_rel_median_active": stat(np.median, clip[active]),
-        "clip_residual_rel_max_active": stat(np.max, clip[active]),
-        "pinv_violation_fraction": float((np.abs(i_pinv).max(axis=1) > limit * (1 + 1e-9))[driving].mean())
-        if driving.any() else 0.0,
-        "field_dipole_deg_min_active": stat(np.min, fda[active]),
-        "field_dipole_deg_median_inactive": stat(np.median, fda[~active & driving]),
-        "force_moment_ratio_max": stat(np.max, fmr[driving]),
-        "force_moment_ratio_median": stat(np.median, fmr[driving]),
-        "pose_valid_fraction": float(_series(rows, "pose_valid").mean()),
-        "running_fraction": float(driving.mean()),
-        "loop": loop,
-    }
-
-
-def write_outputs(out_dir: Path, spec: TrialSpec, rows: list[dict], metrics: dict) -> dict:
-    """metrics.json, timeseries.csv, figure.png in ``out_dir``; returns their paths."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {"metrics": out_dir / "metrics.json", "timeseries": out_dir / "timeseries.csv",
-             "figure": out_dir / "figure.png", "spec": out_dir / "spec.json"}
-    paths["metrics"].write_text(json.dumps(metrics, indent=2))
-    paths["spec"].write_text(spec.model_dump_json(indent=2))
-    with paths["timeseries"].open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=TIMESERIES_COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k, "") for k in TIMESERIES_COLUMNS})
-    from control.trial_figures import trial_figure
-
-    trial_figure(rows, spec, paths["figure"])
-    if (out_dir / "recording.mcap").exists():
-        paths["recording"] = out_dir / "recording.mcap"
-    return {k: str(v) for k, v in paths.items()}
 
 
 def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
@@ -414,7 +319,8 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
     """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths,
     and with ``keep_rows`` the per-period rows)."""
     from control.recording import McapRecorder
-    from control.runtime import BatchRunner, build_runtime
+    from control.runners import BatchRunner
+    from control.runtime import build_runtime
 
     if cfg is None:
         cfg = spec_config(spec, cfg_overlays)
@@ -431,18 +337,17 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
                                    "data": json.loads(spec.model_dump_json())})
     driver = TrialDriver(spec, None, recorder)
     try:
-        rt.submit({"type": "claim", "owner": "trial"}, source="trial")
-        rt.owner = None  # start_trial takes ownership itself
         rt.start_trial(driver)
         runner = BatchRunner(rt)
         # settle one period for the first pose, then the trial's duration
         n = round(spec.duration_s / rt.period_s) + 2
         runner.run(n, progress=progress, cancel=cancel)
         if cancel is not None and cancel.is_set() and driver.state == "running":
-            driver.cancel(rt)
+            rt.cancel_trial()
             raise TrialCancelled(spec.name)
         if driver.state == "running":
-            driver.finish(rt, runner.stats())
+            driver.finish(rt.overruns, runner.stats())
+            rt.end_trial()
         driver.result["metrics"]["loop"] = runner.stats()
     finally:
         if recorder is not None:
@@ -456,44 +361,60 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
     return driver.result
 
 
+class _SysidHooks(HookDefaults):
+    """Open-loop torque sequences about one axis on the manual controller, for ever."""
+
+    def __init__(self, axis: str) -> None:
+        self.k_axis = 1 if axis == "alpha" else 0
+        self.u = np.zeros(1)
+        self.k = 0
+
+    def overrides(self, cfg: Config) -> TrialOverrides:
+        return TrialOverrides(mode="manual")
+
+    def torque_body_nm(self, elapsed_s: float) -> np.ndarray:
+        out = np.zeros(2)
+        out[self.k_axis] = self.u[self.k] if self.k < self.u.size else 0.0
+        return out
+
+    def status(self) -> TrialStatus:
+        return TrialStatus("sysid", 0.0, "running")
+
+
 def make_sysid_plant(cfg: Config, env: str, axis: str, seed: int = 0, distance_m: float = 0.30):
     """A torque → angle plant on the batch twin for ``control.sysid``: ``apply_torque(u)``
     applies the torque sequence (N m, one sample per control period) about ``axis`` as the
     manual body-torque command through the normal allocation path and returns the MEASURED tip
     angle (rad; the newest tracked measurement at each period, not the Kalman estimate, so the
     identified delay includes the measurement chain).  State carries over between calls."""
-    from control.runtime import BatchRunner, build_runtime
+    from control.runners import BatchRunner
+    from control.runtime import build_runtime
 
     cfg = config_from_dict(deep_merge(cfg.model_dump(mode="json"), {"loop": {"pose_source": "twin_pose"}}))
     rt = build_runtime(cfg, seed=seed, realtime=False, preset=env)
     rt.backend.twin.place_tip(np.array([0.0, 0.0, distance_m]))
-    rt.owner = "trial"
-    rt.set_mode("manual")
-    k_axis = 1 if axis == "alpha" else 0
-    key = "meas_alpha_deg" if axis == "alpha" else "meas_beta_deg"
-    state = {"u": np.zeros(1), "k": 0}
-
-    def profile(_t: float) -> np.ndarray:
-        out = np.zeros(2)
-        k = state["k"]
-        out[k_axis] = state["u"][k] if k < state["u"].size else 0.0
-        return out
-
-    rt.torque_profile_fn = profile
+    hooks = _SysidHooks(axis)
+    rt.start_trial(hooks)
     # settle: let the first pose arrive and the estimator initialise
     BatchRunner(rt).run(20)
 
     def apply_torque(u: np.ndarray) -> np.ndarray:
         u = np.asarray(u, dtype=float)
         y = np.empty(u.size)
-        state["u"] = u
+        hooks.u = u
         for k in range(u.size):
-            state["k"] = k
+            hooks.k = k
             rt.clock.sleep_until(rt.clock.now() + rt.period_s)
             frame = rt.step()
-            if frame["state"] != "running":
-                raise RuntimeError(f"sysid plant left the running state: {frame['state']} {frame['faults']}")
-            y[k] = math.radians(frame["tip"][key])
+            if frame.state != "running":
+                raise RuntimeError(f"sysid plant left the running state: {frame.state} {frame.faults}")
+            y[k] = math.radians(frame.tip.meas_alpha_deg if axis == "alpha" else frame.tip.meas_beta_deg)
         return y
 
     return apply_torque
+
+
+__all__ = [
+    "LIVE_FIXED_FIELDS", "TIMESERIES_COLUMNS", "TrialCancelled", "TrialDriver", "TrialSpec", "compute_metrics",
+    "frame_to_row", "load_spec", "make_sysid_plant", "run_trial", "spec_config", "write_outputs",
+]

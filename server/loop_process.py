@@ -20,7 +20,10 @@ thread.  Exchanges:
 The loop process asks for real-time scheduling (``server.loop_priority``: SCHED_FIFO, else
 nice −10) before it starts any thread, so all its threads (loop, command pipe, replies) run
 above the web server and other load and no lower-priority thread can hold the GIL the loop
-waits for; OpenCV runs single-threaded in it and the GIL switch interval is 1 ms.
+waits for; OpenCV runs single-threaded in it and the GIL switch interval is 1 ms.  With at
+least three usable CPUs the loop process is pinned to the last one (``pin_to_spare_cpu``).
+The real-time runner keeps the garbage collector out of the period (``control.runners``:
+``gc.freeze`` after start-up, collections only in slack time).
 The loop process (and every batch-trial worker) starts with single-threaded BLAS
 (``OPENBLAS_NUM_THREADS=1`` etc.): the loop's matrices are tiny, and a BLAS thread pool on a
 loaded machine turns a 4×4 ``expm`` from 0.2 ms into 10–20 ms (threads spinning for cores).
@@ -35,6 +38,7 @@ process exits when the server dies (its command pipe hits EOF); ``rt.close()`` z
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import json
 import logging
@@ -48,7 +52,10 @@ import time
 import traceback
 from concurrent.futures import Future
 from multiprocessing import shared_memory
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from control.telemetry import TelemetryFrame
 
 log = logging.getLogger("emns.loop")
 
@@ -211,13 +218,6 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def encode_frame(frame: dict) -> bytes:
-    try:
-        return json.dumps(frame, separators=(",", ":"), allow_nan=False).encode()
-    except (ValueError, TypeError):
-        return json.dumps(_finite(frame), separators=(",", ":"), allow_nan=False).encode()
-
-
 # --- the loop process --------------------------------------------------------------------------
 
 
@@ -236,6 +236,23 @@ def fault_knobs_of(rt: Any) -> Any:
     return None
 
 
+def pin_to_spare_cpu(min_cpus: int = 3) -> str:
+    """Pin the calling (loop) process to the last CPU it may use when it may use at least
+    ``min_cpus`` (one for the loop, the rest for the server and everything else); returns a
+    note for the scheduling report ("" when not pinned: on 2 cores the loop is better off free
+    to run on whichever core is idle, above the rest by its priority)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return ""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < min_cpus:
+        return ""
+    try:
+        os.sched_setaffinity(0, {cpus[-1]})
+    except OSError as exc:
+        return f", not pinned ({exc})"
+    return f", pinned to CPU {cpus[-1]}"
+
+
 def realtime_setup(priority: str, rt_priority: int) -> str:
     """Scheduling for the calling (loop) process; returns what was applied.  Threads started
     afterwards inherit it (Linux)."""
@@ -246,20 +263,21 @@ def realtime_setup(priority: str, rt_priority: int) -> str:
         import cv2
 
         cv2.setNumThreads(1)
+    pinned = pin_to_spare_cpu()
     if priority == "normal":
-        return "normal"
+        return "normal" + pinned
     why = "asked for"
     if priority == "realtime":
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-            return f"SCHED_FIFO {rt_priority}"
+            return f"SCHED_FIFO {rt_priority}{pinned}"
         except (OSError, AttributeError) as exc:
             why = f"SCHED_FIFO refused: {exc}"
     try:
         os.nice(-10)
-        return f"nice -10 ({why})"
+        return f"nice -10 ({why}){pinned}"
     except OSError as exc:
-        return f"normal ({why}; nice refused: {exc})"
+        return f"normal ({why}; nice refused: {exc}){pinned}"
 
 
 def rows_to_columns(rows: list[dict]) -> dict[str, list]:
@@ -289,7 +307,9 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     scfg = cfg_dict.get("server") or {}
     scheduling = realtime_setup(scfg.get("loop_priority", "realtime"), int(scfg.get("loop_rt_priority", 10)))
     from control.config import config_from_dict
-    from control.runtime import RealTimeRunner, build_runtime
+    from control.runners import RealTimeRunner
+    from control.runtime import build_runtime
+    from control.telemetry import encode_frame
 
     # imported here, not on the first trial: an import inside the loop thread stalls the loop
     from control.trials import TrialDriver, TrialSpec
@@ -347,18 +367,14 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
             return {"ok": True, "error": None, "stats": {**_finite(runner.stats()), "scheduling": scheduling}}
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
 
-    def on_frame(frame: dict) -> None:
+    def on_frame(frame: TelemetryFrame) -> None:
         d = driver_box[0]
-        if d is not None and rt.trial is d and frame.get("state") in ("fault", "estop"):
+        if d is not None and rt.trial is d and frame.state in ("fault", "estop"):
             # a fault or e-stop zeroes the currents: the trial's data would be meaningless
-            faults = "; ".join(f"{f.get('code')}: {f.get('message')}" for f in frame.get("faults") or ())
-            d.error = f"the system went to {frame['state']} during the trial ({faults or 'e-stop'})"
-            d.state = "failed"
+            faults = "; ".join(f"{f.code}: {f.message}" for f in frame.faults)
+            d.fail(f"the system went to {frame.state} during the trial ({faults or 'e-stop'})")
             rt.end_trial()
-            frame = {**frame, "trial": d.status()}
-        if runner.period_errors_ms:
-            # this period's start relative to its deadline (the runner appends it before on_frame)
-            frame["timing"]["period_error_ms"] = round(runner.period_errors_ms[-1], 4)
+            frame = dataclasses.replace(frame, trial=d.status())
         ring.write(encode_frame(frame))
         while True:
             try:

@@ -9,9 +9,10 @@ A client without credit gets nothing until it acks, and then only the newest fra
 is ever queued per client, so a slow client sees fewer, fresh frames and can neither slow the
 loop nor the other clients.  Sends are additionally rate-limited to ``telemetry_max_hz``.
 
-Wire format of a telemetry message: the loop's frame (docs/architecture.md §7.4) with three fields spliced in
-front: ``"loop_wall_t"`` (Unix time the loop published it), ``"server_t"`` (Unix time of this
-send) and ``"type": "telemetry"``.
+Wire format of a telemetry message: the loop's encoded frame (``control.telemetry.TelemetryFrame``,
+docs/architecture.md §7.4) with the fields of ``control.telemetry.TelemetryEnvelope`` spliced in
+front: ``"type": "telemetry"``, ``"loop_wall_t"`` (Unix time the loop published it) and
+``"server_t"`` (Unix time of this send).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from control.telemetry import envelope_prefix
 
 log = logging.getLogger("emns.hub")
 
@@ -47,11 +50,11 @@ class ClientState:
 
 
 def splice(data: bytes, wall_t: float, server_t: float) -> bytes:
-    """Prefix server fields onto a JSON object without re-encoding it."""
+    """Prefix the envelope fields (``control.telemetry.TelemetryEnvelope``) onto an encoded
+    frame without re-encoding it."""
     if not data.startswith(b"{"):
         raise ValueError("telemetry frame is not a JSON object")
-    head = b'{"type":"telemetry","loop_wall_t":%.6f,"server_t":%.6f' % (wall_t, server_t)
-    return head + (b"," + data[1:] if data != b"{}" else b"}")
+    return envelope_prefix(wall_t, server_t) + (b"," + data[1:] if data != b"{}" else b"}")
 
 
 class TelemetryHub:

@@ -139,3 +139,28 @@ def _encode(frame) -> bytes:
     from control.telemetry import encode_frame
 
     return encode_frame(frame)
+
+
+def test_telemetry_schema_is_the_frame_definition(tmp_path: Path) -> None:
+    """The /telemetry channel publishes the JSON Schema derived from control.telemetry, and
+    frames recorded as the loop encodes them read back with the wire keys."""
+    import io
+    import json
+
+    from mcap.records import Channel, Schema
+    from mcap.stream_reader import StreamReader
+
+    from control.telemetry import frame_json_schema
+
+    path = tmp_path / "s.mcap"
+    with McapRecorder(path) as rec:
+        rec.write("/telemetry", b'{"seq":1,"t":0.01}')
+    schemas, topics = {}, {}
+    for r in StreamReader(io.BytesIO(path.read_bytes()), skip_magic=False).records:
+        if isinstance(r, Schema):
+            schemas[r.id] = r
+        elif isinstance(r, Channel):
+            topics[r.topic] = r.schema_id
+    s = schemas[topics["/telemetry"]]
+    assert s.encoding == "jsonschema" and s.name == "emns.TelemetryFrame"
+    assert json.loads(s.data) == frame_json_schema()

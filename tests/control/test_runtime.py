@@ -9,8 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from control.config import config_from_dict, deep_merge, load_config_dict
-from control.runtime import BatchRunner, Runtime, build_runtime
+from control.config import Config, config_from_dict, deep_merge, load_config_dict
+from control.runners import BatchRunner
+from control.runtime import Runtime, build_runtime
+from control.telemetry import TelemetryFrame, TrialStatus
+from control.trial_hooks import HookDefaults, TrialOverrides
 from control.trials import TrialSpec, load_spec, run_trial
 
 FAST = {"loop": {"pose_source": "twin_pose"}}
@@ -23,7 +26,7 @@ def _runtime(extra: dict | None = None, preset: str = "vessel", seed: int = 0, d
     return rt
 
 
-def _steps(rt: Runtime, n: int) -> list[dict]:
+def _steps(rt: Runtime, n: int) -> list[TelemetryFrame]:
     out = []
     for _ in range(n):
         rt.clock.sleep_until(rt.clock.now() + rt.period_s)
@@ -38,7 +41,7 @@ def _operator(rt: Runtime, mode: str = "manual") -> None:
     _steps(rt, 1)
 
 
-def _drive(rt: Runtime, tau=(0.0, 1e-6), n: int = 1, seq0: int = 0) -> list[dict]:
+def _drive(rt: Runtime, tau=(0.0, 1e-6), n: int = 1, seq0: int = 0) -> list[TelemetryFrame]:
     frames = []
     for k in range(n):
         ack = rt.submit({"type": "command", "seq": seq0 + k, "enable": True, "torque_body_nm": list(tau)})
@@ -73,10 +76,10 @@ def test_manual_torque_reaches_the_tip() -> None:
     tau = np.array([4e-7, -3e-7])
     frames = _drive(rt, tau, 40)
     f = frames[-1]
-    assert f["state"] == "running" and f["mode"] == "manual"
-    np.testing.assert_allclose(f["torque"]["cmd_body_nm"], tau)
-    assert f["torque"]["residual_rel"] < 1e-9
-    assert np.abs(f["currents"]["cmd"]).max() > 1.0
+    assert f.state == "running" and f.mode == "manual"
+    np.testing.assert_allclose(f.torque.cmd_body_nm, tau)
+    assert f.torque.residual_rel < 1e-9
+    assert np.abs(f.currents.cmd_a).max() > 1.0
     # the twin's true torque, in body axes of the true pose
     from control.frames import body_rotation
 
@@ -84,6 +87,38 @@ def test_manual_torque_reaches_the_tip() -> None:
     r_wb = body_rotation(a, b, rt.backend.twin.world_from_holder.rotation)
     tau_true_b = r_wb.T @ rt.backend.twin.true_torque_w()
     assert np.linalg.norm(tau_true_b[:2] - tau) < 0.1 * np.linalg.norm(tau)
+
+
+def test_trial_overrides_hold_for_the_trial_and_are_restored() -> None:
+    """A trial declares its settings up front; the runtime applies them for the trial's duration
+    and restores the configured ones when it ends.  Ownership moves only through claims."""
+    from control.trials import TrialDriver
+
+    rt = _runtime(preset="water", distance_m=0.30)
+    cfg_kp, cfg_method = rt.controllers.attitude.kp_nm_per_rad, rt.allocation_method
+    spec = TrialSpec(name="ov", controller="attitude", allocation="pinv", current_limit_a=30.0,
+                     gains={"kp_nm_per_rad": 3.3e-6}, duration_s=0.3)
+    d = TrialDriver(spec)
+    rt.start_trial(d)
+    with pytest.raises(AttributeError):
+        rt.owner = "operator"  # type: ignore[misc]
+    frames = _steps(rt, 10)
+    assert rt.owner == "trial" and rt.controllers.mode == "attitude" and frames[-1].state == "running"
+    assert rt.controllers.attitude.kp_nm_per_rad == 3.3e-6 and rt.allocation_method == "pinv"
+    assert frames[-1].currents.limit_a == 30.0 and frames[-1].controller.kp_nm_per_rad == 3.3e-6
+    frames = _steps(rt, 30)
+    assert d.state == "done" and d.result["metrics"]["samples"] == 30
+    assert rt.owner is None and rt.controllers.mode == "idle" and rt.trial is None
+    assert rt.controllers.attitude.kp_nm_per_rad == cfg_kp and rt.allocation_method == cfg_method
+    assert frames[-1].currents.limit_a == 45.0 and frames[-1].state == "idle"
+    assert any(e.code == "claim" for f in frames for e in f.events)
+    # an operator's claim refuses a trial; releasing it lets one start
+    assert rt.submit({"type": "claim", "owner": "operator"}, source="server")["ok"]
+    with pytest.raises(ValueError, match="operator"):
+        rt.start_trial(TrialDriver(spec))
+    assert rt.submit({"type": "claim", "owner": None}, source="server")["ok"]
+    rt.start_trial(TrialDriver(spec))
+    assert rt.owner == "trial"
 
 
 # --- safety paths ----------------------------------------------------------------------------------
@@ -96,17 +131,17 @@ def test_deadman_stale_commands_and_release() -> None:
     # enable released → zero torque in the very next period
     rt.submit({"type": "command", "seq": 99, "enable": False, "torque_body_nm": [0.0, 5e-7]})
     f = _steps(rt, 1)[0]
-    assert f["state"] == "hold" and f["torque"]["cmd_body_nm"] == [0.0, 0.0]
+    assert f.state == "hold" and f.torque.cmd_body_nm == (0.0, 0.0)
     _drive(rt, (0.0, 5e-7), 5, 100)
     # commands stop: honoured for 250 ms, then hold (zero torque, advancer stop) within one period
     frames = _steps(rt, 30)
-    held = [k for k, fr in enumerate(frames) if fr["state"] == "hold"]
+    held = [k for k, fr in enumerate(frames) if fr.state == "hold"]
     # frame k is (k + 2) periods after the last command: hold at an age in [250 ms, 250 ms + T]
     assert held and 250.0 - 1e-6 <= (held[0] + 2) * 10.0 <= 260.0
-    assert frames[held[0]]["torque"]["cmd_body_nm"] == [0.0, 0.0]
-    assert frames[held[0]]["advancer"]["cmd_mm_s"] == 0.0
+    assert frames[held[0]].torque.cmd_body_nm == (0.0, 0.0)
+    assert frames[held[0]].advancer.cmd_mm_s == 0.0
     # fresh commands resume (hold is not latched)
-    assert _drive(rt, (0.0, 5e-7), 2, 200)[-1]["state"] == "running"
+    assert _drive(rt, (0.0, 5e-7), 2, 200)[-1].state == "running"
 
 
 def test_estop_zero_within_one_period_and_latched() -> None:
@@ -115,22 +150,22 @@ def test_estop_zero_within_one_period_and_latched() -> None:
     _drive(rt, (0.0, 8e-7), 20)
     assert rt.submit({"type": "estop", "reason": "test"}, source="anyone")["ok"]
     f = _steps(rt, 1)[0]
-    assert f["state"] == "estop" and f["currents"]["cmd"] == [0.0, 0.0, 0.0]
+    assert f.state == "estop" and f.currents.cmd_a == (0.0, 0.0, 0.0)
     frames = _drive(rt, (0.0, 8e-7), 20, 50)
-    assert all(fr["state"] == "estop" and fr["currents"]["cmd"] == [0.0, 0.0, 0.0] for fr in frames)
+    assert all(fr.state == "estop" and fr.currents.cmd_a == (0.0, 0.0, 0.0) for fr in frames)
     assert not rt.submit({"type": "mode", "mode": "manual"})["ok"]
     rt.submit({"type": "reset"})
     f = _steps(rt, 1)[0]
-    assert f["state"] == "idle" and f["faults"] == []
+    assert f.state == "idle" and f.faults == ()
 
 
-def _fault_after(rt: Runtime, knob: dict, n: int = 60) -> tuple[int, list[dict]]:
+def _fault_after(rt: Runtime, knob: dict, n: int = 60) -> tuple[int, list[TelemetryFrame]]:
     _operator(rt)
     _drive(rt, (0.0, 6e-7), 30)
     rt.backend.twin.faults.set(**knob)
     frames = _drive(rt, (0.0, 6e-7), n, 1000)
-    first = next((k for k, f in enumerate(frames) if f["state"] == "fault"), None)
-    assert first is not None, (knob, frames[-1]["faults"])
+    first = next((k for k, f in enumerate(frames) if f.state == "fault"), None)
+    assert first is not None, (knob, frames[-1].faults)
     return first, frames
 
 
@@ -139,26 +174,26 @@ def test_pose_loss_latched_fault_and_ramp() -> None:
     first, frames = _fault_after(rt, {"camera_dropout": True})
     # no valid pose for 100 ms → fault within one period after that
     assert 9 <= first <= 11
-    assert frames[first]["faults"][0]["code"] == "pose_loss"
-    i = [np.abs(f["currents"]["cmd"]).max() for f in frames[first:]]
+    assert frames[first].faults[0].code == "pose_loss"
+    i = [np.abs(f.currents.cmd_a).max() for f in frames[first:]]
     assert i[-1] == 0.0 and all(b <= a + 1e-9 for a, b in itertools.pairwise(i))
     rt.backend.twin.faults.set(camera_dropout=False)
     later = _drive(rt, (0.0, 6e-7), 20, 5000)
-    assert all(f["state"] == "fault" for f in later)  # latched until reset
+    assert all(f.state == "fault" for f in later)  # latched until reset
     rt.submit({"type": "reset"})
-    assert _steps(rt, 1)[0]["state"] == "idle"
+    assert _steps(rt, 1)[0].state == "idle"
 
 
 def test_camera_freeze_is_pose_loss() -> None:
     rt = _runtime(preset="water", distance_m=0.30)
     first, frames = _fault_after(rt, {"camera_freeze": True})
-    assert first <= 12 and frames[first]["faults"][0]["code"] == "pose_loss"
+    assert first <= 12 and frames[first].faults[0].code == "pose_loss"
 
 
 def test_amplifier_fault() -> None:
     rt = _runtime(preset="water", distance_m=0.30)
     first, frames = _fault_after(rt, {"amplifier_fault_coil": 1})
-    assert first <= 1 and frames[first]["faults"][0]["code"] == "amplifier"
+    assert first <= 1 and frames[first].faults[0].code == "amplifier"
 
 
 @pytest.mark.parametrize("knob", [{"stuck_coil": 0}, {"command_loss": True}])
@@ -168,15 +203,15 @@ def test_coil_not_following_its_command(knob: dict) -> None:
     rt.backend.twin.faults.set(**knob)
     _operator(rt)
     frames = _drive(rt, (0.0, 1.5e-6), 60)
-    faulted = [f for f in frames if f["state"] == "fault"]
+    faulted = [f for f in frames if f.state == "fault"]
     assert faulted, frames[-1]
-    assert faulted[0]["faults"][0]["code"] in ("current_tracking", "amplifier")
+    assert faulted[0].faults[0].code in ("current_tracking", "amplifier")
 
 
 def test_loop_stall() -> None:
     rt = _runtime(preset="water", distance_m=0.30)
     first, frames = _fault_after(rt, {"loop_stall_s": 0.2}, n=5)
-    assert first <= 2 and any(f["code"] == "loop_stall" for f in frames[first]["faults"])
+    assert first <= 2 and any(x.code == "loop_stall" for x in frames[first].faults)
 
 
 def test_pose_outliers_are_rejected() -> None:
@@ -186,19 +221,36 @@ def test_pose_outliers_are_rejected() -> None:
     _drive(rt, (0.0, 0.0), 20)
     rt.backend.twin.faults.set(pose_outlier_prob=0.3, pose_outlier_offset_m=0.01)
     frames = _drive(rt, (0.0, 0.0), 200, 100)
-    assert all(f["state"] == "running" for f in frames)
-    truth = np.array(frames[-1]["truth"]["p"])
-    assert np.linalg.norm(np.array(frames[-1]["tip"]["p"]) - truth) < 1e-3
-    assert any("jump" in f["tip"]["reason"] for f in frames)
+    assert all(f.state == "running" for f in frames)
+    truth = np.array(frames[-1].truth.p_w_m)
+    assert np.linalg.norm(np.array(frames[-1].tip.p_w_m) - truth) < 1e-3
+    assert any("jump" in f.tip.reason for f in frames)
 
 
 def test_batch_runs_are_deterministic() -> None:
     def run() -> list:
         rt = _runtime(preset="water", distance_m=0.30, seed=3)
         _operator(rt)
-        return [(f["currents"]["cmd"], f["tip"]["p"], f["truth"]["n"]) for f in _drive(rt, (2e-7, 3e-7), 50)]
+        return [(f.currents.cmd_a, f.tip.p_w_m, f.truth.n_w) for f in _drive(rt, (2e-7, 3e-7), 50)]
 
     assert run() == run()
+
+
+class _Setpoint(HookDefaults):
+    """Trial hooks holding a settable setpoint (for ever), for control-behaviour tests."""
+
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+        self.ref_rad = (0.0, 0.0)
+
+    def overrides(self, cfg: Config) -> TrialOverrides:
+        return TrialOverrides(mode=self.mode)
+
+    def reference_rad(self, elapsed_s: float) -> tuple[float, float]:
+        return self.ref_rad
+
+    def status(self) -> TrialStatus:
+        return TrialStatus("setpoint", 0.0, "running")
 
 
 # --- control behaviour -----------------------------------------------------------------------------
@@ -212,13 +264,13 @@ def test_attitude_step_matches_the_linear_closed_loop() -> None:
     rt = _runtime({"controllers": {"repetitive": {"enabled": False}, "attitude": {"kp_nm_per_rad": kp}},
                    "twin": {"truth_model_file": "navion/Navion_2_Calibration_24-02-2020.yaml"}},
                   preset="water", distance_m=0.30)
-    rt.owner = "trial"
-    rt.set_mode("attitude")
+    hooks = _Setpoint("attitude")
+    rt.start_trial(hooks)
     _steps(rt, 100)
-    a0 = rt.last_frame["tip"]["alpha_deg"]
-    rt.set_reference(math.radians(a0 + 2.0), 0.0)
+    a0 = rt.last_frame.tip.alpha_deg
+    hooks.ref_rad = (math.radians(a0 + 2.0), 0.0)
     frames = _steps(rt, 300)
-    a = np.array([f["truth"]["alpha_deg"] for f in frames]) - a0
+    a = np.array([f.truth.alpha_deg for f in frames]) - a0
     pr = rt.backend.twin.preset
     y = _linear_closed_loop_step(pr.K_rad_per_nm, 2 * math.pi * pr.f0_hz, pr.damping, pr.delay_s, kp, 2.0, 300)
     K = pr.K_rad_per_nm
@@ -318,6 +370,6 @@ def test_image_pipeline_in_the_loop() -> None:
     _operator(rt)
     frames = _drive(rt, (0.0, 3e-7), 60)
     f = frames[-1]
-    assert f["state"] == "running" and f["tip"]["valid"]
-    assert np.linalg.norm(np.array(f["tip"]["p"]) - np.array(f["truth"]["p"])) < 5e-4
-    assert abs(f["tip"]["meas_alpha_deg"] - f["truth"]["alpha_deg"]) < 1.0
+    assert f.state == "running" and f.tip.valid
+    assert np.linalg.norm(np.array(f.tip.p_w_m) - np.array(f.truth.p_w_m)) < 5e-4
+    assert abs(f.tip.meas_alpha_deg - f.truth.alpha_deg) < 1.0

@@ -7,7 +7,7 @@ import json
 import multiprocessing as mp
 import time
 
-from server.loop_process import FrameRing, encode_frame
+from server.loop_process import FrameRing
 
 
 def _writer(name: str, n: int) -> None:
@@ -58,7 +58,3 @@ def test_writer_does_not_block_without_readers_and_oversize_is_flagged() -> None
         assert "exceeds" in json.loads(ring.latest()[2])["error"]
     finally:
         ring.close()
-
-
-def test_encode_frame_replaces_non_finite() -> None:
-    assert json.loads(encode_frame({"a": float("nan"), "b": [1.0, float("inf")]})) == {"a": None, "b": [1.0, None]}
