@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench venv chromium clean fuzz soak
+.PHONY: run test lint bench venv chromium foxglove-client clean fuzz soak
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY)"; exit 1; }
@@ -22,14 +22,21 @@ chromium:
 	  else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; fi; \
 	fi
 
+# Foxglove's own WebSocket client (npm @foxglove/ws-protocol, run with Node) for the Foxglove test.
+FOXGLOVE_CLIENT := tests/server/foxglove_client
+foxglove-client: $(FOXGLOVE_CLIENT)/node_modules/.package-lock.json
+$(FOXGLOVE_CLIENT)/node_modules/.package-lock.json: $(FOXGLOVE_CLIENT)/package-lock.json
+	@command -v npm >/dev/null 2>&1 || { echo "need Node.js and npm for the Foxglove client test"; exit 1; }
+	npm ci --prefix $(FOXGLOVE_CLIENT) --no-audit --no-fund --loglevel=error
+
 run: $(STAMP)
 	$(BIN)/emns serve
 
-test: $(STAMP) chromium
+test: $(STAMP) chromium foxglove-client
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check control server tests benchmarks scripts
+	$(BIN)/ruff check control server tests benchmarks scripts examples
 
 # Benchmarks (benchmarks/, not in the wheel); e.g. `make bench ONLY="runtime server" DURATION_S=20`.
 ONLY ?=

@@ -318,6 +318,7 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
               keep_rows: bool = False) -> dict:
     """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths,
     and with ``keep_rows`` the per-period rows)."""
+    from control.foxglove_messages import SceneStatic
     from control.recording import McapRecorder
     from control.runners import BatchRunner
     from control.runtime import build_runtime
@@ -332,7 +333,8 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        recorder = McapRecorder(out_dir / "recording.mcap")
+        # Foxglove channels at 10 Hz beside every JSON frame: the 3D and plot panels open the trial.
+        recorder = McapRecorder(out_dir / "recording.mcap", foxglove=SceneStatic.from_config(cfg), foxglove_hz=10.0)
         recorder.write("/events", {"kind": "trial_start", "message": spec.name,
                                    "data": json.loads(spec.model_dump_json())})
     driver = TrialDriver(spec, None, recorder)

@@ -41,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
         rec = emns.wait_trial(tid, timeout_s=600,
                               progress=lambda frac, status: print(f"  {status:9s} {100 * frac:5.1f} %", flush=True))
         metrics = rec["metrics"] or {}
+        for key in sorted(k for k in metrics if k.startswith("rmse")):
+            print(f"{key}: {json.dumps(metrics[key])}")
         print(json.dumps({k: v for k, v in sorted(metrics.items()) if not isinstance(v, dict)}, indent=2))
         fig = emns.download(tid, "figure", args.out / "figure.png")
         print(f"figure: {fig}")

@@ -64,9 +64,21 @@ async def _start(st: ServerState) -> None:
         except Exception as exc:
             log.error("viser view not started: %s", exc)
             st.viser = None
+    if s.foxglove_port:
+        try:
+            from server.foxglove_bridge import FoxgloveBridge
+
+            st.foxglove = FoxgloveBridge(st.cfg, st.hub.latest_frame, host=s.host, port=s.foxglove_port,
+                                         max_hz=s.foxglove_max_hz)
+            st.foxglove.start()
+        except Exception as exc:
+            log.error("Foxglove server not started: %s", exc)
+            st.foxglove = None
 
 
 async def _stop(st: ServerState) -> None:
+    if st.foxglove is not None:
+        st.foxglove.stop()
     if st.viser is not None:
         st.viser.stop()
     st.hub.stop()

@@ -39,6 +39,11 @@ class ServerConfig(StrictModel):
     telemetry_initial_credit: int = Field(2, ge=1, le=1000)
     telemetry_max_credit: int = Field(120, ge=1, le=10000)
     viser_max_hz: float = Field(30.0, gt=0.0, le=120.0)
+    # Foxglove WebSocket protocol (view only) on the console's bind address; 0 = off.
+    foxglove_port: int = Field(8765, ge=0, le=65535)
+    foxglove_max_hz: float = Field(20.0, gt=0.0, le=100.0)
+    # Foxglove well-known channels (/tf, /scene, plots, /log) in recordings, beside the JSON ones.
+    record_foxglove: bool = True
     loop_call_timeout_s: float = Field(2.0, gt=0.0, le=60.0)
     loop_start_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
     loop_auto_restart: bool = False               # restart a dead loop without waiting for POST /api/reset

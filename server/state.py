@@ -18,6 +18,7 @@ from typing import Any
 
 from fastapi import HTTPException
 
+from control.foxglove_messages import SceneStatic
 from control.recording import McapRecorder
 from server.auth import ClaimManager, load_api_key
 from server.config import AppConfig
@@ -48,13 +49,15 @@ class ServerState:
         self.registry = TrialRegistry(reg_path if reg_path.is_absolute() else self.record_dir / reg_path)
         self.recovered = self.registry.recover()
         self.recorder: McapRecorder | None = None
+        self.scene = SceneStatic.from_config(self.cfg) if s.record_foxglove else None
         self.trials = TrialManager(self.registry, self.cfg_dict, self.record_dir / "trials",
-                                   workers=s.batch_trial_workers, on_event=self.event)
+                                   workers=s.batch_trial_workers, on_event=self.event, scene=self.scene)
         self.events: deque[dict] = deque(maxlen=500)
         self.t_start = time.time()
         self.n_operator_ws = 0
         self.loop_was_alive = False
         self.viser: Any = None
+        self.foxglove: Any = None
         self._seen_events: deque[tuple] = deque(maxlen=64)
 
     # -- events and recording --
@@ -71,7 +74,8 @@ class ServerState:
         if s.record_live:
             self.recorder = McapRecorder(self.record_dir / "live" / time.strftime("session-%Y%m%d-%H%M%S.mcap"),
                                          flush_interval_s=s.recording_flush_s,
-                                         metadata={"kind": "live", "config": json.dumps(self.cfg_dict)})
+                                         metadata={"kind": "live", "config": json.dumps(self.cfg_dict)},
+                                         foxglove=self.scene)
 
     def record_command(self, source: str, command: dict, ack: dict) -> None:
         if self.recorder is not None:

@@ -93,8 +93,9 @@ class TrialManager:
     """Queues batch trials onto worker processes and tracks the realtime trial."""
 
     def __init__(self, registry: TrialRegistry, cfg_dict: dict, trials_dir: Path, workers: int = 1,
-                 on_event: Callable[[str, str, dict], None] | None = None) -> None:
+                 on_event: Callable[[str, str, dict], None] | None = None, scene: Any = None) -> None:
         self.registry = registry
+        self.scene = scene  # control.foxglove_messages.SceneStatic for the realtime recordings' Foxglove channels
         self.cfg_dict = cfg_dict
         self.trials_dir = Path(trials_dir)
         self._ctx = mp.get_context("spawn")
@@ -210,7 +211,7 @@ class TrialManager:
         from control.recording import McapRecorder
 
         self._rt_recorder = McapRecorder(self.out_dir(tid) / "recording.mcap",
-                                         metadata={"kind": "realtime_trial", "trial_id": tid})
+                                         metadata={"kind": "realtime_trial", "trial_id": tid}, foxglove=self.scene)
         self._rt_after_seq = after_seq
         self.realtime_id = tid
         self._rt_last_progress = 0.0

@@ -178,13 +178,15 @@ class Server:
     :data:`LOADED_MACHINE` under ``overlay``.  Ready on return (loop alive, first frame out)."""
 
     def __init__(self, tmp: Path, overlay: dict | None = None, *, pose_source: str | None = "twin_pose",
-                 fault_injection: bool = True, viser: bool = False, claim_timeout_s: float | None = 5.0,
+                 fault_injection: bool = True, viser: bool = False, foxglove: bool = False,
+                 claim_timeout_s: float | None = 5.0,
                  record_dir: Path | None = None, log_level: str = "info", env: dict[str, str] | None = None,
                  api_key: str | None = None, settle_claim: bool = True, config_files: list[Path] | None = None,
                  ready_timeout_s: float = 120.0) -> None:
         self.tmp = Path(tmp)
         self.tmp.mkdir(parents=True, exist_ok=True)
         self.port, self.viser_port = free_port(), free_port()
+        self.foxglove_port = free_port() if foxglove else 0
         self.record_dir = record_dir or self.tmp / "rec"
         base: dict[str, Any] = {"server": {"allow_fault_injection": fault_injection, "viser_enabled": viser}}
         if claim_timeout_s is not None:
@@ -201,7 +203,7 @@ class Server:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", *cfg, "--config", str(self.overlay_path),
              "--port", str(self.port), "--viser-port", str(self.viser_port), "--record-dir", str(self.record_dir),
-             "--log-level", log_level, *([] if viser else ["--no-viser"])],
+             "--foxglove-port", str(self.foxglove_port), "--log-level", log_level, *([] if viser else ["--no-viser"])],
             cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True,
             env={**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1", **(env or {})})
         self.pid = self.proc.pid

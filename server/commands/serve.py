@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=None, help="HTTP port (default server.port = 8000)")
     p.add_argument("--viser-port", type=int, default=None, help="viser 3D view port (default 8080)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser 3D view")
+    p.add_argument("--foxglove-port", type=int, default=None,
+                   help="Foxglove WebSocket port, view only (default server.foxglove_port = 8765; 0 = off)")
     p.add_argument("--record-dir", type=Path, default=None, help="recordings, trial outputs and the registry")
     p.add_argument("--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=run)
@@ -32,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     extra: dict = {}
     for key, val in (("host", args.host), ("port", args.port), ("viser_port", args.viser_port),
+                     ("foxglove_port", args.foxglove_port),
                      ("record_dir", None if args.record_dir is None else str(args.record_dir))):
         if val is not None:
             extra[key] = val
@@ -41,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     app = create_app(cfg)
     s = cfg.server
-    print(f"emns serve: console on http://{s.host}:{s.port}  (viser 3D view on port {s.viser_port}; "
+    fox = f"Foxglove on ws://{s.host}:{s.foxglove_port}; " if s.foxglove_port else ""
+    print(f"emns serve: console on http://{s.host}:{s.port}  (viser 3D view on port {s.viser_port}; {fox}"
           f"recording to {Path(s.record_dir).resolve()})", flush=True)
     # Threads of this process (asyncio, telemetry hub, viser) hand the GIL over within 1 ms, not 5.
     sys.setswitchinterval(0.001)

@@ -1,7 +1,8 @@
 """``/ws/operator``: the operator's commands over a WebSocket (docs/architecture.md §7.3, §6).
 
-The token comes as ``?token=`` or a first ``{"type": "auth", "token"}`` message (4401 missing,
-4403 wrong); then every message is a loop command (``control.messages``) or a ping, each answered
+The token comes as an ``Authorization: Bearer <token>`` header (what non-browser clients send),
+as ``?token=`` (browsers cannot set WebSocket headers) or as a first ``{"type": "auth", "token"}``
+message (4401 missing, 4403 wrong); then every message is a loop command (``control.messages``) or a ping, each answered
 once and in order: ``{type: "ack", seq, ok, error}``.  Newest command wins: a ``command`` message
 still queued behind a newer one is acked as superseded and never reaches the loop.  A disconnect
 releases the deadman (an explicit zero command); the claim itself stays until its timeout.
@@ -20,7 +21,7 @@ from pydantic import ValidationError
 
 from control.messages import parse_command
 from control.schema import format_validation_error
-from server.auth import Claim, ClaimError
+from server.auth import Claim, ClaimError, bearer_token
 from server.deps import State
 from server.middleware import strict_json_loads
 from server.state import ServerState
@@ -32,9 +33,9 @@ OPERATOR_MAX_PENDING = 256         # messages queued behind a slow loop; beyond,
 
 
 async def _authenticate(st: ServerState, ws: WebSocket) -> tuple[str, Claim] | None:
-    """The token (``?token=`` or a first auth message) and its claim; None after closing the
-    socket with 4401 (no token) or 4403 (wrong token)."""
-    token = ws.query_params.get("token")
+    """The token (Bearer header, ``?token=`` or a first auth message) and its claim; None after
+    closing the socket with 4401 (no token) or 4403 (wrong token)."""
+    token = bearer_token(ws.headers.get("authorization")) or ws.query_params.get("token")
     try:
         if token is None:
             frame = await asyncio.wait_for(ws.receive(), WS_AUTH_TIMEOUT_S)
