@@ -181,13 +181,17 @@ def _scaled_normal_equations(lam: list[list[float]], tau: list[float], s0: float
 
 
 def _residual_rel_lists(m: list[list[float]], x: list[float], y: list[float]) -> float:
-    """``_residual_rel`` in plain floats (m as rows)."""
-    ny2 = math.fsum(v * v for v in y)
+    """``_residual_rel`` in plain floats (m as rows; a few coils: no numpy call overhead)."""
+    ny2 = 0.0
+    for v in y:
+        ny2 += v * v
     if ny2 == 0.0:
         return 0.0
     r2 = 0.0
     for row, yj in zip(m, y, strict=True):
-        rj = math.fsum(a * c for a, c in zip(row, x, strict=True)) - yj
+        rj = -yj
+        for a, c in zip(row, x, strict=True):
+            rj += a * c
         r2 += rj * rj
     return math.sqrt(r2 / ny2)
 
