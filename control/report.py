@@ -1,10 +1,14 @@
 """``emns report``: reproduce the paper's experiments on the batch twin and write REPORT.md.
 
-Every row of the claims table is computed from the runs this call makes: the trial specs in
-``config/trials/`` (Figs. allocation_limit, max_distance, fa_vs_torque_summary_075hz, repetitive
-control), multisine identification in air and water (Fig. sysid_beta) and a closed-loop
-sine sweep in water (the ≈ 4 Hz bandwidth).  ``quick=True`` shortens every run (a smoke test
-of the whole pipeline; its numbers are not the report's).
+Every row of the claims table (``control.report_claims``: the paper's words, its value, ours and a
+verdict by a stated rule) is computed from the runs this call makes: the trial specs in
+``config/trials/`` (Figs. allocation_limit, max_distance, repetitive control) on the default,
+realistic twin; field alignment against torque allocation in the vessel (Fig.
+fa_vs_torque_summary_075hz, whose camera artefacts the paper attributes to "optical refraction
+through the vascular model"); the vessel trials again on the ideal twin
+(``config/overlays/ideal_twin.yaml``) for the robustness table; multisine identification in air
+and water (Fig. sysid_beta) and a closed-loop sine sweep in water.  ``quick=True`` shortens every
+run (a smoke test of the whole pipeline; its numbers are not the report's).
 """
 
 from __future__ import annotations
@@ -20,25 +24,23 @@ from pathlib import Path
 import numpy as np
 
 from control.config import CONFIG_DIR
+from control.report_claims import Claim, fa_claims, rc_claim, robustness_rows, sysid_claims, tracking_claims
 from control.trials import TrialSpec, load_spec, run_trial
 
 TRIALS = [
-    "alpha_437mm", "alpha_437mm_15hz", "beta_549mm",
-    "fa_3mt_100hz", "torque_matched_100hz", "fa_3mt_15hz", "torque_matched_15hz",
-    "repetitive_convergence",
+    "alpha_437mm", "alpha_437mm_15hz", "beta_549mm", "repetitive_convergence",
 ]
-
-
-@dataclass
-class Claim:
-    """One row of the table: the paper's statement, its value, ours, and whether it holds."""
-
-    claim: str
-    source: str
-    paper: str
-    ours: str
-    holds: bool | None
-    note: str = ""
+# The vessel trials rerun on the ideal twin (truth = what the controller assumes).
+IDEAL_TRIALS = ["alpha_437mm", "alpha_437mm_15hz", "beta_549mm"]
+IDEAL_OVERLAY = CONFIG_DIR / "overlays" / "ideal_twin.yaml"
+# Field alignment against torque allocation in the vessel: the fa_3mt/torque_matched specs moved
+# into the phantom.  The in-vessel wire is ~19x stiffer than the free one, so 3 mT (k_p = |m| 3 mT)
+# cannot hold 5 deg there; 8 mT, within the paper's "typically remains below 10 mT", can.
+FA_FIELD_MT = 8.0
+FA_RUNS = {  # name: (spec, pose rate)
+    "fa_vessel_100hz": "fa_3mt_100hz", "torque_vessel_100hz": "torque_matched_100hz",
+    "fa_vessel_15hz": "fa_3mt_15hz", "torque_vessel_15hz": "torque_matched_15hz",
+}
 
 
 @dataclass
@@ -48,6 +50,7 @@ class ReportRun:
     overlays: list = field(default_factory=list)
     progress: Callable[[str, float], None] | None = None
     trials: dict = field(default_factory=dict)
+    ideal: dict = field(default_factory=dict)
     sysid: dict = field(default_factory=dict)
     closed_loop: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=dict)
@@ -66,20 +69,47 @@ def _spec(name: str, quick: bool) -> TrialSpec:
     return spec
 
 
-def run_trials(run: ReportRun) -> None:
-    for k, name in enumerate(TRIALS):
-        run._tick(f"trial {name}", k / len(TRIALS))
-        t0 = time.perf_counter()
-        res = run_trial(_spec(name, run.quick), run.overlays, run.out_dir / "trials" / name, keep_rows=True)
-        run.timings_s[name] = round(time.perf_counter() - t0, 2)
-        run.trials[name] = res
-    run._tick("trial alpha_437mm (model mismatch)", 1.0)
+def _fa_spec(name: str, quick: bool) -> TrialSpec:
+    from control.trials import FieldAlignmentSpec, GainsSpec
+
+    spec = _spec(FA_RUNS[name], quick)
+    upd: dict = {"name": name, "environment": "vessel",
+                 "duration_s": min(spec.duration_s, 8.0) if quick else spec.duration_s,
+                 "repetitive": spec.repetitive.model_copy(update={"gain": 1.0})}
+    if spec.controller == "field_alignment":
+        upd["field_alignment"] = FieldAlignmentSpec(field_mt=FA_FIELD_MT)
+    else:
+        upd["gains"] = GainsSpec(kp_match_field_mt=FA_FIELD_MT)
+        upd["estimator_model"] = "constant_acceleration"   # the vessel trials' estimator (stiff wire)
+    return spec.model_copy(update=upd)
+
+
+def _timed(run: ReportRun, key: str, fn: Callable[[], dict]) -> dict:
     t0 = time.perf_counter()
-    name = "alpha_437mm_fitted_truth"
-    run.trials[name] = run_trial(_spec("alpha_437mm", run.quick).model_copy(update={"name": name}),
-                                 [*run.overlays, CONFIG_DIR / "overlays" / "fitted_truth.yaml"],
-                                 run.out_dir / "trials" / name, keep_rows=True)
-    run.timings_s[name] = round(time.perf_counter() - t0, 2)
+    res = fn()
+    run.timings_s[key] = round(time.perf_counter() - t0, 2)
+    return res
+
+
+def run_trials(run: ReportRun) -> None:
+    jobs: list[tuple[str, Callable[[], dict]]] = []
+    for name in TRIALS:
+        jobs.append((name, lambda n=name: run_trial(_spec(n, run.quick), run.overlays,
+                                                    run.out_dir / "trials" / n, keep_rows=True)))
+    for name in FA_RUNS:
+        jobs.append((name, lambda n=name: run_trial(_fa_spec(n, run.quick), run.overlays,
+                                                    run.out_dir / "trials" / n, keep_rows=True)))
+    for name in IDEAL_TRIALS[:1] if run.quick else IDEAL_TRIALS:
+        jobs.append((f"ideal:{name}", lambda n=name: run_trial(
+            _spec(n, run.quick).model_copy(update={"name": f"{n}_ideal"}), [*run.overlays, IDEAL_OVERLAY],
+            run.out_dir / "trials" / f"{n}_ideal")))
+    for k, (key, fn) in enumerate(jobs):
+        run._tick(f"trial {key}", k / len(jobs))
+        res = _timed(run, key, fn)
+        if key.startswith("ideal:"):
+            run.ideal[key.split(":", 1)[1]] = res
+        else:
+            run.trials[key] = res
 
 
 def run_sysid(run: ReportRun) -> None:
@@ -191,17 +221,17 @@ def _plot_fa_vs_torque(run: ReportRun) -> None:
 
     fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex="col", constrained_layout=True)
     for col, rate in enumerate(("100hz", "15hz")):
-        for name, style, lab in ((f"fa_3mt_{rate}", "C3", "field alignment 3 mT"),
-                                 (f"torque_matched_{rate}", "C0", "torque allocation, matched k_p")):
+        for name, style, lab in ((f"fa_vessel_{rate}", "C3", f"field alignment {FA_FIELD_MT:g} mT"),
+                                 (f"torque_vessel_{rate}", "C0", "torque allocation, matched k_p")):
             rows = run.trials[name]["rows"]
             t = np.array([r["t_s"] for r in rows])
-            axes[0, col].plot(t, [r["alpha_deg"] for r in rows], style, lw=1, label=lab)
-            axes[1, col].plot(t, [r["alpha_deg"] - r["alpha_ref_deg"] for r in rows], style, lw=1)
+            axes[0, col].plot(t, [r["alpha_true_deg"] for r in rows], style, lw=1, label=lab)
+            axes[1, col].plot(t, [r["alpha_true_deg"] - r["alpha_ref_deg"] for r in rows], style, lw=1)
             norm = [math.sqrt(r["i0_a"] ** 2 + r["i1_a"] ** 2 + r["i2_a"] ** 2) for r in rows]
             axes[2, col].plot(t, norm, style, lw=1)
-        rows = run.trials[f"torque_matched_{rate}"]["rows"]
+        rows = run.trials[f"torque_vessel_{rate}"]["rows"]
         axes[0, col].plot([r["t_s"] for r in rows], [r["alpha_ref_deg"] for r in rows], "k--", lw=0.8, label="α_SP")
-        axes[0, col].set_title(f"pose feedback {rate.replace('hz', ' Hz')}")
+        axes[0, col].set_title(f"in the vessel, pose feedback {rate.replace('hz', ' Hz')}")
         axes[0, col].set_ylabel("α (°)")
         axes[1, col].set_ylabel("α − α_SP (°)")
         axes[2, col].set_ylabel("‖i‖₂ (A)")
@@ -214,9 +244,9 @@ def _plot_fa_vs_torque(run: ReportRun) -> None:
 
 
 def rc_cycle_rmse(rows: list[dict], period_s: float, axis: str = "alpha") -> list[float]:
-    """RMS tracking error (°) of each full reference cycle."""
+    """RMS tracking error (°, TRUE angle) of each full reference cycle."""
     t = np.array([r["t_s"] for r in rows])
-    e = np.array([r[f"{axis}_deg"] - r[f"{axis}_ref_deg"] for r in rows])
+    e = np.array([r[f"{axis}_true_deg"] - r[f"{axis}_ref_deg"] for r in rows])
     n = int(t[-1] / period_s)
     return [float(np.sqrt(np.mean(e[(t >= k * period_s) & (t < (k + 1) * period_s)] ** 2))) for k in range(n)]
 
@@ -230,163 +260,110 @@ def _plot_rc(run: ReportRun, cycles: list[float]) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.2), constrained_layout=True)
     ax.semilogy(range(len(cycles)), cycles, "ko-", ms=3)
     ax.set_xlabel("reference cycle")
-    ax.set_ylabel("RMS α error (°)")
+    ax.set_ylabel("RMS α error, true angle (°)")
     ax.set_title("repetitive control: convergence over cycles")
-    fig.savefig(run.out_dir / "figures" / "repetitive_convergence.png", dpi=110)
+    path = run.out_dir / "figures" / "repetitive_cycles.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def _fmt(x: float | None, fmt: str = ".3g") -> str:
-    return "n/a" if x is None else format(x, fmt)
 
 
 def claims(run: ReportRun) -> list[Claim]:
     """The table: one row per claim of the paper, each computed from this run."""
     m = {k: v["metrics"] for k, v in run.trials.items()}
-    out: list[Claim] = []
-    a437, a15, b549 = m["alpha_437mm"], m["alpha_437mm_15hz"], m["beta_549mm"]
-    out.append(Claim("α tracking RMSE at 437 mm, 45 A, 100 Hz", "Fig. allocation_limit", "< 0.25°",
-                     f"{_fmt(a437['rmse_deg']['alpha'])}°", a437["rmse_deg"]["alpha"] < 0.25,
-                     f"pinv violates 45 A in {100 * a437['pinv_violation_fraction']:.1f} % of periods"))
-    out.append(Claim("α tracking RMSE at 437 mm, 15 Hz pose feedback", "Fig. allocation_limit", "comparable to 100 Hz",
-                     f"{_fmt(a15['rmse_deg']['alpha'])}°", a15["rmse_deg"]["alpha"] < 0.5,
-                     "holds = RMSE < 0.5° (paper: comparable performance for the tested trajectory)"))
-    out.append(Claim("β tracking RMSE at 549 mm, 5.5° amplitude", "Fig. max_distance", "0.24°",
-                     f"{_fmt(b549['rmse_deg']['beta'])}°", b549["rmse_deg"]["beta"] < 0.25))
-    for name, paper, where in (("alpha_437mm", "≈ 7e-6", "437 mm"), ("beta_549mm", "1.3e-6", "549 mm")):
-        r = m[name]["torque_residual_rel_median_active"]
-        # the paper: "negligible, of order 1e-6–1e-5" (ε = 1e-6 sets it); holds = median ≤ 3e-5
-        out.append(Claim(f"relative torque residual under active constraints, {where}", "Figs. allocation_limit, "
-                         "max_distance", paper, _fmt(r), None if r is None else r <= 3e-5,
-                         f"max {_fmt(m[name]['torque_residual_rel_max_active'])}; constraint active in "
-                         f"{100 * m[name]['constraint_active_fraction']:.1f} % of periods"))
-    c = a437["clip_residual_rel_median_active"]
-    out.append(Claim("componentwise clipping of pinv under active constraints, 437 mm", "Fig. allocation_limit",
-                     "6–8 %", "n/a" if c is None else f"{100 * c:.2g} %",
-                     None if c is None else c >= 1e-2,
-                     "holds = clipping ≥ 1 % and orders of magnitude above the constrained residual; our pinv "
-                     "exceeds the limit by less than the paper's, so the clipping error is smaller"))
-    fd = b549["field_dipole_deg_min_active"]
-    fd_in = b549["field_dipole_deg_median_inactive"]
-    if fd is not None and fd_in is not None:
-        dev_active = abs(90 - fd)
-        ours = f"{fd:.1f}° (inactive median {fd_in:.1f}°)"
-        # the angle may leave 90° on either side; the claim is that it leaves it under constraints
-        holds = dev_active > abs(90 - fd_in) + 1.0
-    else:
-        ours, holds = "n/a", None
-    out.append(Claim("field–dipole angle under active constraints, 549 mm", "Fig. max_distance", "drops to ≈ 77°",
-                     ours, holds, "nullspace redistribution adds a field component parallel to the dipole; the "
-                     "size of the excursion depends on how far pinv exceeds the limit"))
-    fm = b549["force_moment_ratio_max"]
-    out.append(Claim("force-induced moment relative to the torque, 549 mm", "Fig. max_distance", "< 2 %",
-                     f"{100 * fm:.2f} % (max)", fm < 0.02))
-    for rate in ("100hz", "15hz"):
-        fa, tq = m[f"fa_3mt_{rate}"], m[f"torque_matched_{rate}"]
-        ratio = fa["mean_current_norm_a"] / max(tq["mean_current_norm_a"], 1e-12)
-        comparable = fa["rmse_deg"]["alpha"] < 2 * tq["rmse_deg"]["alpha"] + 0.1 and \
-            tq["rmse_deg"]["alpha"] < 2 * fa["rmse_deg"]["alpha"] + 0.1
-        label = "100 Hz" if rate == "100hz" else "15 Hz (efficiency benefit retained)"
-        out.append(Claim(f"field alignment vs torque allocation, mean ‖i‖ ratio, {label}", "Fig. fa_vs_torque",
-                         "substantially more current for FA", f"{ratio:.1f}× ({fa['mean_current_norm_a']:.2f} A vs "
-                         f"{tq['mean_current_norm_a']:.2f} A)", ratio > 1.5 and comparable,
-                         f"RMSE FA {fa['rmse_deg']['alpha']:.3f}°, torque {tq['rmse_deg']['alpha']:.3f}° at matched "
-                         f"k_p = |m|·3 mT"))
-    rc = run.trials["repetitive_convergence"]
-    cyc = rc_cycle_rmse(rc["rows"], 1 / 0.75)
-    if len(cyc) > 10:
-        factor = cyc[0] / max(cyc[10], 1e-12)
-        out.append(Claim("repetitive control compensates repeatable errors", "Sec. repetitive_control",
-                         "tracking error reduced over cycles", f"{factor:.1f}× lower RMS after 10 cycles",
-                         factor >= 5.0, "holds = ≥ 5× reduction"))
-    elif cyc:
-        out.append(Claim("repetitive control compensates repeatable errors", "Sec. repetitive_control",
-                         "tracking error reduced over cycles", f"{cyc[0] / max(cyc[-1], 1e-12):.1f}× over "
-                         f"{len(cyc)} cycles", None, "run too short for 10 cycles (quick mode)"))
-    paper = {"air": (9.8e5, 4.8, 0.035, 0.048), "water": (8.3e5, 2.9, 0.40, 0.015)}
-    for env, p in run.sysid.items():
-        ref = paper[env]
-        vals = (p["K_rad_per_nm"], p["f0_hz"], p["damping"], p["delay_s"])
-        rel = [abs(v - r) / r for v, r in zip(vals, ref, strict=True)]
-        out.append(Claim(f"identified β dynamics in {env}: K, f0, D, T_d", "Fig. sysid_beta",
-                         f"{ref[0]:.2g}, {ref[1]} Hz, {ref[2]}, {ref[3] * 1e3:.0f} ms",
-                         f"{vals[0]:.3g}, {vals[1]:.2f} Hz, {vals[2]:.3f}, {vals[3] * 1e3:.1f} ms",
-                         max(rel) <= 0.10, f"σ_nl/σ_n median {p['sigma_ratio_median']:.2f}; the twin's presets are "
-                         "the paper's fit, so this checks the identification chain, not the physics"))
-    if "water" in run.sysid:
-        bw_id = run.sysid["water"]["bandwidth_hz"]
-        out.append(Claim("−3 dB bandwidth of the combined eMNS–guidewire response in water", "Sec. Identification",
-                         "≈ 4 Hz", f"{bw_id:.2f} Hz", 3.5 <= bw_id <= 4.5,
-                         "relative to the static gain of the identified G(s) (commanded torque → angle)"))
-    bw = run.closed_loop.get("bandwidth_hz")
-    out.append(Claim("closed-loop −3 dB bandwidth in water (reference → angle), reported", "Sec. Identification",
-                     "≈ 4 Hz (of the combined system, row above)", _fmt(bw, ".2f") + " Hz", None,
-                     "a figure, not a claim: reduced attitude at k_p = |m|·3 mT without repetitive control, 1° β "
-                     "references; the paper's 4 Hz is the identified open-loop response"))
-    mm = run.trials.get("alpha_437mm_fitted_truth")
-    if mm is not None:
-        mmm = mm["metrics"]
-        out.append(Claim("α tracking at 437 mm under model mismatch (twin truth = field fitted to the measurements, "
-                         "controller = shipped calibration)", "robustness (not in the paper)", "—",
-                         f"RMSE {mmm['rmse_deg']['alpha']:.3f}°, residual "
-                         f"{_fmt(mmm['torque_residual_rel_median_active'])} (model), constraint active "
-                         f"{100 * mmm['constraint_active_fraction']:.1f} %",
-                         mmm["rmse_deg"]["alpha"] < 0.25, "A_b differs by ≈ 13.5 % at 437 mm; feedback absorbs it"))
-    return out
+    rows = tracking_claims(m) + fa_claims(m)
+    rows.append(rc_claim(rc_cycle_rmse(run.trials["repetitive_convergence"]["rows"], 1 / 0.75), run.quick))
+    rows += sysid_claims(run.sysid, run.closed_loop)
+    return rows
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def robustness_lines(run: ReportRun) -> list[str]:
+    """The robustness table: the paper's figure, the ideal twin's and the realistic twin's."""
+    m_real = {k: v["metrics"] for k, v in run.trials.items()}
+    m_ideal = {k: v["metrics"] for k, v in run.ideal.items()}
+    lines = [
+        "| quantity | paper | ideal twin | realistic twin (default) |",
+        "|---|---|---|---|",
+    ]
+    lines += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in robustness_rows(m_real, m_ideal)]
+    return lines
+
+
+TWIN_NOTE = [
+    "The **ideal twin** (`config/overlays/ideal_twin.yaml`) is what the controller assumes: the true field is its "
+    "own model (the shipped 2020 calibration), its lever arm (10 mm), no friction or wall, no error on the "
+    "delivered current. The **realistic twin** is the default: the true field is the model fitted to the real "
+    "Navion measurements (A_b differs from the calibration by ≈ 13.5 % at 437 mm, ≈ 18 % at 549 mm), a true "
+    "lever arm of 12 mm, Coulomb friction with stick-slip and a drifting level in the vessel (μ = 0.02 of the "
+    "restoring torque, breakaway 1.5×, ±30 %), the vessel wall, 0.01 A noise and a 0.05 A (σ) per-coil offset "
+    "on the delivered current that the readback does not show, and the camera realism of `control/twin/cameras.py` "
+    "(calibration error, refraction, artefacts over the magnet). Both keep the paper's identified plant per "
+    "environment (K, f0, D, T_d) and the field gain saturation above 40 A.",
+]
 
 
 def write_report(run: ReportRun, rows: list[Claim]) -> Path:
     figs = run.out_dir / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    for name in TRIALS:
+    trial_figs = []
+    for name in [*TRIALS, *FA_RUNS]:
         src = run.out_dir / "trials" / name / "figure.png"
         if src.exists():
-            shutil.copyfile(src, figs / f"{name}.png")
-    held = sum(1 for r in rows if r.holds)
+            shutil.copyfile(src, figs / f"trial_{name}.png")
+            trial_figs.append(name)
+    paper_rows = [r for r in rows if r.verdict != "reported"]
+    held = sum(1 for r in paper_rows if r.verdict == "holds")
     lines = [
         "# Reproduction report",
         "",
-        "Generated by `emns report` on the batch digital twin" + (" (quick mode: shortened runs, smoke test only)"
-                                                                  if run.quick else "") + ".",
-        f"Date: {time.strftime('%Y-%m-%d %H:%M')}. {held} of {len(rows)} claims hold; rows marked *no* or *n/a* "
-        "are explained in their note.",
+        "Generated by `emns report` on the batch digital twin (the realistic, default twin)"
+        + (" (quick mode: shortened runs, smoke test only)" if run.quick else "") + ".",
+        f"Date: {time.strftime('%Y-%m-%d %H:%M')}. **{held} of {len(paper_rows)} of the paper's claims hold** by the "
+        "paper's own words under the rules below; rows marked *differs* say why. Rows marked *reported* are figures "
+        "the paper makes no claim about and are not counted.",
         "",
-        "| claim | paper | source | ours | holds | note |",
-        "|---|---|---|---|---|---|",
+        "Rules (`control/report_claims.py`): errors within 0.5–1.5× of the paper's value, or below its bound where "
+        "it states one; torque residuals within the paper's \"of order 10⁻⁶–10⁻⁵\"; \"comparable\" = a ratio "
+        "within 0.5–1.5×; \"substantially lower current\" = at least 2×; identified parameters within ±10 %. "
+        "RMSE is on the TRUE tip angle (the twin's ground truth), the Kalman estimate's beside it.",
+        "",
+        "| claim | paper's words | paper | ours | verdict | rule | note |",
+        "|---|---|---|---|---|---|---|",
     ]
-    def cell(text: str) -> str:
-        return text.replace("|", "\\|")
-
     for r in rows:
-        h = "n/a" if r.holds is None else ("yes" if r.holds else "no")
-        lines.append("| " + " | ".join(cell(c) for c in (r.claim, r.paper, r.source, r.ours, h, r.note)) + " |")
-    lines += [
-        "",
-        "## What the twin cannot reproduce",
-        "",
-        "- The paper's vessel geometry and the wire's contact mechanics are unknown. The twin's `vessel` preset "
-        "(a 20× stiffer restoring torque and a rest deflection) was chosen so that the 437 mm α and 549 mm β "
-        "trials reach the 45 A limit in part of each cycle, as in the paper; how often and by how much they do "
-        "is a property of that choice, so the clipping error and the field–dipole excursion are compared in "
-        "kind, not in size.",
-        "- The guidewire presets are the paper's identified models, so identification recovering them tests "
-        "the identification chain (excitation, BLA, σ estimates, fit, delays of the twin), not new physics.",
-        "- The true field is the shipped Navion calibration extrapolated beyond its measured region (437/549 mm "
-        "lie outside it); the controller allocates with the same model unless configured otherwise.",
-        "",
-        "## Figures",
-        "",
-    ]
-    for name in TRIALS:
-        lines.append(f"### {name}\n\n![{name}](figures/{name}.png)\n")
-    for extra in ("fa_vs_torque", "repetitive_convergence", "sysid_beta", "closed_loop_water"):
+        lines.append("| " + " | ".join(_cell(c) for c in (f"{r.claim} ({r.source})", f"“{r.quote}”", r.paper,
+                                                             r.ours, f"*{r.verdict}*", r.rule, r.note)) + " |")
+    lines += ["", "## Robustness: paper, ideal twin, realistic twin", "", *TWIN_NOTE, "", *robustness_lines(run), "",
+              "## What the twin cannot reproduce", "",
+              "- The paper's vessel geometry and the wire's contact mechanics are unknown. The `vessel` preset "
+              "(a 19× stiffer restoring torque and a 2.3° rest deflection) was chosen against the realistic twin's "
+              "true field so that the 437 mm α and 549 mm β trials reach the 45 A limit in part of each cycle with "
+              "a ≥ 5 % current margin for an exact allocation; how often and by how much pinv exceeds the limit is "
+              "a property of that choice, so the clipping error and the field–dipole excursion are compared with "
+              "that in mind.",
+              "- The guidewire presets are the paper's identified models, so identification recovering them tests "
+              "the identification chain and the mismatch between true and modelled field, not new physics.",
+              "- Friction, offsets and lever arm have no figure in the paper; their defaults are stated in "
+              "`control/twin/config.py` and can be changed per run.",
+              "", "## Figures", ""]
+    for name in trial_figs:
+        lines.append(f"### trial {name}\n\n![{name}](figures/trial_{name}.png)\n")
+    for extra in ("fa_vs_torque", "repetitive_cycles", "sysid_beta", "closed_loop_water"):
         if (figs / f"{extra}.png").exists():
             lines.append(f"### {extra}\n\n![{extra}](figures/{extra}.png)\n")
     lines += ["## Run times (s)", "", "| run | s |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in run.timings_s.items()]
     path = run.out_dir / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
-    (run.out_dir / "claims.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2))
+    rob = ["# Robustness table", "", f"Generated by `emns report` on {time.strftime('%Y-%m-%d %H:%M')}"
+           + (" (quick mode)" if run.quick else "") + "; see REPORT.md for the claims.", "", *TWIN_NOTE, "",
+           *robustness_lines(run)]
+    (run.out_dir / "ROBUSTNESS.md").write_text("\n".join(rob) + "\n")
+    (run.out_dir / "claims.json").write_text(json.dumps([{**r.__dict__, "holds": r.holds} for r in rows], indent=2))
     return path
 
 

@@ -36,14 +36,16 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     for r in rows:
-        mark = "n/a" if r.holds is None else ("yes" if r.holds else "NO")
-        print(f"[{mark:>3}] {r.claim}: paper {r.paper}, ours {r.ours}")
+        print(f"[{r.verdict:>8}] {r.claim}: paper {r.paper}, ours {r.ours}")
     print(f"wrote {path}")
     if args.publish is not None:
         dest = args.publish
         (dest / "figures").mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, dest / "REPORT.md")
+        shutil.copyfile(args.out / "ROBUSTNESS.md", dest / "ROBUSTNESS.md")
         shutil.copyfile(args.out / "claims.json", dest / "claims.json")
+        for old in (dest / "figures").glob("*.png"):   # figures of earlier layouts must not linger
+            old.unlink()
         for fig in (args.out / "figures").glob("*.png"):
             shutil.copyfile(fig, dest / "figures" / fig.name)
         print(f"published to {dest}")
