@@ -49,7 +49,19 @@ class PoseSource(ABC):
 
 
 class ImagePoseSource(PoseSource):
-    """Cameras + tracker + motion-capture registration (the paper's pipeline)."""
+    """Cameras + tracker + motion-capture registration (the paper's pipeline).
+
+    The tracker runs in the loop on the area of interest the cameras read out around the tip it
+    predicts (``StereoTracker.next_windows`` → ``StereoCamera.set_windows``; full frame to
+    re-acquire), so a pair costs one window per view instead of two 1440 × 1080 frames.  Why in
+    the loop and not in a worker: (1) the same code path is the batch path, deterministic in
+    simulated time; (2) a worker thread in the SCHED_FIFO loop process would hold the GIL the
+    loop needs, and a worker process adds a hop per pose; (3) with the twin, the frame can only
+    be rendered once the physics has reached its capture time (at the tick), so an
+    asynchronous renderer delivers at the next tick at the earliest — a frame age of one loop
+    period, which the water/vessel delay budget (T_d = 15 ms = 5 ms hold + 9.2 ms amplifier +
+    1 ms transport − 0.5 ms) has no room for (docs/architecture.md §3, delay budget).
+    """
 
     def __init__(self, cameras, tracker, registration, mocap=None, mocap_period_s: float = 0.1) -> None:
         self.cameras = cameras

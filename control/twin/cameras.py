@@ -11,7 +11,17 @@ bank of precomputed noisy backgrounds (fresh noise is drawn inside the window ev
 
 ``TwinStereoCamera`` is the registered ``cameras`` driver ``twin``: frame k is captured at
 ``k / rate_hz`` (mid-exposure) and delivered at ``capture + latency_s``; ``grab(t)`` renders the
-newest delivered frame lazily from ``pose_source(t_capture)``.  Deterministic given the seed.
+newest delivered frame lazily from ``pose_source(t_capture)``, in the area of interest the
+tracker asked for (``set_windows``; a window render is exactly the crop of the full render).
+Deterministic given the seed.
+
+What the tracker does not model (each a knob of ``cameras.render``): the images are formed by
+cameras ``calibration_error_px`` (0.3 px RMS) away from the tracker's calibration; in water the
+magnet is seen through a planar interface (``refraction``, index 1.333, 20 mm of water); a share
+``artefact_on_magnet_prob`` (10 %) of bubbles and refraction smudges lands over the magnet's
+window, where it can touch or merge with the silhouette (paper, Fig. fa_vs_torque: "occasional
+artifacts ... attributed primarily to air bubbles and optical refraction").  The optics are in
+``control.twin.optics``.
 """
 
 from __future__ import annotations

@@ -17,6 +17,8 @@ Pure functions; metres, pixels, the holder frame H, camera frames in the OpenCV 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from control.tracking.camera_model import PinholeCamera, StereoCalibration
@@ -90,27 +92,34 @@ def interface_depth_m(cam: PinholeCamera, refr: RefractionConfig) -> float:
     return float(cam.t[2]) - refr.water_path_m
 
 
+def _apparent_camera(x: float, y: float, z: float, d: float, nw: float) -> tuple[float, float, float]:
+    """One point (camera frame) behind the interface at depth d: where the camera sees it."""
+    if z <= d:
+        return x, y, z
+    rho = math.hypot(x, y)
+    h = z - d
+    if rho < 1e-15:
+        return x, y, d + h / nw
+    q = nw * rho * d / (h + nw * d)                     # paraxial start
+    for _ in range(6):
+        a1 = math.sqrt(q * q + d * d)
+        a2 = math.sqrt((rho - q) ** 2 + h * h)
+        f = q / a1 - nw * (rho - q) / a2
+        df = d * d / a1 ** 3 + nw * h * h / a2 ** 3
+        q = min(max(q - f / df, 0.0), rho)
+    z_app = d + h / nw
+    s = q / rho * z_app / d
+    return x * s, y * s, z_app
+
+
 def apparent_points_h(cam: PinholeCamera, p_h: np.ndarray, refr: RefractionConfig) -> np.ndarray:
     """Where the pinhole camera ``cam`` sees the points (N, 3) in H through the interface: on the
     exact refracted ray, at the paraxial apparent depth.  Points in front of the interface are
-    unchanged.  Newton's method on Snell's law in the plane of incidence (6 steps: sines agree to 1e-12)."""
+    unchanged.  Newton's method on Snell's law in the plane of incidence (6 steps: sines agree to
+    1e-12); scalar arithmetic, as it is called for the magnet's two ends."""
     pc = cam.to_camera(p_h)
     d = interface_depth_m(cam, refr)
-    nw = refr.index
-    x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
-    rho = np.hypot(x, y)
-    h = np.maximum(z - d, 0.0)
-    q = nw * rho * d / np.maximum(h + nw * d, 1e-12)               # paraxial start
-    for _ in range(6):
-        a1 = np.sqrt(q * q + d * d)
-        a2 = np.sqrt((rho - q) ** 2 + h * h) + 1e-300
-        f = q / a1 - nw * (rho - q) / a2
-        df = d * d / a1 ** 3 + nw * h * h / a2 ** 3
-        q = np.clip(q - f / np.maximum(df, 1e-300), 0.0, rho)
-    z_app = d + h / nw
-    s = np.where(rho > 1e-15, q / np.maximum(rho, 1e-300), 1.0)
-    app = np.column_stack([x * s * z_app / d, y * s * z_app / d, z_app])
-    app = np.where((z > d)[:, None], app, pc)
+    app = np.array([_apparent_camera(float(x), float(y), float(z), d, refr.index) for x, y, z in pc])
     return (app - cam.t) @ cam.R          # R^T (x_c − t) per row
 
 

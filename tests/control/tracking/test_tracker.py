@@ -210,3 +210,31 @@ def test_bad_input_is_refused(tracker: StereoTracker) -> None:
     fresh = StereoTracker(tracker.cameras, tracker.cfg)
     img = np.zeros((1080, 1440), np.uint8)
     assert fresh.track(StereoFrame(img, img, 0.0, 0)).reason == "no background reference"
+
+
+def test_area_of_interest_tracking_equals_full_frame_and_reacquires(config: Config, calib: StereoCalibration) -> None:
+    ideal = config.cameras.render.model_copy(update={"calibration_error_px": 0.0, "artefact_on_magnet_prob": 0.0})
+    n = unit([0.2, -0.1, 1.0])
+    pose = {"p": 0.01 * n}
+    cams = [TwinStereoCamera(config.cameras, ideal, lambda t: (pose["p"], n), seed=4, latency_s=0.0) for _ in range(2)]
+    trackers = [StereoTracker(calib, config.tracking) for _ in range(2)]
+    for c, tr in zip(cams, trackers, strict=True):
+        c.connect()
+        tr.set_background(*c.background())
+    for k in range(4):                 # cams[0] reads out the tracker's windows, cams[1] full frames
+        f0, f1 = cams[0].grab(0.01 * k), cams[1].grab(0.01 * k)
+        assert f0 is not None and f1 is not None
+        m0, m1 = trackers[0].track(f0), trackers[1].track(f1)
+        cams[0].set_windows(trackers[0].next_windows())
+        assert m0.valid and m1.valid
+        np.testing.assert_allclose(m0.p_h_m, m1.p_h_m, atol=1e-12)
+        np.testing.assert_allclose(m0.n_h, m1.n_h, atol=1e-12)
+        if k > 0:
+            assert f0.left.size < f1.left.size / 50          # a small window, not the frame
+    pose["p"] = 0.01 * n + np.array([0.006, 0.006, 0.0])    # the tip leaves the window
+    lost = trackers[0].track(cams[0].grab(0.04))
+    assert not lost.valid and "not found" in lost.reason
+    cams[0].set_windows(trackers[0].next_windows())
+    assert trackers[0].next_windows() is None                 # full frame to re-acquire
+    found = trackers[0].track(cams[0].grab(0.07))            # (late enough for the jump gate)
+    assert found.valid and np.linalg.norm(found.p_h_m - pose["p"]) < 1e-4
