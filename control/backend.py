@@ -70,6 +70,12 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
         registration = HolderRegistration(np.asarray(cfg.twin.mocap.markers_h_m, dtype=float))
         pose: PoseSource = ImagePoseSource(cams, tracker, registration, mocap)
         closers = [mocap]
+    elif cfg.loop.pose_source == "fluoroscopy":
+        from control.fluoroscopy.source import FluoroscopyPoseSource
+
+        pose = FluoroscopyPoseSource(cfg.fluoroscopy, twin, cfg.tip.magnet_length_m, cfg.tip.magnet_diameter_m,
+                                     seed=seed)
+        closers = []
     else:
         from control.twin.pose_sensor import TwinPoseSensor
 

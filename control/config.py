@@ -14,10 +14,11 @@ from typing import Any, Literal, TypeVar
 
 import numpy as np
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from control.controllers.config import ControllersConfig
 from control.estimation import EstimatorConfig
+from control.fluoroscopy.config import FluoroscopyConfig
 from control.frames import RigidTransform
 from control.schema import Rotation3, StrictModel, format_validation_error
 from control.sysid.multisine import SysidConfig
@@ -92,7 +93,7 @@ class LoopConfig(StrictModel):
     """The control loop (``loop:``)."""
 
     rate_hz: float = Field(100.0, gt=1.0, le=1000.0)
-    pose_source: Literal["images", "twin_pose"] = "images"
+    pose_source: Literal["images", "twin_pose", "fluoroscopy"] = "images"
     backend: Literal["twin"] = "twin"
     reference_period_s: float = Field(4.0 / 3.0, gt=0.0)
 
@@ -126,6 +127,7 @@ class Config(StrictModel):
     safety: SafetyConfig = SafetyConfig()
     cameras: CamerasConfig = CamerasConfig()
     tracking: TrackingConfig = TrackingConfig()
+    fluoroscopy: FluoroscopyConfig = FluoroscopyConfig()
     # The console's own section (``server:``) belongs to the application layer: control only
     # carries it along (so every part reads the same file); server.config.AppConfig validates it.
     server: dict[str, Any] = Field(default_factory=dict)
@@ -135,6 +137,15 @@ class Config(StrictModel):
     twin: TwinConfig = TwinConfig()
 
     base_dir: Path = CONFIG_DIR
+
+    @model_validator(mode="after")
+    def _pose_loss_covers_the_pose_source(self) -> Config:
+        if self.loop.pose_source == "fluoroscopy" and self.safety.pose_loss_ms <= self.fluoroscopy.max_pose_age_ms():
+            need = self.fluoroscopy.max_pose_age_ms()
+            raise ValueError(f"safety.pose_loss_ms ({self.safety.pose_loss_ms:g} ms) must exceed the fluoroscopy "
+                             f"pose's own age between frames ({need:.0f} ms = 1/frame_rate_hz + latency_s); "
+                             "config/overlays/fluoroscopy.yaml sets both")
+        return self
 
     def resolve(self, path: Path | str) -> Path:
         """A config path relative to the default config directory (absolute paths unchanged)."""

@@ -129,7 +129,7 @@ class TrialSpec(StrictModel):
     allocation: Literal["constrained", "pinv", "clip"] = "constrained"
     current_limit_a: float = Field(45.0, gt=0.0, le=60.0)
     pose_rate_hz: float | None = Field(None, ge=1.0, le=200.0)
-    pose_source: Literal["images", "twin_pose"] | None = None
+    pose_source: Literal["images", "twin_pose", "fluoroscopy"] | None = None
     reference: ReferenceSpec = ReferenceSpec()
     repetitive: RepetitiveSpec = RepetitiveSpec()
     field_alignment: FieldAlignmentSpec = FieldAlignmentSpec()
@@ -175,6 +175,8 @@ class TrialSpec(StrictModel):
         }
         if self.pose_rate_hz is not None:
             ov["cameras"] = {"rate_hz": self.pose_rate_hz}
+            if self.pose_source == "fluoroscopy":
+                ov["fluoroscopy"] = {"frame_rate_hz": self.pose_rate_hz}
         if self.pose_source is not None:
             ov["loop"]["pose_source"] = self.pose_source
         if self.estimator_model is not None:
@@ -308,8 +310,18 @@ def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
 
 
 def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
-    """The system configuration a batch run of ``spec`` uses (default ← overlays ← spec)."""
+    """The system configuration a batch run of ``spec`` uses (default ← overlays ← spec).
+
+    With fluoroscopy pose feedback the pose-loss limit is at least the pose's own age between
+    frames plus one frame (one missed frame is tolerated, two are a pose loss)."""
     data = deep_merge(load_config_dict(overlays), spec.config_overlay())
+    if (data.get("loop") or {}).get("pose_source") == "fluoroscopy":
+        from control.fluoroscopy.config import FluoroscopyConfig
+
+        fl = FluoroscopyConfig(**(data.get("fluoroscopy") or {}))
+        floor_ms = math.ceil(fl.max_pose_age_ms() + 1e3 / fl.frame_rate_hz)
+        safety = data.setdefault("safety", {})
+        safety["pose_loss_ms"] = max(float(safety.get("pose_loss_ms", 0.0)), floor_ms)
     return config_from_dict(data)
 
 
