@@ -42,6 +42,7 @@ from control.magnetics.wrench import effective_torque
 from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
 from control.twin.clock import SimClock
 from control.twin.delays import DelayBudget, delay_budget
+from control.twin.history import PoseHistory
 from control.twin.physics import ContactState, TipParams, amplifier_chunk, make_amp_params, tip_chunk
 from control.twin.vessel import VesselPath, VesselTree, rotation_between
 
@@ -140,9 +141,7 @@ class TwinSystem:
         self._tau_h: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
         # History ring (k, magnet centre (3), axis (3)) in H.
-        self._hist_len = round(tw.history_s / self.dt_s) + 2 * CHUNK_STEPS
-        self._hist = np.zeros((self._hist_len, 7))
-        self._hist_count = 0
+        self._history = PoseHistory(round(tw.history_s / self.dt_s) + 2 * CHUNK_STEPS, self.dt_s)
         self._record([(self._k, *self.magnet_position_h().tolist(), *self._n)])
 
         # Delays.
@@ -342,35 +341,13 @@ class TwinSystem:
     # --- history --------------------------------------------------------------------------------
 
     def _record(self, rows: list[tuple[float, ...]]) -> None:
-        i0 = self._hist_count % self._hist_len
-        n = len(rows)
-        if i0 + n <= self._hist_len:
-            self._hist[i0 : i0 + n] = rows
-        else:
-            self._hist[(self._hist_count + np.arange(n)) % self._hist_len] = rows
-        self._hist_count += n
+        self._history.record(rows)
 
     def true_tip_pose_holder(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """TRUE magnet centre (3,) m and axis (3,) in H at a past time ``t_s`` (linear
         interpolation between substeps, axis renormalised).  Times up to one substep after the
         physics time give the current state; older than the history → ValueError."""
-        x = t_s / self.dt_s
-        k_new = int(self._hist[(self._hist_count - 1) % self._hist_len, 0])
-        k_old = int(self._hist[max(self._hist_count - self._hist_len, 0) % self._hist_len, 0])
-        if x > k_new + 1.0 + 1e-6:
-            raise ValueError(f"pose at t = {t_s:.6f} s requested, physics is at {self.t_s:.6f} s (sync first)")
-        x = min(x, float(k_new))
-        if x < k_old - 1e-9:
-            raise ValueError(f"pose at t = {t_s:.6f} s is older than the history ({k_old * self.dt_s:.6f} s)")
-        k0 = min(math.floor(x), k_new)
-        u = x - k0
-        r0 = self._hist[k0 % self._hist_len] if self._hist_count > 1 else self._hist[0]
-        if u < 1e-9 or k0 == k_new:
-            return r0[1:4].copy(), r0[4:7].copy()
-        r1 = self._hist[(k0 + 1) % self._hist_len]
-        p = (1 - u) * r0[1:4] + u * r1[1:4]
-        nn = (1 - u) * r0[4:7] + u * r1[4:7]
-        return p, nn / np.linalg.norm(nn)
+        return self._history.pose_at(t_s, self.t_s)
 
     # --- pose path without images -----------------------------------------------------------------
 
