@@ -297,9 +297,11 @@ class Runtime:
         return Control(state, driving, out, tau)
 
     def _allocate(self, es: Estimate, ct: Control) -> Allocation:
-        """Currents for the command, in the model's MPEM frame (skipped without a command)."""
+        """Currents for the command, in the model's MPEM frame (no solve without a command, no
+        model evaluation either while the coils are at zero)."""
         n = self.cfg.coils.n_coils
-        if not es.have_pose:
+        if not es.have_pose or (ct.out is None and not self.supervisor.last_written_a.any()):
+            # no command and nothing flowing (the supervisor keeps zero at zero): no field to report
             return Allocation(None, None, _E_Z, None, np.zeros(3), np.zeros(n))
         w2m, tip = self._w2m, self.cfg.tip
         tau_w = body_rotation(es.alpha_rad, es.beta_rad, self.pose.r_wh)[:, :2] @ ct.tau_body_nm
