@@ -1,5 +1,5 @@
 """``emns calibrate MEASUREMENTS.csv --order N --out MODEL.yaml``: fit an MPEM field model to
-Hall-sensor measurements (control/magnetics/calibration.py).
+Hall-sensor measurements (control/magnetics/calibration.py, measurements.py).
 
 Writes ``MODEL.yaml`` (MPEM layout, with the ``Offset`` coil), ``MODEL.report.json`` (train /
 validation RMS per plate, the start model's errors, the disagreement with the start model at the
@@ -106,12 +106,11 @@ def _r(x: float) -> float:
 def run(args: argparse.Namespace) -> int:
     from control.config import load_config
     from control.magnetics import load_mpem, save_mpem
-    from control.magnetics.calibration import (
+    from control.magnetics.calibration import fit_frame, fold_frame
+    from control.magnetics.fit_problem import offset_uniform_t
+    from control.magnetics.measurements import (
         field_disagreement,
-        fit_frame,
-        fold_frame,
         load_measurements,
-        offset_uniform_t,
         rms_by_plate_mt,
         rms_error_mt,
         save_sensor_rotations,

@@ -45,7 +45,7 @@ def test_projection_matches_ray_plane_intersection(view_idx: int, rng: np.random
 def test_magnification_at_the_isocentre() -> None:
     cam = biplane(CFG)[0]
     iso = np.asarray(CFG.isocentre_w_m)
-    uv = cam.project(np.array([iso, iso + [0.0, 0.0, 0.01]]))
+    uv = cam.project(np.array([iso, iso + np.array([0.0, 0.0, 0.01])]))
     size_m = np.linalg.norm(uv[1] - uv[0]) * CFG.pixel_pitch_m
     assert size_m / 0.01 == pytest.approx(magnification(CFG), rel=1e-9)
     assert magnification(CFG) == pytest.approx(1.20 / 0.785)

@@ -45,6 +45,7 @@ def test_accuracy_degrades_at_low_dose() -> None:
     lo_pos, lo_dir = pose_errors(FluoroscopyConfig(dose_ngy_per_frame=1.0), n_poses=25, seed=6)
     hi_pos, hi_dir = pose_errors(FluoroscopyConfig(dose_ngy_per_frame=100.0), n_poses=25, seed=6)
     assert np.median(lo_dir) > 1.5 * np.median(hi_dir)
+    assert np.median(lo_pos) > 1.5 * np.median(hi_pos)
 
 
 def test_pose_loss_limit_must_cover_the_fluoroscopy_pose_age() -> None:

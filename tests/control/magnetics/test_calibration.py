@@ -11,18 +11,10 @@ from scipy.optimize._numdiff import approx_derivative
 from scipy.spatial.transform import Rotation
 
 from control.magnetics import CoilSources, MpemModel, load_mpem
-from control.magnetics.calibration import (
-    FitResult,
-    Measurements,
-    SensorRotations,
-    field_disagreement,
-    fit_mpem,
-    fit_sensor_rotations,
+from control.magnetics.calibration import FitResult, fit_mpem
+from control.magnetics.fit_problem import (
     jacobian,
     jacobian_varpro,
-    kabsch,
-    load_measurements,
-    load_sensor_rotations,
     make_problem,
     model_from_sources,
     offset_source,
@@ -30,11 +22,20 @@ from control.magnetics.calibration import (
     params_from_sources,
     residuals,
     residuals_varpro,
+    sources_from_model,
+    sources_from_params,
+)
+from control.magnetics.measurements import (
+    Measurements,
+    SensorRotations,
+    field_disagreement,
+    fit_sensor_rotations,
+    kabsch,
+    load_measurements,
+    load_sensor_rotations,
     rms_error_mt,
     row_errors_t,
     save_sensor_rotations,
-    sources_from_model,
-    sources_from_params,
 )
 
 NAVION = Path(__file__).resolve().parents[3] / "config" / "navion"
