@@ -21,7 +21,7 @@ from benchmarks.timing import summary_us, time_calls
 from control.allocation import QpAllocator, allocate, allocate_field, allocation_matrix, solve_box_qp_exact
 from control.config import CONFIG_DIR, load_config
 from control.frames import body_rotation
-from control.headroom import headroom_directions, torque_headroom
+from control.headroom import headroom_at_pose
 from control.magnetics import load_mpem
 from control.workspace import exact_max_torque_along_nm, pinv_max_torque_along_nm
 
@@ -164,11 +164,11 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
 
     t_full = time_calls(_cycling(traj, lambda lam, tau: full((lam, tau))), reps)
     lam0 = allocation_matrix(n_m, p_m, model, cfg.tip.m_abs_am2, cfg.tip.lever_m)
-    r_b = cfg.world_from_holder.rotation
-    dirs = headroom_directions(w2m.apply_vector(r_b[:, 0]), w2m.apply_vector(r_b[:, 1]))
-    t_headroom = time_calls(lambda: torque_headroom(lam0, n_m, dirs, i_max, np.zeros(lam_cols)), reps // 5)
+    r_wb = cfg.world_from_holder.rotation  # the body frame at α = β = 0
+    r_wm = cfg.mpem_to_world.rotation
+    t_headroom = time_calls(lambda: headroom_at_pose(lam0, r_wb, r_wm, i_max, np.zeros(lam_cols)), reps // 5)
     out.update({
-        "torque_headroom_36_directions": summary_us(t_headroom),
+        "headroom_at_pose_36_directions": summary_us(t_headroom),
         "pinv_feasible": summary_us(t_pinv),
         "exact_enumeration_only": summary_us(t_exact),
         "lambda_per_pose": summary_us(t_lambda, target_p99_us=50.0),

@@ -12,6 +12,7 @@ from control.allocation import AllocationResult
 from control.controllers.base import ControlOutput
 from control.devices import AdvancerReadout, CoilReadout
 from control.pose_source import PoseMeasurement
+from control.telemetry import HeadroomTelemetry
 from control.trial_hooks import TrialHooks, TrialOverrides
 
 
@@ -43,6 +44,8 @@ class LoopState:
     beta_ref_rad: float = 0.0
     currents_cmd_a: np.ndarray = field(init=False)
     advancer_cmd_mm_s: float = 0.0
+    headroom: HeadroomTelemetry | None = None
+    """The newest torque headroom (``HeadroomTelemetry``), recomputed at 20 Hz."""
 
     def __post_init__(self) -> None:
         self.currents_cmd_a = np.zeros(self.n_coils)

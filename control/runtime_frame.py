@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from control.frame_diagnostics import angle_deg, current_diagnostics
-from control.frames import angles_from_n
+from control.frames import angles_from_n, body_rotation
+from control.headroom import HEADROOM_RATE_HZ, headroom_at_pose
 from control.telemetry import (
     AdvancerTelemetry,
     AllocationTelemetry,
@@ -22,6 +23,7 @@ from control.telemetry import (
     EventTelemetry,
     FaultTelemetry,
     FieldTelemetry,
+    HeadroomTelemetry,
     OperatorTelemetry,
     ReferenceTelemetry,
     ThermalTelemetry,
@@ -58,6 +60,27 @@ def _events(rt: Runtime) -> tuple[EventTelemetry, ...]:
     ev = rt.events
     n = len(ev)
     return tuple(EventTelemetry(e["t"], e["code"], e["message"]) for e in (ev[k] for k in range(max(0, n - 5), n)))
+
+
+def _sig(v: list[float], digits: int = 6) -> tuple[float, ...]:
+    return tuple(float(f"{x:.{digits}g}") for x in v)
+
+
+def _headroom(rt: Runtime, t: float, es: Estimate, al: Allocation, i_cmd: np.ndarray,
+              limit_a: float) -> HeadroomTelemetry | None:
+    """The newest torque headroom, recomputed at HEADROOM_RATE_HZ after the coils are written
+    (off the command's path) and carried by every frame in between (a client that sees only
+    some frames still sees it at the full rate); None without a pose."""
+    lp = rt.loop
+    if al.lam is None or not es.have_pose:
+        lp.headroom = None
+    elif lp.headroom is None or t - lp.headroom.t_s >= 1.0 / HEADROOM_RATE_HZ - 0.5 * rt.period_s:
+        r_wb = body_rotation(es.alpha_rad, es.beta_rad, rt.pose.r_wh)
+        hr = headroom_at_pose(al.lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
+        lp.headroom = HeadroomTelemetry(t, tuple(tuple(round(x, 6) for x in d) for d in hr.directions.tolist()),
+                                        _sig(hr.torque_max_nm.tolist()), _sig(hr.torque_max_pinv_nm.tolist()),
+                                        tuple(round(x, 4) for x in hr.coil_margin_a.tolist()))
+    return lp.headroom
 
 
 def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate, ct: Control, al: Allocation,
@@ -130,4 +153,5 @@ def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate
         "trial": trial.status() if trial is not None else None,
         "truth": truth,
         "events": _events(rt),
+        "headroom": _headroom(rt, t, es, al, i_cmd, limit),
     }

@@ -158,6 +158,24 @@ class AllocationTelemetry:
 
 @with_config(_DOCS)
 @dataclass(frozen=True, slots=True)
+class HeadroomTelemetry:
+    """The torque realisable within the current limit at the pose (``control/headroom.py``),
+    recomputed at 20 Hz; every frame carries the newest (torques to 6 significant digits)."""
+
+    t_s: Annotated[float, wire("t")]
+    """Backend-clock time of the period it was computed in (s)."""
+    directions_w: tuple[Vec3, ...]
+    """Unit directions ⟂ n in W at the body frame's polar angles 0°, 10°, … (0: e_Bx, 9: e_By)."""
+    torque_max_nm: tuple[float, ...]
+    """Largest torque along each direction with constrained (nullspace) allocation (N m)."""
+    torque_max_pinv_nm: tuple[float, ...]
+    """Largest torque along each direction with pseudo-inverse allocation (N m)."""
+    coil_margin_a: tuple[float, ...]
+    """Each coil's margin to the limit, ī − |i_cmd| (A)."""
+
+
+@with_config(_DOCS)
+@dataclass(frozen=True, slots=True)
 class AdvancerTelemetry:
     """The guidewire advancer."""
 
@@ -298,6 +316,8 @@ class TelemetryFrame:
     """The twin's truth (digital twin only)."""
     events: tuple[EventTelemetry, ...]
     """The five newest events."""
+    headroom: HeadroomTelemetry | None = None
+    """Torque headroom at the pose, recomputed at 20 Hz (null without a pose)."""
 
 
 @with_config(_DOCS)

@@ -22,18 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.headroom import zonotope_facets, zonotope_radial_nm
+from control.headroom import plane_basis, zonotope_2d, zonotope_radial_2d
 from control.magnetics import MpemModel, allocation_from_actuation
-
-
-def plane_basis(n: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (3, 2) of the plane ⟂ n."""
-    n = np.asarray(n, dtype=float)
-    n = n / np.linalg.norm(n)
-    a = np.eye(3)[int(np.argmin(np.abs(n)))]
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(n, e1)], axis=1)
 
 
 def pinv_isotropic_torque_nm(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> float:
@@ -50,28 +40,27 @@ def pinv_max_torque_along_nm(lam: np.ndarray, u: np.ndarray, i_max_a: float) -> 
     return np.inf if worst == 0.0 else float(i_max_a) / worst
 
 
-def _facets(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The unit n and the torque zonotope's generators, facet normals and support values
-    (``control.headroom.zonotope_facets``) for a uniform limit ī."""
-    n = np.asarray(n, dtype=float)
-    n = n / np.linalg.norm(n)
+def _plane_zonotope(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                               np.ndarray]:
+    """The basis of n⊥ and the torque zonotope's generators, edge normals and support values
+    in it (``control.headroom.zonotope_2d``) for a uniform limit ī."""
+    e = plane_basis(n)
     m = np.asarray(lam, dtype=float)
-    return (n, *zonotope_facets(m, n, np.full(m.shape[1], float(i_max_a))))
+    return (e, *zonotope_2d(e.T @ m, np.full(m.shape[1], float(i_max_a))))
 
 
 def exact_isotropic_torque_nm(lam: np.ndarray, n: np.ndarray, i_max_a: float) -> float:
     """Largest |τ| (N m) realisable with ``‖i‖∞ ≤ ī`` in every direction ⟂ n (inradius of Z)."""
-    h = _facets(lam, n, i_max_a)[3]
+    h = _plane_zonotope(lam, n, i_max_a)[3]
     return float(h.min()) if h.size else 0.0
 
 
 def exact_max_torque_along_nm(lam: np.ndarray, n: np.ndarray, u: np.ndarray, i_max_a: float) -> float:
     """Largest s ≥ 0 (N m) such that some ``‖i‖∞ ≤ ī`` gives ``Λ i = s û`` (û: u projected on
-    n⊥): the radial function of Z (``control.headroom.zonotope_radial_nm``)."""
-    n, g, w, h = _facets(lam, n, i_max_a)
-    u = np.asarray(u, dtype=float)
-    u = u - (u @ n) * n
-    return float(zonotope_radial_nm(g, w, h, (u / np.linalg.norm(u))[None, :])[0])
+    n⊥): the radial function of Z (``control.headroom.zonotope_radial_2d``)."""
+    e, g, w, h = _plane_zonotope(lam, n, i_max_a)
+    c = np.asarray(u, dtype=float) @ e
+    return float(zonotope_radial_2d(g, w, h, (c / np.linalg.norm(c))[None, :])[0])
 
 
 def isotropic_field_t(a_b: np.ndarray, i_max_a: float) -> float:

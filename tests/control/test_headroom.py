@@ -153,7 +153,7 @@ def test_headroom_at_pose_in_world_frame(config: Config, navion: MpemModel, rng:
         p_m = m2w.inverse().apply(np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.437]))
         lam_m = allocation_matrix(r_wm.T @ n_w, p_m, navion, config.tip.m_abs_am2, config.tip.lever_m)
         i = rng.uniform(-45.0, 45.0, 3)
-        hr = headroom_at_pose(lam_m, n_w, r_wb, r_wm, I_MAX, i)
+        hr = headroom_at_pose(lam_m, r_wb, r_wm, I_MAX, i)
         np.testing.assert_allclose(hr.directions[0], r_wb[:, 0], atol=1e-15)
         np.testing.assert_allclose(hr.directions[9], r_wb[:, 1], atol=1e-15)
         ref = torque_headroom(lam_m, r_wm.T @ n_w, hr.directions @ r_wm, I_MAX, i)
@@ -163,3 +163,50 @@ def test_headroom_at_pose_in_world_frame(config: Config, navion: MpemModel, rng:
         for j in (0, 17, 30):
             assert hr.torque_max_nm[j] == pytest.approx(_lp_max_torque(lam_m, r_wm.T @ hr.directions[j],
                                                                        np.full(3, I_MAX)), rel=1e-6)
+
+
+def test_loop_frames_carry_the_headroom_at_20_hz(config: Config) -> None:
+    """Every frame with a pose carries the newest headroom, recomputed every 5th period at
+    100 Hz at that period's pose and written currents: against the LP at that pose (to the
+    6 significant digits the frame keeps), the margins of the written currents."""
+    from control.config import config_from_dict, deep_merge, load_config_dict
+    from control.runtime import build_runtime
+
+    cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "twin_pose"}}))
+    rt = build_runtime(cfg, seed=0, realtime=False, preset="water")
+    rt.backend.twin.place_tip(np.array([0.0, 0.0, 0.437]))
+    assert rt.submit({"type": "claim", "owner": "operator"}, source="server")["ok"]
+    frames = []
+    try:
+        for k in range(30):
+            if k == 2:
+                assert rt.submit({"type": "mode", "mode": "manual"})["ok"]
+            if k >= 3:
+                assert rt.submit({"type": "command", "seq": k, "enable": True, "torque_body_nm": [0.0, 5e-7]})["ok"]
+            rt.clock.sleep_until(rt.clock.now() + rt.period_s)
+            frames.append(rt.step())
+    finally:
+        rt.close()
+    with_pose = [f for f in frames if f.tip.alpha_deg is not None]
+    assert len(with_pose) >= 25 and all(f.headroom is not None for f in with_pose)
+    computed = [f for f in with_pose if f.headroom.t_s == f.t_s]
+    gaps = np.diff([round(f.seq) for f in computed])
+    assert len(computed) >= 5 and set(gaps.tolist()) == {5}
+    for f in with_pose:  # in between, the newest one
+        assert 0.0 <= f.t_s - f.headroom.t_s < 0.05 - 1e-9
+    w2m = cfg.mpem_to_world.inverse()
+    f = computed[-1]
+    assert f.state == "running" and max(map(abs, f.currents.cmd_a)) > 1.0
+    hr = f.headroom
+    n_w = np.array(f.tip.n_w)
+    lam_m = allocation_matrix(w2m.apply_vector(n_w), w2m.apply(np.array(f.tip.p_w_m)), rt.model,
+                              cfg.tip.m_abs_am2, cfg.tip.lever_m)
+    d = np.array(hr.directions_w)
+    assert d.shape == (HEADROOM_DIRECTIONS, 3) and np.abs(d @ n_w).max() < 1e-5
+    lim = np.full(3, f.currents.limit_a)
+    for j in (0, 9, 20):
+        u = d[j] - (d[j] @ n_w) * n_w
+        s_lp = _lp_max_torque(lam_m, w2m.apply_vector(u / np.linalg.norm(u)), lim)
+        assert hr.torque_max_nm[j] == pytest.approx(s_lp, rel=1e-5)
+    np.testing.assert_allclose(hr.coil_margin_a, f.currents.limit_a - np.abs(f.currents.cmd_a), atol=1e-4)
+    assert all(a >= b for a, b in zip(hr.torque_max_nm, hr.torque_max_pinv_nm, strict=True))

@@ -16,7 +16,8 @@ from control.telemetry import TelemetryFrame, encode_frame, envelope_json_schema
 # The wire keys of the first wire format, which recordings, the console and clients read.
 WIRE_KEYS = {
     "": {"seq", "t", "state", "mode", "owner", "faults", "hold_reason", "tip", "ref", "currents", "field", "torque",
-         "allocation", "advancer", "thermal", "timing", "operator", "controller", "trial", "truth", "events"},
+         "allocation", "advancer", "thermal", "timing", "operator", "controller", "trial", "truth", "events",
+         "headroom"},
     "tip": {"p", "n", "alpha_deg", "beta_deg", "valid", "age_ms", "reason", "reprojection_px", "meas_alpha_deg",
             "meas_beta_deg", "meas_t"},
     "ref": {"alpha_deg", "beta_deg"},
@@ -61,6 +62,9 @@ def test_encoded_frames_validate_against_the_published_schema() -> None:
     for part, keys in WIRE_KEYS.items():
         obj = last if not part else last[part]
         assert set(obj) == keys, part
+    with_headroom = [json.loads(encode_frame(f))["headroom"] for f in frames if f.headroom is not None]
+    assert with_headroom and set(with_headroom[-1]) == {"t", "directions_w", "torque_max_nm", "torque_max_pinv_nm",
+                                                         "coil_margin_a"}
     assert last["t"] == frames[-1].t_s and last["currents"]["cmd"] == list(frames[-1].currents.cmd_a)
     assert set(last["timing"]["sections_us"]) == {"read", "track", "estimate", "control", "allocate", "safety",
                                                   "write", "telemetry"}
