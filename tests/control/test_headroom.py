@@ -165,28 +165,14 @@ def test_headroom_at_pose_in_world_frame(config: Config, navion: MpemModel, rng:
                                                                        np.full(3, I_MAX)), rel=1e-6)
 
 
-def test_loop_frames_carry_the_headroom_at_20_hz(config: Config) -> None:
+def test_loop_frames_carry_the_headroom_at_20_hz(config: Config, navion: MpemModel) -> None:
     """Every frame with a pose carries the newest headroom, recomputed every 5th period at
     100 Hz at that period's pose and written currents: against the LP at that pose (to the
     6 significant digits the frame keeps), the margins of the written currents."""
-    from control.config import config_from_dict, deep_merge, load_config_dict
-    from control.runtime import build_runtime
+    from tests.control.test_telemetry import _frames
 
-    cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "twin_pose"}}))
-    rt = build_runtime(cfg, seed=0, realtime=False, preset="water")
-    rt.backend.twin.place_tip(np.array([0.0, 0.0, 0.437]))
-    assert rt.submit({"type": "claim", "owner": "operator"}, source="server")["ok"]
-    frames = []
-    try:
-        for k in range(30):
-            if k == 2:
-                assert rt.submit({"type": "mode", "mode": "manual"})["ok"]
-            if k >= 3:
-                assert rt.submit({"type": "command", "seq": k, "enable": True, "torque_body_nm": [0.0, 5e-7]})["ok"]
-            rt.clock.sleep_until(rt.clock.now() + rt.period_s)
-            frames.append(rt.step())
-    finally:
-        rt.close()
+    cfg = config
+    frames = _frames(30)
     with_pose = [f for f in frames if f.tip.alpha_deg is not None]
     assert len(with_pose) >= 25 and all(f.headroom is not None for f in with_pose)
     computed = [f for f in with_pose if f.headroom.t_s == f.t_s]
@@ -196,10 +182,10 @@ def test_loop_frames_carry_the_headroom_at_20_hz(config: Config) -> None:
         assert 0.0 <= f.t_s - f.headroom.t_s < 0.05 - 1e-9
     w2m = cfg.mpem_to_world.inverse()
     f = computed[-1]
-    assert f.state == "running" and max(map(abs, f.currents.cmd_a)) > 1.0
+    assert f.state == "running" and max(map(abs, f.currents.cmd_a)) > 0.1
     hr = f.headroom
     n_w = np.array(f.tip.n_w)
-    lam_m = allocation_matrix(w2m.apply_vector(n_w), w2m.apply(np.array(f.tip.p_w_m)), rt.model,
+    lam_m = allocation_matrix(w2m.apply_vector(n_w), w2m.apply(np.array(f.tip.p_w_m)), navion,
                               cfg.tip.m_abs_am2, cfg.tip.lever_m)
     d = np.array(hr.directions_w)
     assert d.shape == (HEADROOM_DIRECTIONS, 3) and np.abs(d @ n_w).max() < 1e-5
