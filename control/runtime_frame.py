@@ -15,6 +15,7 @@ import numpy as np
 from control.frame_diagnostics import angle_deg, current_diagnostics
 from control.frames import angles_from_n, body_rotation
 from control.headroom import HEADROOM_RATE_HZ, headroom_at_pose
+from control.magnetics.wrench import allocation_from_actuation
 from control.telemetry import (
     AdvancerTelemetry,
     AllocationTelemetry,
@@ -72,11 +73,16 @@ def _headroom(rt: Runtime, t: float, es: Estimate, al: Allocation, i_cmd: np.nda
     (off the command's path) and carried by every frame in between (a client that sees only
     some frames still sees it at the full rate); None without a pose."""
     lp = rt.loop
-    if al.lam is None or not es.have_pose:
+    if not es.have_pose:
         lp.headroom = None
     elif lp.headroom is None or t - lp.headroom.t_s >= 1.0 / HEADROOM_RATE_HZ - 0.5 * rt.period_s:
         r_wb = body_rotation(es.alpha_rad, es.beta_rad, rt.pose.r_wh)
-        hr = headroom_at_pose(al.lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
+        lam = al.lam
+        if lam is None:  # idle: the allocate section did not evaluate the model; the operator still sees it
+            w2m, tip = rt.cfg.mpem_to_world.inverse(), rt.cfg.tip
+            lam = allocation_from_actuation(rt.model.actuation_matrix(w2m.apply(es.p_w_m)), w2m.apply_vector(es.n_w),
+                                            tip.m_abs_am2, tip.lever_m)
+        hr = headroom_at_pose(lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
         lp.headroom = HeadroomTelemetry(t, tuple(tuple(round(x, 6) for x in d) for d in hr.directions.tolist()),
                                         _sig(hr.torque_max_nm.tolist()), _sig(hr.torque_max_pinv_nm.tolist()),
                                         tuple(round(x, 4) for x in hr.coil_margin_a.tolist()))
