@@ -110,6 +110,12 @@ class ClaimManager:
             self._last_seen = time.monotonic()
             return c
 
+    def refresh(self) -> None:
+        """Restart the silence clock of the current claim (the server was busy on its behalf)."""
+        with self._lock:
+            if self._claim is not None:
+                self._last_seen = time.monotonic()
+
     def release(self, token: str | None) -> Claim:
         c = self.verify(token)
         with self._lock:

@@ -56,6 +56,7 @@ class ServerState:
         self.t_start = time.time()
         self.n_operator_ws = 0
         self.loop_was_alive = False
+        self.restarting = False
         self.viser: Any = None
         self.foxglove: Any = None
         self._seen_events: deque[tuple] = deque(maxlen=64)
@@ -149,13 +150,20 @@ class ServerState:
 
     # -- the loop process's life --
     async def restart_loop(self, why: str) -> None:
-        """Start a fresh loop process (the realtime trial, if any, is lost); 500 if it fails."""
+        """Start a fresh loop process (the realtime trial, if any, is lost); 500 if it fails.
+
+        The operator's claim does not time out meanwhile: a start takes seconds on a loaded
+        machine, and that is the server's silence, not the operator's."""
         self.trials.realtime_lost("the loop process died during the trial")
         aloop = asyncio.get_running_loop()
+        self.restarting = True
         try:
             await aloop.run_in_executor(None, self.loop.restart)
         except LoopDiedError as exc:
             raise HTTPException(500, f"loop restart failed: {exc}") from None
+        finally:
+            self.restarting = False
+            self.claims.refresh()
         self.hub.reset_ring()
         self.loop_was_alive = True
         self.event("loop_restarted", f"{why}; pid {self.loop.pid}")
@@ -167,7 +175,7 @@ class ServerState:
         while True:
             await asyncio.sleep(0.2)
             try:
-                expired = self.claims.expire()
+                expired = None if self.restarting else self.claims.expire()
                 if expired is not None and self.loop.alive:
                     await self.release_operator(f"claim of {expired.name!r} timed out "
                                                 f"({self.claims.claim_timeout_s} s without a message)")

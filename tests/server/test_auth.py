@@ -32,6 +32,10 @@ def test_claim_verify_release_timeout() -> None:
     with pytest.raises(ClaimError):
         cm.verify(c.token)
     c2 = cm.claim("bob")
+    time.sleep(0.12)
+    cm.refresh()                # the server was busy for bob: his silence starts again
+    time.sleep(0.12)
+    assert cm.expire() is None and cm.current is c2
     assert c2.token != c.token
     assert cm.release(c2.token) is c2 and cm.current is None
 
