@@ -156,25 +156,41 @@ sysid:
   axis: beta                     # beta (driven by tau_x) | alpha (driven by tau_y)
 
 controllers:
+  # Gains left null are designed from the identified plant of the run (control/controllers/design.py):
+  # on the loop with the actuation delay, pose latency and rate, the ticks' hold and the delay-aware
+  # filter, the largest k_p K with phase margin >= 45 deg and gain margin >= 6 dB (at 15 Hz pose:
+  # what the slower pose allows), then the repetitive lead / Q-filter / gain for those gains.
+  # `emns tune` prints the design; a number here (or in a trial spec) overrides the rule.
+  plant: null                    # entry of `plants` to design from; null: the twin preset of the run
+  plants:                        # G(s) = exp(-s T_d) K w0^2 / (s^2 + 2 D w0 s + w0^2), at 100 Hz pose
+    air:    {K_rad_per_nm: 9.8e5, f0_hz: 4.8, damping: 0.035, delay_s: 0.048, pose_latency_s: 0.030,
+             pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (air)"}
+    water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015, pose_latency_s: 0.0,
+             pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (water)"}
+    # vessel: the paper states no fit; multisine on the twin (alpha, 437 mm, 2e-7 N m RMS, M = 6,
+    # 4 kept periods): K = 4.09e4 +- 25, f0 = 12.3 +- 0.03 Hz, D = 0.503 +- 0.001, T_d = 13.4 +- 0.06 ms
+    vessel: {K_rad_per_nm: 4.09e4, f0_hz: 12.3, damping: 0.503, delay_s: 0.0134, pose_latency_s: 0.0,
+             pose_rate_hz: 100.0, source: "identified on the twin (multisine, alpha, 437 mm)"}
+  design:
+    phase_margin_deg: 45.0
+    gain_margin_db: 6.0
   manual:
     max_torque_nm: 1.0e-5        # operator torque command limit (radial), paper: up to 10 uN m
   attitude:                      # Eq. reduced_attitude_feedback: tau = -K_d w_B + k_p R (n x n_SP)
-    kp_nm_per_rad: 1.65e-6       # = |m| * 3 mT (matched to the field-alignment benchmark);
-                                 # free wire in water: loop gain k_p K = 1.4, gain margin 2.2
-    kd_nms_per_rad: 0.0          # 0 in water (paper); in air damp through the estimator
+    kp_nm_per_rad: null          # null: designed from the plant
+    kd_nms_per_rad: null
   repetitive:                    # Sec. repetitive_control: u[(i-d) mod M] += gain * k_p * e[i]
     enabled: true
-    gain: 0.5                    # dimensionless (x k_p for torque, rad/rad for field alignment)
-    lead_ms: 65.0                # phase lead d*T_s
-    window: 17                   # centred moving-average Q-filter, odd, wraparound
+    gain: null                   # dimensionless (x k_p for torque, rad/rad for field alignment)
+    lead_ms: null                # phase lead d*T_s (null: the closed loop's group delay)
+    window: null                 # centred moving-average Q-filter, odd, wraparound
   field_alignment:
     field_mt: 3.0                # prescribed |b|; matched torque gain k_p = |m| |b|
 
 estimator:                       # delay-aware Kalman filter on (alpha, beta), re-propagation
   enabled: true
-  # constant_velocity | constant_acceleration | second_order. Constant velocity in the loop: with the
-  # constant-acceleration predictor the water loop at k_p = |m| 3 mT oscillates (measured in the twin).
-  model: constant_velocity
+  # constant_velocity | constant_acceleration | second_order; null: chosen by the design rule
+  model: null
   accel_noise_psd_rad2_per_s3: 20.0   # white angular acceleration (constant_velocity, second_order)
   jerk_noise_psd_rad2_per_s5: 3.0     # white angular jerk (constant_acceleration)
   measurement_noise_rad: 0.002   # tip-angle measurement noise (1 sigma)

@@ -52,7 +52,8 @@ class EstimatorConfig(StrictModel):
     """
 
     enabled: bool = True
-    model: Literal["constant_velocity", "constant_acceleration", "second_order"] = "constant_acceleration"
+    # None: chosen by the gain-design rule (control.controllers.design) with the gains
+    model: Literal["constant_velocity", "constant_acceleration", "second_order"] | None = None
     accel_noise_psd_rad2_per_s3: float = Field(20.0, gt=0.0)   # constant_velocity, second_order
     jerk_noise_psd_rad2_per_s5: float = Field(3.0, gt=0.0)     # constant_acceleration
     measurement_noise_rad: float = Field(0.002, gt=0.0)
@@ -94,7 +95,7 @@ def _discretise(a: np.ndarray, b: np.ndarray, q: float, dt: float) -> tuple[np.n
     return f, g, 0.5 * (qd + qd.T)
 
 
-def _discretise_kinematic(n: int, q: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def discretise_kinematic(n: int, q: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-form (F, G, Q) of the n-th order integrator chain driven by white noise of PSD q on
     its highest derivative (n = 2: constant velocity, n = 3: constant acceleration) — the same
     result as ``_discretise`` without matrix exponentials (real-time dt differs every period)."""
@@ -173,6 +174,9 @@ class DelayAwareKalman:
 
     @classmethod
     def from_config(cls, cfg: EstimatorConfig) -> DelayAwareKalman:
+        if cfg.model is None:
+            raise ValueError("estimator.model is not set: resolve the designed configuration first "
+                             "(control.controllers.resolve.resolve_design)")
         q = cfg.jerk_noise_psd_rad2_per_s5 if cfg.model == "constant_acceleration" else cfg.accel_noise_psd_rad2_per_s3
         return cls(q, cfg.measurement_noise_rad, cfg.history_s, cfg.model,
                    cfg.plant_static_gain_rad_per_nm, cfg.plant_natural_frequency_hz, cfg.plant_damping_ratio,
@@ -202,7 +206,7 @@ class DelayAwareKalman:
             if self.model == "second_order":
                 m = _discretise(self._a, self._b, self.q, dt)
             else:
-                m = _discretise_kinematic(self._n, self.q, dt)
+                m = discretise_kinematic(self._n, self.q, dt)
             if len(self._cache) > 512:
                 self._cache.clear()
             self._cache[key] = m

@@ -29,6 +29,7 @@ from control.config import Config
 from control.controller_bank import ControllerBank
 from control.controllers.base import ControlState
 from control.controllers.manual import limit_radial
+from control.controllers.resolve import resolve_design
 from control.cycle_timer import CycleTimer
 from control.estimation import DelayAwareKalman, omega_body_from_rates
 from control.frames import angles_from_n, body_rotation, n_from_angles
@@ -71,6 +72,8 @@ class Runtime:
     """One control period per ``step()``; see the module docstring."""
 
     def __init__(self, cfg: Config, backend: Backend, model: MpemModel) -> None:
+        # gains the config leaves null: designed from the run's identified plant (docs/architecture.md §2)
+        cfg = resolve_design(cfg, getattr(getattr(backend, "twin", None), "preset_name", None))
         co = cfg.coils
         self.cfg = cfg
         self.backend = backend

@@ -54,10 +54,12 @@ class ReferenceSpec(StrictModel):
 
 
 class RepetitiveSpec(StrictModel):
+    """Repetitive-control overrides; ``None``: the configuration's (designed from the plant)."""
+
     enabled: bool = True
-    gain: float = Field(0.3, ge=0.0, le=2.0)
-    lead_ms: float = Field(65.0, ge=0.0, le=1000.0)
-    window: int = Field(17, ge=1, le=101)
+    gain: float | None = Field(None, ge=0.0, le=100.0)
+    lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
+    window: int | None = Field(None, ge=1, le=101)
 
 
 class FieldAlignmentSpec(StrictModel):
@@ -167,8 +169,7 @@ class TrialSpec(StrictModel):
             "coils": {"current_limit_a": self.current_limit_a},
             "allocation": {"method": self.allocation},
             "controllers": {
-                "repetitive": {"enabled": self.repetitive.enabled, "gain": self.repetitive.gain,
-                               "lead_ms": self.repetitive.lead_ms, "window": self.repetitive.window},
+                "repetitive": {k: v for k, v in self.repetitive.model_dump().items() if v is not None},
                 "field_alignment": {"field_mt": self.field_alignment.field_mt},
             },
             "loop": {"reference_period_s": self.reference.period_s()},

@@ -33,6 +33,9 @@ def build_controller(
     gain (e.g. ``matched_kp(field_t, m_abs)`` for the matched-stiffness comparison).
     """
     rc = cfg.repetitive
+    if None in (cfg.attitude.kp_nm_per_rad, cfg.attitude.kd_nms_per_rad, rc.gain, rc.lead_ms, rc.window):
+        raise ValueError("controllers config has undesigned (null) gains: apply "
+                         "control.controllers.resolve.resolve_design to the configuration first")
     if kind == "manual":
         return ManualTorqueController(cfg.manual.max_torque_nm)
     if kind == "attitude":

@@ -1,6 +1,8 @@
 """Config models of the ``controllers:`` section (units in the field names).
 
-Defaults suit the paper's water / vessel experiments; trial specs override the gains.
+Gains left ``null`` are designed from the environment's identified plant
+(``control.controllers.design``, applied by ``control.controllers.resolve``); a number in the
+config or a trial spec overrides the rule.
 The base mirrors ``control.config.Strict`` (forbid unknown keys, frozen, finite numbers) and is
 repeated here so that ``control.config`` can import this module without an import cycle.
 """
@@ -19,34 +21,28 @@ class ManualConfig(StrictModel):
 
 
 class AttitudeConfig(StrictModel):
-    """Reduced-attitude PD (Eq. reduced_attitude_feedback).
+    """Reduced-attitude PD (Eq. reduced_attitude_feedback); ``None``: designed from the plant."""
 
-    Default k_p = |m| · 3 mT = 1.65e-6 N m/rad, the stiffness of the 3 mT field-alignment benchmark:
-    loop gain k_p K ≈ 1.4 on the free wire in water (gain margin ≈ 2.2 with the 15 ms delay) and
-    ≲ 0.07 on a 20–40× stiffer in-vessel plant (where repetitive control supplies the tracking).
-    K_d = 0 in water (paper); in air derivative feedback through the delay-aware estimator.
-    """
-
-    kp_nm_per_rad: float = Field(1.65e-6, gt=0.0)
-    kd_nms_per_rad: float = Field(0.0, ge=0.0)
+    kp_nm_per_rad: float | None = Field(None, gt=0.0)
+    kd_nms_per_rad: float | None = Field(None, ge=0.0)
 
 
 class RepetitiveConfig(StrictModel):
     """Repetitive control with phase lead and Q-filter (paper Sec. Repetitive Control).
 
     ``gain`` is dimensionless: torque mode learns ``u += gain · k_p · e`` (N m), field alignment
-    learns ``u += gain · e`` (rad).
+    learns ``u += gain · e`` (rad).  ``None``: designed from the plant.
     """
 
     enabled: bool = True
-    gain: float = Field(0.5, ge=0.0, le=2.0)
-    lead_ms: float = Field(65.0, ge=0.0, le=1000.0)
-    window: int = Field(17, ge=1, le=101)
+    gain: float | None = Field(None, ge=0.0, le=2.0)
+    lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
+    window: int | None = Field(None, ge=1, le=101)
 
     @field_validator("window")
     @classmethod
-    def _odd(cls, v: int) -> int:
-        if v % 2 == 0:
+    def _odd(cls, v: int | None) -> int | None:
+        if v is not None and v % 2 == 0:
             raise ValueError("the Q-filter window must be odd (a centred moving average)")
         return v
 
@@ -57,9 +53,49 @@ class FieldAlignmentConfig(StrictModel):
     field_mt: float = Field(3.0, gt=0.0, le=100.0)
 
 
-class ControllersConfig(StrictModel):
-    """The ``controllers:`` section."""
+class PlantConfig(StrictModel):
+    """An identified torque → angle plant ``e^{−sT_d} K ω0² / (s² + 2Dω0 s + ω0²)`` (paper Eq.
+    guidewire_identified_model) and the pose it was identified with.
 
+    ``delay_s`` is the effective commanded-torque → measured-angle delay at the loop tick;
+    ``pose_latency_s`` the part of it between capture and arrival of a pose (the delay-aware
+    filter predicts across it); ``source`` says where the numbers come from.
+    """
+
+    K_rad_per_nm: float = Field(gt=0.0)
+    f0_hz: float = Field(gt=0.0)
+    damping: float = Field(gt=0.0)
+    delay_s: float = Field(ge=0.0, le=1.0)
+    pose_latency_s: float = Field(0.0, ge=0.0, le=1.0)
+    pose_rate_hz: float = Field(100.0, gt=0.0, le=1000.0)
+    source: str = Field("", max_length=400)
+
+
+class DesignConfig(StrictModel):
+    """Targets of the gain-design rule on the loop with delay, hold and filter (at 100 Hz pose)."""
+
+    phase_margin_deg: float = Field(45.0, ge=0.0, le=90.0)
+    gain_margin_db: float = Field(6.0, ge=0.0, le=40.0)
+
+
+def _default_plants() -> dict[str, PlantConfig]:
+    return {
+        "air": PlantConfig(K_rad_per_nm=9.8e5, f0_hz=4.8, damping=0.035, delay_s=0.048, pose_latency_s=0.030,
+                           source="paper Fig. sysid_beta (air)"),
+        "water": PlantConfig(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015,
+                             source="paper Fig. sysid_beta (water)"),
+        "vessel": PlantConfig(K_rad_per_nm=4.09e4, f0_hz=12.3, damping=0.503, delay_s=0.0134,
+                              source="identified on the twin (multisine, alpha, 437 mm)"),
+    }
+
+
+class ControllersConfig(StrictModel):
+    """The ``controllers:`` section.  ``plant``: the entry of ``plants`` the gains are designed
+    from (``None``: the twin's guidewire preset of the run)."""
+
+    plant: str | None = Field(None, max_length=40)
+    plants: dict[str, PlantConfig] = Field(default_factory=_default_plants)
+    design: DesignConfig = DesignConfig()
     manual: ManualConfig = ManualConfig()
     attitude: AttitudeConfig = AttitudeConfig()
     repetitive: RepetitiveConfig = RepetitiveConfig()

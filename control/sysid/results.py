@@ -73,3 +73,28 @@ def load_results(out_dir: Path) -> tuple[dict[str, Any], np.ndarray]:
     if frf.shape[1] != len(FRF_COLUMNS):
         raise ValueError(f"{p_csv}: expected columns {', '.join(FRF_COLUMNS)}")
     return params, frf
+
+
+# Largest standard errors a fit may have before gains are designed from it.
+MAX_REL_SE = {"K_rad_per_nm": 0.10, "f0_hz": 0.10, "damping": 0.30}
+MAX_DELAY_SE_S = 0.005
+MAX_SIGMA_RATIO = 10.0
+
+
+def fit_problems(params: dict[str, Any]) -> list[str]:
+    """Why a fit (``params.json`` mapping) is too poor to design gains from; empty when it is fine.
+
+    Relative standard errors above ``MAX_REL_SE``, a delay standard error above 5 ms, or a median
+    σ̂_nl/σ̂_n above 10 (the response is dominated by nonlinear distortion, not the linear part)."""
+    out = []
+    for key, lim in MAX_REL_SE.items():
+        v, se = params.get(key), params.get(f"{key}_se")
+        if v is None or se is None or not np.isfinite(se) or abs(se) > lim * abs(v):
+            out.append(f"poor fit: {key} = {v} ± {se} (more than {100 * lim:.0f} %)")
+    se = params.get("delay_s_se")
+    if se is None or not np.isfinite(se) or se > MAX_DELAY_SE_S:
+        out.append(f"poor fit: delay_s standard error {se} s (more than {1e3 * MAX_DELAY_SE_S:g} ms)")
+    ratio = params.get("sigma_ratio_median")
+    if ratio is not None and ratio > MAX_SIGMA_RATIO:
+        out.append(f"poor fit: median sigma_nl/sigma_n = {ratio:.3g} (nonlinear distortion dominates)")
+    return out

@@ -185,12 +185,12 @@ def test_first_measurement_after_time_advanced():
 
 @pytest.mark.parametrize("n", [2, 3])
 def test_closed_form_discretisation_equals_van_loan(n: int) -> None:
-    from control.estimation import _discretise, _discretise_kinematic
+    from control.estimation import _discretise, discretise_kinematic
 
     a = np.diag(np.ones(n - 1), 1)
     for dt in (0.001, 0.0103, 0.0667):
         f1, _g1, q1 = _discretise(a, np.zeros(n), 3.0, dt)
-        f2, g2, q2 = _discretise_kinematic(n, 3.0, dt)
+        f2, g2, q2 = discretise_kinematic(n, 3.0, dt)
         np.testing.assert_allclose(f2, f1, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(q2, q1, rtol=1e-9, atol=1e-18)
         np.testing.assert_array_equal(g2, 0.0)

@@ -7,7 +7,6 @@ from control.controllers import (
     ReducedAttitudeController,
     RepetitiveController,
     build_controller,
-    matched_kp,
 )
 from control.estimation import DelayAwareKalman
 
@@ -15,14 +14,32 @@ from control.estimation import DelayAwareKalman
 def test_default_sections(config):
     c = config.controllers
     assert c.manual.max_torque_nm == 1.0e-5
-    assert c.attitude.kp_nm_per_rad == pytest.approx(matched_kp(3e-3, config.tip.m_abs_am2))
-    assert c.attitude.kd_nms_per_rad == 0.0
-    assert (c.repetitive.enabled, c.repetitive.lead_ms, c.repetitive.window) == (True, 65.0, 17)
+    # the gains are designed from the plant (control/controllers/design.py) unless set
+    assert c.attitude.kp_nm_per_rad is None and c.attitude.kd_nms_per_rad is None
+    assert (c.repetitive.enabled, c.repetitive.gain, c.repetitive.lead_ms, c.repetitive.window) == (
+        True, None, None, None)
+    assert config.estimator.model is None
+    assert set(c.plants) == {"air", "water", "vessel"}
     assert c.field_alignment.field_mt == 3.0
-    # constant velocity in the loop by default (the constant-acceleration predictor destabilises the
-    # matched-gain water loop in the twin); trials on the stiff in-vessel wire select it per spec.
-    assert config.estimator.model == "constant_velocity"
-    assert DelayAwareKalman.from_config(config.estimator).model == "constant_velocity"
+    with pytest.raises(ValueError, match="resolve"):
+        DelayAwareKalman.from_config(config.estimator)
+
+
+def test_resolved_defaults_are_the_design(config):
+    from control.controllers.design import Loop, design_controller
+    from control.controllers.resolve import plant_of, resolve_design
+
+    cfg = resolve_design(config, "vessel")
+    d = design_controller(plant_of(config, "vessel"), Loop(pose_rate_hz=100.0))
+    assert cfg.controllers.attitude.kp_nm_per_rad == pytest.approx(d.attitude.kp_nm_per_rad)
+    assert cfg.controllers.repetitive.window == d.repetitive.window
+    assert cfg.estimator.model == d.attitude.estimator_model
+    assert resolve_design(cfg, "vessel") is cfg                      # nothing left to design
+    # an explicit gain is kept; the learner is designed for it
+    pinned = resolve_design(load_config(extra={"controllers": {"attitude": {"kp_nm_per_rad": 3e-6}}}), "vessel")
+    assert pinned.controllers.attitude.kp_nm_per_rad == 3e-6
+    with pytest.raises(ValueError, match="no identified plant"):
+        resolve_design(load_config(extra={"controllers": {"plant": "mars"}}))
 
 
 @pytest.mark.parametrize("extra", [
@@ -38,7 +55,12 @@ def test_bad_values_name_the_key(extra):
 
 
 def test_build_controller(config):
-    cfg, m = config.controllers, config.tip.m_abs_am2
+    from control.controllers.resolve import resolve_design
+
+    with pytest.raises(ValueError, match="resolve_design"):
+        build_controller("attitude", config.controllers, dt_s=0.01, m_abs_am2=config.tip.m_abs_am2)
+    cfg = resolve_design(load_config(extra={"controllers": {"repetitive": {"lead_ms": 65.0}}}), "water").controllers
+    m = config.tip.m_abs_am2
     assert isinstance(build_controller("manual", cfg, dt_s=0.01, m_abs_am2=m), ManualTorqueController)
     plain = build_controller("attitude", cfg, dt_s=0.01, m_abs_am2=m)
     assert isinstance(plain, ReducedAttitudeController)

@@ -1,0 +1,102 @@
+"""Filling the configuration's ``null`` gains from the plant design (docs/architecture.md §2).
+
+``resolve_design(cfg, preset)`` returns ``cfg`` with every gain the config leaves ``None``
+(``controllers.attitude.kp/kd``, ``controllers.repetitive.gain/lead_ms/window``,
+``estimator.model``) set by ``control.controllers.design`` for the plant of the run
+(``controllers.plant``, else the twin preset in use) at the pose rate of the run.  A number in
+the config (or a trial spec's overlay) is kept: the rule never overrides an explicit gain, and the
+repetitive parameters are designed for whichever feedback gains are in force.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from control.controllers.design import (
+    KINEMATIC_MODELS,
+    ControllerDesign,
+    Loop,
+    Plant,
+    design_attitude,
+    design_repetitive,
+)
+
+if TYPE_CHECKING:
+    from control.config import Config
+
+
+def plant_name(cfg: Config, preset: str | None = None) -> str:
+    """The plant entry of a run: ``controllers.plant``, else the twin preset (argument or config)."""
+    name = cfg.controllers.plant or preset or cfg.twin.guidewire.preset
+    if name not in cfg.controllers.plants:
+        raise ValueError(f"no identified plant {name!r} in controllers.plants (known: "
+                         f"{', '.join(sorted(cfg.controllers.plants))}); add one (emns tune) or set the gains")
+    return name
+
+
+def pose_rate_hz(cfg: Config) -> float:
+    """The pose rate of a run: the twin's camera override, else ``cameras.rate_hz``."""
+    if cfg.loop.backend == "twin" and cfg.twin.cameras.rate_hz is not None:
+        return float(cfg.twin.cameras.rate_hz)
+    return float(cfg.cameras.rate_hz)
+
+
+def plant_of(cfg: Config, preset: str | None = None) -> Plant:
+    p = cfg.controllers.plants[plant_name(cfg, preset)]
+    return Plant(p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s, p.pose_latency_s, p.pose_rate_hz)
+
+
+def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
+    e = cfg.estimator
+    rate = pose_rate_hz(cfg) if pose_rate is None else pose_rate
+    return Loop(min(rate, cfg.loop.rate_hz), cfg.loop.rate_hz, e.accel_noise_psd_rad2_per_s3,
+                e.jerk_noise_psd_rad2_per_s5, e.measurement_noise_rad)
+
+
+def needs_design(cfg: Config) -> bool:
+    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
+    return None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
+
+
+def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None = None) -> ControllerDesign:
+    """The design for the configured plant and pose rate, honouring the config's explicit gains."""
+    plant, loop = plant_of(cfg, preset), loop_of(cfg, pose_rate)
+    dc = cfg.controllers.design
+    a = cfg.controllers.attitude
+    fixed_model = cfg.estimator.model
+    models = (fixed_model,) if fixed_model in KINEMATIC_MODELS else KINEMATIC_MODELS
+    att = design_attitude(plant, loop, dc.phase_margin_deg, dc.gain_margin_db, models,
+                          kd_nms_per_rad=a.kd_nms_per_rad)
+    kp = a.kp_nm_per_rad if a.kp_nm_per_rad is not None else att.kp_nm_per_rad
+    kd = a.kd_nms_per_rad if a.kd_nms_per_rad is not None else att.kd_nms_per_rad
+    model = cfg.estimator.model or att.estimator_model
+    # second_order is not modelled: the learner is designed on the rule's kinematic model
+    model_rc = model if model in KINEMATIC_MODELS else att.estimator_model
+    r = cfg.controllers.repetitive
+    rc = design_repetitive(plant, loop, kp, kd, model_rc, lead_ms=r.lead_ms, window=r.window)
+    return ControllerDesign(plant, loop, att, rc)
+
+
+def resolve_design(cfg: Config, preset: str | None = None) -> Config:
+    """``cfg`` with its ``None`` gains designed (unchanged when it sets them all)."""
+    if not needs_design(cfg):
+        return cfg
+    from control.config import config_from_dict
+
+    d = design_for(cfg, preset)
+    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
+    data = cfg.model_dump(mode="json")
+    ca, cr = data["controllers"]["attitude"], data["controllers"]["repetitive"]
+    if a.kp_nm_per_rad is None:
+        ca["kp_nm_per_rad"] = d.attitude.kp_nm_per_rad
+    if a.kd_nms_per_rad is None:
+        ca["kd_nms_per_rad"] = d.attitude.kd_nms_per_rad
+    if r.gain is None:
+        cr["gain"] = d.repetitive.gain
+    if r.lead_ms is None:
+        cr["lead_ms"] = d.repetitive.lead_ms
+    if r.window is None:
+        cr["window"] = d.repetitive.window
+    if cfg.estimator.model is None:
+        data["estimator"]["model"] = d.attitude.estimator_model
+    return config_from_dict(data)
