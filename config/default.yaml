@@ -167,9 +167,10 @@ controllers:
              pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (air)"}
     water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015, pose_latency_s: 0.0,
              pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (water)"}
-    # vessel: the paper states no fit; multisine on the twin (alpha, 437 mm, 2e-7 N m RMS, M = 6,
-    # 4 kept periods): K = 4.09e4 +- 25, f0 = 12.3 +- 0.03 Hz, D = 0.503 +- 0.001, T_d = 13.4 +- 0.06 ms
-    vessel: {K_rad_per_nm: 4.09e4, f0_hz: 12.3, damping: 0.503, delay_s: 0.0134, pose_latency_s: 0.0,
+    # vessel: the paper states no fit; multisine on the realistic twin (alpha, 437 mm, 2e-7 N m RMS,
+    # M = 6, 4 kept periods): K = 4.03e4 +- 26, f0 = 12.27 +- 0.03 Hz, D = 0.517 +- 0.001,
+    # T_d = 13.4 +- 0.07 ms, median sigma_nl/sigma_n = 1.05
+    vessel: {K_rad_per_nm: 4.03e4, f0_hz: 12.27, damping: 0.517, delay_s: 0.0134, pose_latency_s: 0.0,
              pose_rate_hz: 100.0, source: "identified on the twin (multisine, alpha, 437 mm)"}
   design:
     phase_margin_deg: 45.0

@@ -35,7 +35,7 @@ class RepetitiveConfig(StrictModel):
     """
 
     enabled: bool = True
-    gain: float | None = Field(None, ge=0.0, le=2.0)
+    gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: int | None = Field(None, ge=1, le=101)
 
@@ -84,7 +84,7 @@ def _default_plants() -> dict[str, PlantConfig]:
                            source="paper Fig. sysid_beta (air)"),
         "water": PlantConfig(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015,
                              source="paper Fig. sysid_beta (water)"),
-        "vessel": PlantConfig(K_rad_per_nm=4.09e4, f0_hz=12.3, damping=0.503, delay_s=0.0134,
+        "vessel": PlantConfig(K_rad_per_nm=4.03e4, f0_hz=12.27, damping=0.517, delay_s=0.0134,
                               source="identified on the twin (multisine, alpha, 437 mm)"),
     }
 

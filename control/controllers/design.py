@@ -41,7 +41,9 @@ angle).  Per cycle a harmonic's error shrinks by ``ρ(ω) = |Q(ω)| · |1 − g 
 ``d`` is the group delay of ``T_rc`` over 0.1–2 Hz; ``(N_q, g)`` (N_q odd, |Q| ≥ 0.9 up to 1 Hz,
 ``max ρ ≤ 0.95`` at every frequency) minimise the worst error left after 10 cycles over the
 learning band 0.25–2 Hz, ``ρ¹⁰ + |1 − Q| / |1 − Q (1 − g k_p T_rc e^{jωdT_s})|`` (the second
-term is the fixed point the Q-filter leaves).
+term is the fixed point the Q-filter leaves), all for the plant gain scaled by 0.5, 1 and 1.5
+(robustness to torque lost at an active current limit and to model mismatch), with monotone
+learning at low frequency (``1.5 g k_p T_rc(0) ≤ 1``: no per-cycle overshoot to wind up).
 """
 
 from __future__ import annotations
@@ -57,6 +59,9 @@ from scipy.linalg import solve_discrete_are
 KinematicModel = Literal["constant_velocity", "constant_acceleration"]
 KINEMATIC_MODELS: tuple[KinematicModel, ...] = ("constant_velocity", "constant_acceleration")
 ADDED_DAMPING = (0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6)
+# The learner must contract for a plant gain anywhere in 0.5–1.5× the identified one (torque lost
+# to an active current constraint, field-model and lever-arm mismatch).
+GAIN_SCALES = (0.5, 1.0, 1.5)
 _GAUSS_NODES = 24
 
 
@@ -429,20 +434,26 @@ def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per
     d = max(round(delay / loop.t_s), 0) if lead_ms is None else round(lead_ms * 1e-3 / loop.t_s)
     comp = kp_nm_per_rad * t_rc * np.exp(1j * w * d * loop.t_s)
     learn = (f >= 0.25) & (f <= 2.0)
-    gains = np.linspace(0.05, 2.0, 40)
+    gains = np.geomspace(0.05, 100.0, 91)
     best = None
     for n_q in (range(5, 102, 2) if window is None else (window,)):
         q = np.abs(q_response(f, n_q, loop.t_s))
         if window is None and q[f <= 1.0].min() < 0.9:     # keep the reference band (fundamental, harmonics)
             break
-        one = 1.0 - gains[:, None] * comp[None, :]
-        rho = q[None, :] * np.abs(one)
-        worst = rho.max(axis=1)
-        # error left after 10 cycles, relative to feedback alone: transient ρ¹⁰ plus the fixed
-        # point |1 − Q| / |1 − Q (1 − g k_p T_rc e^{jωd})| the Q-filter leaves
-        resid = np.abs(1.0 - q[None, :]) / np.abs(1.0 - q[None, :] * one)
-        left = rho[:, learn] ** 10 + resid[:, learn]
-        band_worst = np.where(worst <= rho_limit, left.max(axis=1), np.inf)
+        worst = np.zeros(gains.size)
+        left_worst = np.zeros(gains.size)
+        for scale in GAIN_SCALES:
+            one = 1.0 - scale * gains[:, None] * comp[None, :]
+            rho = q[None, :] * np.abs(one)
+            worst = np.maximum(worst, rho.max(axis=1))
+            # error left after 10 cycles, relative to feedback alone: transient ρ¹⁰ plus the fixed
+            # point |1 − Q| / |1 − Q (1 − g k_p T_rc e^{jωd})| the Q-filter leaves
+            resid = np.abs(1.0 - q[None, :]) / np.abs(1.0 - q[None, :] * one)
+            left_worst = np.maximum(left_worst, (rho[:, learn] ** 10 + resid[:, learn]).max(axis=1))
+        # monotone learning at low frequency for every scale (no per-cycle overshoot, which an
+        # active current limit turns into windup): 1.5 g k_p T_rc(0) ≤ 1
+        monotone = max(GAIN_SCALES) * gains * float(np.real(comp[0])) <= 1.0
+        band_worst = np.where((worst <= rho_limit) & monotone, left_worst, np.inf)
         j = int(np.argmin(band_worst))
         if np.isfinite(band_worst[j]) and (best is None or band_worst[j] < best[4] - 1e-3):
             best = (float(gains[j]), 1e3 * d * loop.t_s, n_q, float(worst[j]), float(band_worst[j]))
@@ -452,7 +463,7 @@ def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per
     # gain, its worst ρ stated (> rho_limit).
     n_q = window if window is not None else 5
     q = np.abs(q_response(f, n_q, loop.t_s))
-    rho = q[None, :] * np.abs(1.0 - gains[:, None] * comp[None, :])
+    rho = np.max([q[None, :] * np.abs(1.0 - sc * gains[:, None] * comp[None, :]) for sc in GAIN_SCALES], axis=0)
     j = int(np.argmin(rho.max(axis=1)))
     return RepetitiveDesign(float(gains[j]), 1e3 * d * loop.t_s, n_q, float(rho[j].max()), float(rho[j, learn].max()))
 

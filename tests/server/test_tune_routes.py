@@ -1,0 +1,47 @@
+"""``POST /api/tune/design``: a proposal with margins, never applied; refusals for a poor fit,
+margins below target and bad bodies."""
+
+from __future__ import annotations
+
+import pytest
+
+from control.controllers.design import Loop, Plant, design_controller
+
+WATER = {"K_rad_per_nm": 8.3e5, "K_rad_per_nm_se": 1.0e4, "f0_hz": 2.9, "f0_hz_se": 0.02, "damping": 0.40,
+         "damping_se": 0.01, "delay_s": 0.015, "delay_s_se": 0.0005, "sigma_ratio_median": 1.1}
+
+
+def test_design_proposes_the_rule_s_gains(client):
+    r = client.post("/api/tune/design", json=WATER)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015), Loop(pose_rate_hz=100.0))
+    assert body["acceptable"] is True and body["problems"] == []
+    assert body["kp_nm_per_rad"] == pytest.approx(want.attitude.kp_nm_per_rad)
+    assert body["gain_margin_db"] >= 6.0
+    assert body["overlay"]["controllers"]["repetitive"]["window"] == want.repetitive.window
+    # a proposal only: the server's configuration is untouched
+    cfg = client.get("/api/config").json()
+    assert cfg["controllers"]["attitude"]["kp_nm_per_rad"] is None
+
+
+def test_design_refuses_a_poor_fit(client):
+    r = client.post("/api/tune/design", json={**WATER, "damping_se": 0.5})
+    assert r.status_code == 200
+    body = r.json()
+    assert body["acceptable"] is False
+    assert any("poor fit: damping" in p for p in body["problems"])
+
+
+def test_design_at_15hz_is_for_the_slower_pose(client):
+    body = client.post("/api/tune/design", json={**WATER, "pose_rate_hz": 15}).json()
+    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015), Loop(pose_rate_hz=15.0))
+    assert body["pose_rate_hz"] == 15.0
+    assert body["kp_nm_per_rad"] == pytest.approx(want.attitude.kp_nm_per_rad)
+
+
+@pytest.mark.parametrize("bad", [{"K_rad_per_nm": -1.0}, {"f0_hz": "fast"}, {"extra": 1}, {"delay_s": 2.0}])
+def test_design_rejects_bad_bodies(client, bad):
+    r = client.post("/api/tune/design", json={**WATER, **bad})
+    assert r.status_code == 422
+    assert r.json()["detail"]
