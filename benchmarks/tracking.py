@@ -70,6 +70,33 @@ def accuracy(renderer: StereoRenderer, tracker: StereoTracker, n: int, seed: int
             "targets": "position ≤ 0.1 mm, direction ≤ 0.1°, α/β ≤ 0.1° RMS"}
 
 
+def area_of_interest(renderer: StereoRenderer, calib: StereoCalibration, cfg, p: np.ndarray, ns: np.ndarray,  # type: ignore[no-untyped-def]
+                     n: int) -> dict:
+    """The loop's image path: the twin renders the windows the tracker asks for, the tracker
+    works on them (``StereoTracker.next_windows``), wall and CPU (thread) time per pair.
+    Target: tracking ≤ 1.5 ms per pair (p99, one core)."""
+    from control.twin.cameras import clip_window
+
+    tracker = StereoTracker(calib, cfg.tracking)
+    tracker.set_background(*renderer.background())
+    t_r, t_t, c_r, c_t, valid = [], [], [], [], 0
+    for k in range(n):
+        wins = tracker.next_windows()
+        w0, c0 = time.perf_counter(), time.thread_time()
+        left, right = renderer.render(k, p[k % len(p)], ns[k % len(p)], windows=wins)
+        w1, c1 = time.perf_counter(), time.thread_time()
+        org = [clip_window(None if wins is None else wins[c], calib.left.width, calib.left.height)[:2]
+               for c in range(2)]
+        m = tracker.track(StereoFrame(left, right, k / cfg.cameras.rate_hz, k, org[0], org[1]))
+        t_r.append(w1 - w0)
+        c_r.append(c1 - c0)
+        t_t.append(time.perf_counter() - w1)
+        c_t.append(time.thread_time() - c1)
+        valid += int(m.valid)
+    return {"render_area_of_interest": {**_ms(t_r), "cpu": _ms(c_r)},
+            "track_area_of_interest": {**_ms(t_t, 1.5), "cpu": _ms(c_t, 1.5), "valid_fraction": round(valid / n, 4)}}
+
+
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     cv2.setNumThreads(1)       # one core, as in the target
     cfg = load_config(config_overlays or [])
@@ -97,6 +124,7 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
             times.append(time.perf_counter() - t0)
             valid += int(m.valid)
         out[name] = {**_ms(times, 3.0 if use_roi else None), "valid_fraction": round(valid / n, 4)}
+    out.update(area_of_interest(renderer, calib, cfg, p, ns, n))
     tracker = StereoTracker(calib, cfg.tracking)
     tracker.set_background(*renderer.background())
     out["accuracy"] = accuracy(renderer, tracker, 60 if quick else 300)

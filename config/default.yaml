@@ -54,7 +54,9 @@ cameras:
   # ones are the twin's: two roughly orthogonal views, 0.30/0.32 m from the holder origin.
   type: twin
   rate_hz: 100.0                 # 100 Hz, or 15 Hz (clinical fluoroscopy rate)
-  latency_s: 0.015               # capture (mid-exposure) -> frame delivered to the tracker
+  latency_s: 0.015               # capture (mid-exposure) -> frame delivered to the tracker (hardware
+                                 # drivers; the twin's cameras take twin.cameras.latency_s, by default
+                                 # the preset's delay budget: control/twin/system.py delay_budget)
   left:
     width: 1440
     height: 1080

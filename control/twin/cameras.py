@@ -122,6 +122,15 @@ def clip_window(win: Window | None, width: int, height: int) -> tuple[int, int, 
     return x0, y0, x1, y1
 
 
+def _mean_u8(frames: list[np.ndarray]) -> np.ndarray:
+    """The rounded mean of 8-bit frames (summed in uint16: no float copy of the whole stack)."""
+    acc = np.zeros(frames[0].shape, np.uint16)
+    for f in frames:
+        acc += f
+    n = len(frames)
+    return ((acc + n // 2) // n).astype(np.uint8)
+
+
 def _on_canvas(img: np.ndarray, x0: int, y0: int, size: int) -> bool:
     """Whether a ``size``-square patch at canvas position (x0, y0) overlaps the canvas."""
     return x0 < img.shape[1] and y0 < img.shape[0] and x0 + size > 0 and y0 + size > 0
@@ -152,7 +161,7 @@ class StereoRenderer:
                 noisy = clean + sig * rng.standard_normal(clean.shape, dtype=np.float32)
                 frames.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
             self._bank.append(frames)
-        self._mean = [np.clip(np.rint(np.mean(b, axis=0)), 0, 255).astype(np.uint8) for b in self._bank]
+        self._mean = [_mean_u8(b) for b in self._bank]
 
     def background(self) -> tuple[np.ndarray, np.ndarray]:
         """Empty reference pair: the mean of the bank's empty frames (as averaged at start-up)."""
