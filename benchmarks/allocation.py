@@ -78,7 +78,8 @@ def _in_loop(config_overlays: list | None, backend: str, duration_s: float) -> d
     alpha_437mm.yaml, constrained allocation beyond pinv's reach in part of each cycle) on the
     batch twin with ``pose_source: twin_pose``, with the given QP backend."""
     from control.config import config_from_dict
-    from control.runtime import BatchRunner, build_runtime
+    from control.runners import BatchRunner
+    from control.runtime import build_runtime
     from control.trials import TrialDriver, load_spec, spec_config
 
     spec = load_spec(CONFIG_DIR / "trials" / "alpha_437mm.yaml").model_copy(update={"duration_s": duration_s})
@@ -90,22 +91,23 @@ def _in_loop(config_overlays: list | None, backend: str, duration_s: float) -> d
     rt.backend.twin.place_tip(spec.tip_position_w())
     sections, active, methods = [], [], {}
 
-    def on_frame(frame: dict) -> None:
-        al = frame["allocation"]
-        if frame["state"] == "running" and al["method"] != "none":
-            sections.append(frame["timing"]["sections_us"]["allocate"])
-            active.append(al["active_constraint"])
-            methods[al["method"]] = methods.get(al["method"], 0) + 1
+    def on_frame(frame) -> None:
+        al = frame.allocation
+        if frame.state == "running" and al.method != "none":
+            sections.append(frame.timing.sections_us["allocate"])
+            active.append(al.active_constraint)
+            methods[al.method] = methods.get(al.method, 0) + 1
 
     try:
-        rt.submit({"type": "claim", "owner": "trial"}, source="trial")
-        rt.owner = None
         rt.start_trial(TrialDriver(spec))
         BatchRunner(rt).run(round(duration_s / rt.period_s) + 2, on_frame=on_frame)
     finally:
         rt.close()
-    out = summary_us(np.asarray(sections), target_p99_us=150.0)
-    out.update(active_fraction=round(float(np.mean(active)), 3), methods=methods)
+    sec, act = np.asarray(sections), np.asarray(active, dtype=bool)
+    out = summary_us(sec)
+    # the constrained periods alone (where the nullspace redistribution runs): the budget's figure
+    out["constrained_periods"] = summary_us(sec[act], target_p99_us=150.0) if act.any() else None
+    out.update(active_fraction=round(float(act.mean()), 3), methods=methods)
     return out
 
 
