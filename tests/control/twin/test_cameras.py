@@ -12,7 +12,14 @@ from control.devices import StereoFrame
 from control.tracking.camera_model import StereoCalibration
 from control.tracking.segmentation import segment
 from control.tracking.triangulation import silhouette_centroid_px
-from control.twin.cameras import StereoRenderer, TwinStereoCamera, clip_window, magnet_coverage, magnet_image
+from control.twin.cameras import (
+    StereoRenderer,
+    TwinStereoCamera,
+    clip_window,
+    magnet_coverage,
+    magnet_image,
+    resolve_render,
+)
 from control.twin.faults import FaultKnobs
 
 L, D = 0.009, 0.0006
@@ -266,3 +273,15 @@ def test_artefacts_over_the_magnet_disturb_the_measurement(config: Config) -> No
     bad_away = inv_away + int(np.sum(e_away > 0.1))
     bad_on = inv_on + int(np.sum(e_on > 0.1))
     assert bad_away == 0 and bad_on >= 3
+
+
+def test_refraction_follows_the_medium_of_the_preset(config: Config) -> None:
+    from control.devices import make_device
+    from control.twin.system import TwinSystem
+
+    for preset, in_water in (("air", False), ("water", True), ("vessel", True)):
+        cam = make_device("cameras", "twin", twin=TwinSystem(config, seed=0, preset=preset))
+        assert cam.inner.render_cfg.refraction.enabled is in_water
+    forced = config.cameras.render.model_copy(update={"refraction": config.cameras.render.refraction.model_copy(
+        update={"enabled": False})})
+    assert resolve_render(forced, in_water=True).refraction.enabled is False
