@@ -97,6 +97,65 @@ def area_of_interest(renderer: StereoRenderer, calib: StereoCalibration, cfg, p:
             "track_area_of_interest": {**_ms(t_t, 1.5), "cpu": _ms(c_t, 1.5), "valid_fraction": round(valid / n, 4)}}
 
 
+def worker_thread_cost(cfg, seconds: float) -> dict:  # type: ignore[no-untyped-def]
+    """Why the image path is not a thread of the loop process: the live loop's step (twin_pose,
+    100 Hz on the monotonic clock) with and without a thread rendering and tracking an area of
+    interest pair every 10 ms beside it (the GIL is shared; switch interval 1 ms as in the loop
+    process)."""
+    import sys
+    import threading
+
+    from control.config import config_from_dict, deep_merge
+    from control.runtime import build_runtime
+    from control.twin.cameras import TwinStereoCamera
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.001)
+    lcfg = config_from_dict(deep_merge(cfg.model_dump(mode="json"), {"loop": {"pose_source": "twin_pose"}}))
+    rt = build_runtime(lcfg, seed=0, realtime=True)
+    n = np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])
+    cam = TwinStereoCamera(cfg.cameras, cfg.cameras.render, lambda _t: (0.01 * n, n), seed=1, latency_s=0.0)
+    cam.connect()
+    tracker = StereoTracker(StereoCalibration.from_config(cfg.cameras), cfg.tracking)
+    tracker.set_background(*cam.background())
+    stop, pairs = threading.Event(), [0]
+
+    def worker() -> None:
+        k = 0
+        while not stop.is_set():
+            frame = cam.grab(0.01 * k)
+            k += 1
+            if frame is not None:
+                tracker.track(frame)
+                cam.set_windows(tracker.next_windows())
+                pairs[0] += 1
+            time.sleep(0.01)
+
+    def loop(duration_s: float) -> list[float]:
+        clock, period, out = rt.clock, rt.period_s, []
+        t0 = clock.now()
+        for k in range(int(duration_s / period)):
+            clock.sleep_until(t0 + k * period)
+            w = time.perf_counter()
+            rt.step()
+            out.append(time.perf_counter() - w)
+        return out
+
+    try:
+        loop(1.0)
+        alone = loop(seconds)
+        th = threading.Thread(target=worker, daemon=True)
+        th.start()
+        beside = loop(seconds)
+        stop.set()
+        th.join()
+    finally:
+        rt.close()
+        sys.setswitchinterval(switch)
+    return {"loop_step_alone": _ms(alone), "loop_step_with_camera_thread": _ms(beside),
+            "camera_thread_pairs_per_s": round(pairs[0] / seconds, 1)}
+
+
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     cv2.setNumThreads(1)       # one core, as in the target
     cfg = load_config(config_overlays or [])
@@ -125,6 +184,7 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
             valid += int(m.valid)
         out[name] = {**_ms(times, 3.0 if use_roi else None), "valid_fraction": round(valid / n, 4)}
     out.update(area_of_interest(renderer, calib, cfg, p, ns, n))
+    out["camera_thread_in_the_loop_process"] = worker_thread_cost(cfg, 2.0 if quick else 8.0)
     tracker = StereoTracker(calib, cfg.tracking)
     tracker.set_background(*renderer.background())
     out["accuracy"] = accuracy(renderer, tracker, 60 if quick else 300)
