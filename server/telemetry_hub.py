@@ -1,6 +1,6 @@
 """Telemetry fan-out in the server process: newest frame wins, credit-based flow control.
 
-One reader thread polls the loop's :class:`~server.loop_process.FrameRing` every ~2 ms, hands
+One reader thread polls the loop's :class:`~server.frame_ring.FrameRing` every ~2 ms, hands
 every new frame to the recorder (``/telemetry``) and to listeners, keeps the newest frame, and
 wakes the WebSocket senders (one ``asyncio.Event`` per client, set through
 ``call_soon_threadsafe``).  Each ``/ws/telemetry`` client has a credit counter: a send costs one

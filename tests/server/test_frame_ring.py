@@ -7,7 +7,7 @@ import json
 import multiprocessing as mp
 import time
 
-from server.loop_process import FrameRing
+from server.frame_ring import FrameRing
 
 
 def _writer(name: str, n: int) -> None:
