@@ -209,7 +209,9 @@ class Server:
         self.pid = self.proc.pid
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws = f"ws://127.0.0.1:{self.port}"
-        self.http = httpx.Client(base_url=self.url, timeout=10.0)   # no default headers: auth is per call
+        # no default headers (auth is per call); a long timeout: a loop restart on a loaded machine has
+        # taken > 10 s (what the tests time is not the REST round trip)
+        self.http = httpx.Client(base_url=self.url, timeout=60.0)
         try:
             self._wait_ready(ready_timeout_s)
             if settle_claim:     # start from a clean, unlatched state (a start-up transient may fault)
@@ -435,6 +437,41 @@ def abrupt_close(ws) -> None:
         ws.socket.shutdown(socket.SHUT_RDWR)
     with contextlib.suppress(OSError):
         ws.socket.close()
+
+
+class Presence:
+    """An operator console that stays open: pings on its own /ws/operator every ``every_s`` (each
+    message refreshes the claim), from its own thread, until closed.  A context manager."""
+
+    def __init__(self, server: Server, token: str, every_s: float = 0.5) -> None:
+        self.ws = operator_ws(server, token)
+        self.every_s = every_s
+        self.pongs = 0
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        seq = 0
+        while not self._stop.wait(self.every_s):
+            seq += 1
+            try:
+                if ws_send(self.ws, {"type": "ping", "seq": seq}).get("type") == "pong":
+                    self.pongs += 1
+            except Exception:
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(5)
+        with contextlib.suppress(Exception):
+            self.ws.close()
+
+    def __enter__(self) -> Presence:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class Driver:

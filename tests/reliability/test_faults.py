@@ -20,14 +20,17 @@ from pathlib import Path
 
 import pytest
 
-from tests.harness import Driver, Server, pid_alive, record_figure, recorded_frames, wait_for, ws_send
+from tests.harness import Driver, Presence, Server, pid_alive, record_figure, recorded_frames, wait_for, ws_send
 
 SETTLE_S = 1.2            # > the recorder's flush interval (0.5 s): the frames are on disk
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(Path(tmp_path_factory.mktemp("faults")), fault_injection=True, log_level="warning")
+    # the pose-loss limit is part of what these tests measure (detection time): the default 100 ms,
+    # not the harness's loaded-machine 400 ms
+    s = Server(Path(tmp_path_factory.mktemp("faults")), {"safety": {"pose_loss_ms": 100.0}}, fault_injection=True,
+               log_level="warning")
     try:
         yield s
     finally:
@@ -255,14 +258,17 @@ def test_loop_process_killed(server: Server) -> None:
         nack = ws_send(ses.drv.ws, {"type": "command", "seq": 9, "enable": True, "torque_norm": [0.5, 0]})
         assert nack["ok"] is False and nack["seq"] == 9 and "loop" in nack["error"]
         wait_for(lambda: not pid_alive(pid), 5.0, what="killed loop reaped")
-        # reset restarts it: a fresh loop, idle, zero currents, the claim handed over
-        t_reset = time.time()
-        assert s.http.post("/api/reset", headers=s.headers(ses.token)).status_code == 200
-        t_up = time.time()
-        h2 = s.health()
-        assert h2["status"] == "ok" and h2["loop"]["alive"] and h2["loop"]["starts"] == starts + 1
-        assert h2["loop"]["pid"] != pid
-        f = s.wait_state(lambda f: f["owner"] == "operator", timeout_s=5)
+        # reset restarts it: a fresh loop, idle, zero currents, the claim handed over (the
+        # operator's console stays open meanwhile: a restart on a loaded machine can outlast the
+        # 5 s claim timeout of a silent operator)
+        with Presence(s, ses.token):
+            t_reset = time.time()
+            assert s.http.post("/api/reset", headers=s.headers(ses.token)).status_code == 200
+            t_up = time.time()
+            h2 = s.health()
+            assert h2["status"] == "ok" and h2["loop"]["alive"] and h2["loop"]["starts"] == starts + 1
+            assert h2["loop"]["pid"] != pid
+            f = s.wait_state(lambda f: f["owner"] == "operator", timeout_s=10.0, what="the claim handed over")
         assert f["mode"] == "idle" and max_abs(f["currents"]["cmd"]) == 0
         record_figure("fault_loop_killed", currents_before_a=round(ses.i_before, 2),
                       death_reported_ms=round((t_rep - t_kill) * 1e3, 1),

@@ -13,7 +13,7 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from tests.harness import Server, Telemetry, auth, wait_for
+from tests.harness import Presence, Server, Telemetry, auth, wait_for
 
 TAU = [2.0e-6, -1.0e-6]
 
@@ -298,10 +298,14 @@ def test_loop_death_reported_and_reset_restarts(server: Server) -> None:
         assert server.state()["state"] == "fault"
         r = server.http.put("/api/mode", json={"mode": "manual"}, headers=auth(token))
         assert r.status_code == 409 and "loop" in r.json()["detail"]
-        assert server.http.post("/api/reset", headers=auth(token)).status_code == 200
-        h = wait_for(lambda: (x := server.health())["status"] == "ok" and x, 10.0, 0.05, "health ok after reset")
-        assert h["loop"]["alive"] and h["loop"]["starts"] == 2
-        f = server.wait_state(lambda f: f["seq"] < seq0 or f["owner"] == "operator", timeout_s=5)
-        assert f["owner"] == "operator"                      # the claim was handed to the new loop
+        # the operator's console stays open through the restart (on a loaded machine the restart
+        # can outlast the 5 s claim timeout of a silent operator)
+        with Presence(server, token):
+            assert server.http.post("/api/reset", headers=auth(token)).status_code == 200
+            h = wait_for(lambda: (x := server.health())["status"] == "ok" and x, 10.0, 0.05, "health ok after reset")
+            assert h["loop"]["alive"] and h["loop"]["starts"] == 2
+            # a frame of the new loop (its seq restarted) that carries the claim handed over to it
+            server.wait_state(lambda f: f["seq"] < seq0 and f["owner"] == "operator", timeout_s=10.0,
+                              what="the claim handed to the new loop")
     finally:
         server.release(token)

@@ -53,6 +53,14 @@ INIT_SCRIPT = """
     }
     return send.call(this, data);
   };
+  // a reference 20 ms timer (the console's command period): what the page's event loop delivers
+  // on this machine right now, for tests that check the console's own timer-driven rates
+  window.__ticks = [];
+  window.__probeStart = () => {
+    window.__ticks = [];
+    window.__probe = setInterval(() => window.__ticks.push(performance.now()), 20);
+  };
+  window.__probeStop = () => { clearInterval(window.__probe); return window.__ticks; };
   // the software-rendered 3D view costs CPU; the test that checks it turns it back on
   if (!localStorage.getItem("emns.view3d")) localStorage.setItem("emns.view3d", "off");
 })();
@@ -102,6 +110,14 @@ class Console:
 
     def op_log(self, since_ms: float = 0.0) -> list[dict]:
         return self.page.evaluate(f"window.__opLog.filter((e) => e.t >= {since_ms})")
+
+    def probe_start(self) -> None:
+        """Start the page's reference 20 ms timer (``window.__ticks``)."""
+        self.page.evaluate("__probeStart()")
+
+    def probe_stop(self) -> list[float]:
+        """Stop it; the page times (ms) at which it fired."""
+        return self.page.evaluate("__probeStop()")
 
     def now_ms(self) -> float:
         return self.page.evaluate("performance.now()")

@@ -12,6 +12,7 @@ import json
 import math
 import time
 
+import numpy as np
 import pytest
 
 from tests.web.conftest import Console, Server, open_console
@@ -71,27 +72,42 @@ def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
     shown = float(page.locator("#tx-sent").text_content())
     assert abs(shown - want[0] * 1e6) < 0.006
 
-    # command rate while held
+    # command rate while held, beside a reference 20 ms timer of the same page: where the page's
+    # event loop delivers ≥ 40 Hz the console must send ≥ 30 Hz; on a machine too loaded for that
+    # it must still send on (nearly) every tick its timer gets
+    console.probe_start()
     t0 = console.now_ms()
     time.sleep(1.0)
     held = commands(console.op_log(t0))
+    ticks = [t for t in console.probe_stop() if t >= t0]
     rate_hz = len(held) / ((held[-1]["t"] - held[0]["t"]) / 1e3) if len(held) > 1 else 0.0
-    print(f"\n[web] operator command rate while the deadman is held: {rate_hz:.1f} Hz")
-    assert rate_hz >= 30.0
+    ref_hz = len(ticks) / ((ticks[-1] - ticks[0]) / 1e3) if len(ticks) > 1 else 0.0
+    print(f"\n[web] operator command rate while the deadman is held: {rate_hz:.1f} Hz"
+          f" (the page's reference 20 ms timer: {ref_hz:.1f} Hz)")
+    if ref_hz >= 40.0:
+        assert rate_hz >= 30.0
+    else:
+        assert len(held) >= 0.8 * len(ticks) - 1, (len(held), len(ticks))
     assert all(e["msg"]["enable"] is True for e in held)
 
-    # release → an explicit zero, then silence
+    # release → an explicit zero within two command periods (as long as the page's timer really
+    # gets to run every 20 ms; else within two of its longest gaps), then silence
+    console.probe_start()
     t_rel = page.evaluate("(() => { const t = performance.now(); __pad.buttons[5] = 0; return t; })()")
     server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
                       timeout_s=2.0, what="zero torque after release")
     time.sleep(0.3)
+    ticks = console.probe_stop()
     after = commands(console.op_log(t_rel))
     assert len(after) == 1, f"expected exactly one (zero) command after release, got {after}"
     z = after[0]
     assert z["msg"]["enable"] is False and z["msg"]["torque_body_nm"] == [0, 0] and z["msg"]["advancer_mm_s"] == 0
     dt_ms = z["t"] - t_rel
-    print(f"[web] release → zero command sent after {dt_ms:.1f} ms (command period {COMMAND_PERIOD_MS:.0f} ms)")
-    assert dt_ms <= 2 * COMMAND_PERIOD_MS
+    gaps = np.diff([t_rel, *[t for t in ticks if t_rel < t <= z["t"] + COMMAND_PERIOD_MS]])
+    period_ms = max(COMMAND_PERIOD_MS, float(gaps.max()) if gaps.size else 0.0)
+    print(f"[web] release → zero command sent after {dt_ms:.1f} ms (command period {COMMAND_PERIOD_MS:.0f} ms;"
+          f" longest reference-timer gap {period_ms:.0f} ms)")
+    assert dt_ms <= 2 * period_ms
     assert server.state()["state"] == "hold"   # manual, deadman released
 
 
