@@ -125,7 +125,9 @@ class Console:
     def screenshot(self, name: str) -> Path:
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         path = ARTIFACTS / f"{name}.png"
-        self.page.screenshot(path=str(path))
+        # an artefact, not a timing check: a software-rendered 3D view on a loaded machine can take
+        # longer than Playwright's default 30 s to capture
+        self.page.screenshot(path=str(path), timeout=120_000)
         return path
 
 
@@ -152,7 +154,7 @@ def open_console(browser, server: Server, width: int = 1920, height: int = 1080,
     page.on("console", lambda m: con.errors.append(f"console.error: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: con.errors.append(f"pageerror: {e}"))
     page.goto(server.url + "/")
-    page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5", timeout=20000)
+    page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5", timeout=60_000)
     return ctx, con
 
 

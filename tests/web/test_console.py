@@ -98,13 +98,17 @@ def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
                       timeout_s=2.0, what="zero torque after release")
     time.sleep(0.3)
     ticks = console.probe_stop()
+    t_end = console.now_ms()
     after = commands(console.op_log(t_rel))
     assert len(after) == 1, f"expected exactly one (zero) command after release, got {after}"
     z = after[0]
     assert z["msg"]["enable"] is False and z["msg"]["torque_body_nm"] == [0, 0] and z["msg"]["advancer_mm_s"] == 0
     dt_ms = z["t"] - t_rel
-    gaps = np.diff([t_rel, *[t for t in ticks if t_rel < t <= z["t"] + COMMAND_PERIOD_MS]])
-    period_ms = max(COMMAND_PERIOD_MS, float(gaps.max()) if gaps.size else 0.0)
+    # the page's longest stall from the release to the zero: gaps between the release, the
+    # reference ticks up to the zero and the first tick after it (or the end of the probe)
+    later = [t for t in ticks if t > z["t"]]
+    span = [t_rel, *[t for t in ticks if t_rel < t <= z["t"]], later[0] if later else t_end]
+    period_ms = max(COMMAND_PERIOD_MS, float(np.diff(span).max()))
     print(f"[web] release → zero command sent after {dt_ms:.1f} ms (command period {COMMAND_PERIOD_MS:.0f} ms;"
           f" longest reference-timer gap {period_ms:.0f} ms)")
     assert dt_ms <= 2 * period_ms
@@ -163,8 +167,9 @@ def test_keyboard_fallback(console: Console, server: Server) -> None:
     page.keyboard.down("Shift")
     page.keyboard.down("KeyD")
     page.keyboard.down("KeyR")
-    f = server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [tmax, 0.0]), what="keyboard τx = max")
-    assert f["advancer"]["cmd_mm_s"] > 0
+    # D and R go down one after the other: a command may carry D alone; wait for the one with both
+    server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [tmax, 0.0]) and f["advancer"]["cmd_mm_s"] > 0,
+                      what="keyboard τx = max and the advancer forward")
     page.keyboard.up("KeyD")
     page.keyboard.down("KeyW")
     server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [0.0, tmax]), what="keyboard τy = max")
