@@ -35,14 +35,23 @@ def plant_name(cfg: Config, preset: str | None = None) -> str:
 
 
 def pose_rate_hz(cfg: Config) -> float:
-    """The pose rate of a run: the twin's camera override, else ``cameras.rate_hz``."""
+    """The pose rate of a run: the fluoroscopy frame rate with that pose source, else the twin's
+    camera override, else ``cameras.rate_hz``."""
+    if cfg.loop.pose_source == "fluoroscopy":
+        return float(cfg.fluoroscopy.frame_rate_hz)
     if cfg.loop.backend == "twin" and cfg.twin.cameras.rate_hz is not None:
         return float(cfg.twin.cameras.rate_hz)
     return float(cfg.cameras.rate_hz)
 
 
 def plant_of(cfg: Config, preset: str | None = None) -> Plant:
+    """The identified plant of the run.  With fluoroscopy pose feedback the cameras' latency in the
+    identified delay is replaced by the fluoroscopy chain's (the tip dynamics are the same)."""
     p = cfg.controllers.plants[plant_name(cfg, preset)]
+    if cfg.loop.pose_source == "fluoroscopy":
+        lat = cfg.fluoroscopy.latency_s
+        return Plant(p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s + lat, lat,
+                     cfg.fluoroscopy.frame_rate_hz)
     return Plant(p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s, p.pose_latency_s, p.pose_rate_hz)
 
 
