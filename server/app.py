@@ -56,7 +56,7 @@ async def _start(st: ServerState) -> None:
     s = st.cfg.server
     if s.viser_enabled:
         try:
-            from server.viser_view import ViserView
+            from server.view3d import ViserView
 
             st.viser = ViserView(st.cfg, st.hub.latest_frame, host=s.viser_host, port=s.viser_port,
                                  max_hz=s.viser_max_hz)

@@ -580,6 +580,24 @@ $("field-mt").addEventListener("input", (e) => { $("field-out").textContent = `$
 $("repetitive").addEventListener("change", (e) => {
   if (!sendOp({ type: "repetitive", enabled: e.target.checked })) e.target.checked = !e.target.checked;
 });
+// Layout option: the 3D view in the large middle tile, the plots in the side column.
+function setLayout3d(large) {
+  document.querySelector("main.grid").classList.toggle("layout-3d", large);
+}
+$("view3d-large").checked = localStorage.getItem("emns.layout3d") === "large";
+setLayout3d($("view3d-large").checked);
+$("view3d-large").addEventListener("change", (e) => {
+  localStorage.setItem("emns.layout3d", e.target.checked ? "large" : "small");
+  setLayout3d(e.target.checked);
+});
+// The embedded 3D view must not keep the keyboard: a click in it (to orbit) moves the focus into
+// the iframe, where Space (E-STOP) and the drive keys would go to viser's own camera keys. Take the
+// focus straight back; the mouse still orbits, pans and clicks the view's buttons.
+window.addEventListener("blur", () => {
+  setTimeout(() => {
+    if (document.activeElement === $("viser")) { $("viser").blur(); window.focus(); }
+  }, 0);
+});
 $("view3d").checked = localStorage.getItem("emns.view3d") !== "off";
 $("view3d").addEventListener("change", (e) => {
   localStorage.setItem("emns.view3d", e.target.checked ? "on" : "off");

@@ -347,7 +347,7 @@ def test_viser_view_embedded(browser, server: Server) -> None:
         page.wait_for_function(f"document.getElementById('viser').src.startsWith({json.dumps(url)})")
         assert page.locator("#viser-link").get_attribute("href").startswith(url)
         frame = page.frame_locator("#viser")
-        frame.locator("canvas").first.wait_for(timeout=20000)
+        frame.locator("canvas").first.wait_for(timeout=90000)   # software GL on a loaded machine
         time.sleep(1.0)
         con.screenshot("console_3d_view")
         page.get_by_label("show").uncheck()   # hide it again: the iframe is unloaded

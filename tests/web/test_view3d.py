@@ -1,0 +1,367 @@
+"""The viser 3D view as a person sees it, in Debian's Chromium against a real ``emns serve``.
+
+Independent checks (none uses the view's own geometry code):
+- the tip is found in the screenshot by its marker colour (magenta, used by nothing else) and
+  must lie in the central third of the canvas;
+- label boxes: each label's world position is read from the scene messages the browser received
+  on the viser websocket, projected with the camera pose the browser itself reported
+  (``ViewerCameraMessage``, OpenCV pinhole), sized with the browser's own text metrics for the
+  font viser draws labels with; no two boxes on screen may overlap, nor a label the legend panel.
+  The projection is validated against the pixel-found tip (and the telemetry tip position).
+Screenshots go to docs/screenshots/ (shown in the README).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+import zstandard
+from PIL import Image
+
+from tests.web.conftest import ARTIFACTS, REPO, Server, open_console
+
+SHOTS = REPO / "docs" / "screenshots"
+SIZES = [(1280, 800), (1920, 1080)]
+LABEL_FONT = '-apple-system, BlinkMacSystemFont, "Segoe UI", "Roboto", "Helvetica Neue", Arial, sans-serif'
+PRESET_BUTTONS = {"follow": "Follow tip", "top": "Top", "side_alpha": "Side α", "side_beta": "Side β"}
+
+
+# ---------------------------------------------------------------- the viser wire, read independently
+def _decode_server_frame(payload: bytes) -> list[dict]:
+    """Messages of one server → browser frame: [8 B inner size][8 B zstd size][zstd msgpack]…"""
+    n_comp = int.from_bytes(payload[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(payload[16:16 + n_comp],
+                                                    max_output_size=int.from_bytes(payload[:8], "little"))
+    return list(msgspec.msgpack.decode(inner).get("messages", []))
+
+
+def _quat_rot(wxyz) -> np.ndarray:
+    w, x, y, z = (float(v) for v in wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+class ViserWire:
+    """Scene nodes the browser was told about and the camera it reported, from its websocket."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.nodes: dict[str, dict] = {}
+        self.camera: dict | None = None
+        self.decode_errors = 0
+
+    def attach(self, page) -> None:
+        page.on("websocket", self._on_ws)
+
+    def _on_ws(self, ws) -> None:
+        if f":{self.port}" not in ws.url:
+            return
+        ws.on("framereceived", self._received)
+        ws.on("framesent", self._sent)
+
+    def _received(self, payload) -> None:
+        if not isinstance(payload, (bytes, bytearray)):
+            return
+        try:
+            msgs = _decode_server_frame(bytes(payload))
+        except Exception:
+            self.decode_errors += 1
+            return
+        for m in msgs:
+            t, name = m.get("type", ""), m.get("name")
+            if not isinstance(name, str):
+                continue
+            node = self.nodes.setdefault(name, {"position": (0.0, 0.0, 0.0), "wxyz": (1.0, 0.0, 0.0, 0.0),
+                                                "visible": True})
+            if t == "RemoveSceneNodeMessage":
+                self.nodes.pop(name, None)
+            elif t == "SetPositionMessage":
+                node["position"] = tuple(m["position"])
+            elif t == "SetOrientationMessage":
+                node["wxyz"] = tuple(m["wxyz"])
+            elif t == "SetSceneNodeVisibilityMessage":
+                node["visible"] = bool(m["visible"])
+            elif t == "SceneNodeUpdateMessage":
+                node.setdefault("props", {}).update(m.get("updates") or {})
+            elif t.endswith("Message") and "props" in m:
+                node["type"], node["props"] = t, dict(m["props"])
+
+    def _sent(self, payload) -> None:
+        if not isinstance(payload, (bytes, bytearray)):
+            return
+        with contextlib.suppress(Exception):
+            m = msgspec.msgpack.decode(bytes(payload))
+            if isinstance(m, dict) and m.get("type") == "ViewerCameraMessage":
+                self.camera = m
+
+    def world(self, name: str) -> tuple[np.ndarray, bool]:
+        """World position of a node and whether it and all its ancestors are visible."""
+        parts = name.strip("/").split("/")
+        r, t, vis = np.eye(3), np.zeros(3), True
+        for k in range(1, len(parts) + 1):
+            node = self.nodes.get("/" + "/".join(parts[:k]))
+            if node is None:
+                continue
+            t = t + r @ np.asarray(node["position"], float)
+            r = r @ _quat_rot(node["wxyz"])
+            vis = vis and node["visible"]
+        return t, vis
+
+    def labels(self) -> list[tuple[str, str, np.ndarray, dict]]:
+        out = []
+        for name, node in self.nodes.items():
+            if node.get("type") == "LabelMessage":
+                p, vis = self.world(name)
+                if vis and node["props"].get("text"):
+                    out.append((name, node["props"]["text"], p, node["props"]))
+        return out
+
+
+def project(cam: dict, p_w: np.ndarray) -> tuple[float, float, float]:
+    """(u, v) CSS px in the canvas and depth (m) of a world point, OpenCV pinhole of the browser's camera."""
+    r_wc = _quat_rot(cam["wxyz"])
+    pc = r_wc.T @ (np.asarray(p_w, float) - np.asarray(cam["position"], float))
+    h, w = float(cam["image_height"]), float(cam["image_width"])
+    f = (h / 2.0) / math.tan(float(cam["fov"]) / 2.0)
+    z = float(pc[2])
+    if z <= 1e-6:
+        return math.nan, math.nan, z
+    return w / 2.0 + f * pc[0] / z, h / 2.0 + f * pc[1] / z, z
+
+
+# ---------------------------------------------------------------- screen checks
+def magenta_centroid(png: bytes) -> tuple[float, float, int]:
+    """Centroid (x, y) px and count of the tip marker's pixels (magenta: high R and B, low G)."""
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    m = (a[..., 0] > 150) & (a[..., 2] > 150) & (a[..., 1] < 90) & (np.abs(a[..., 0] - a[..., 2]) < 70)
+    ys, xs = np.nonzero(m)
+    if len(xs) == 0:
+        return math.nan, math.nan, 0
+    return float(xs.mean()), float(ys.mean()), len(xs)
+
+
+def label_boxes(frame, wire: ViserWire, cam: dict, scale_x: float, scale_y: float) -> list[tuple[str, tuple]]:
+    """Screen boxes (x0, y0, x1, y1) CSS px of the labels in front of the camera and inside the canvas."""
+    labels = wire.labels()
+    metrics = frame.evaluate(
+        """([texts, font]) => { const c = document.createElement("canvas").getContext("2d");
+             return texts.map(([t, px]) => { c.font = `${px}px ${font}`; const m = c.measureText(t);
+               return [m.width, m.fontBoundingBoxAscent + m.fontBoundingBoxDescent]; }); }""",
+        [[[t, 12.0 * float(p.get("font_screen_scale", 1.0))] for _, t, _, p in labels], LABEL_FONT])
+    w_img, h_img = float(cam["image_width"]), float(cam["image_height"])
+    boxes = []
+    for (name, _text, p_w, props), (tw, lh) in zip(labels, metrics, strict=True):
+        u, v, z = project(cam, p_w)
+        if not (z > 0 and 0 <= u <= w_img and 0 <= v <= h_img):
+            continue
+        pad = 0.2 * lh
+        bw, bh = tw + pad, lh + pad
+        vert, _, horiz = str(props.get("anchor", "top-left")).partition("-")
+        x0 = u - {"left": 0.0, "center": bw / 2, "right": bw}.get(horiz or "center", bw / 2)
+        y0 = v - {"top": 0.0, "center": bh / 2, "bottom": bh}.get(vert, bh / 2)
+        boxes.append((name, (x0 * scale_x, y0 * scale_y, (x0 + bw) * scale_x, (y0 + bh) * scale_y)))
+    return boxes
+
+
+def overlap(a: tuple, b: tuple) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def shoot(page, canvas) -> bytes:
+    """PNG of the canvas (a clip of the page: a canvas that redraws is never 'stable' for Playwright)."""
+    box = canvas.bounding_box()
+    return page.screenshot(clip={k: box[k] for k in ("x", "y", "width", "height")})
+
+
+def check_view(page, frame, canvas, wire: ViserWire, server: Server, shot: Path | None) -> dict:
+    """Screenshot the canvas; the tip in its central third; no overlapping labels (nor with the panel)."""
+    box = canvas.bounding_box()
+    png = shoot(page, canvas)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "view3d_last_check.png").write_bytes(png)
+    if shot is not None:
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        shot.write_bytes(png)
+    img_w, img_h = Image.open(io.BytesIO(png)).size
+    cx, cy, n_px = magenta_centroid(png)
+    sx, sy = img_w / box["width"], img_h / box["height"]      # CSS px → screenshot px
+    assert n_px >= 12, f"tip marker not found in the view ({n_px} magenta px)"
+    assert img_w / 3 <= cx <= 2 * img_w / 3 and img_h / 3 <= cy <= 2 * img_h / 3, \
+        f"tip at ({cx:.0f}, {cy:.0f}) px, outside the central third of {img_w}x{img_h}"
+    cam = wire.camera
+    assert cam is not None, "the browser reported no camera"
+    # the projection model agrees with the pixels (so the label boxes below are where they are drawn)
+    tip_w = np.asarray(server.state()["tip"]["p"], float)
+    u, v, _ = project(cam, tip_w)
+    cam_sx, cam_sy = box["width"] / float(cam["image_width"]), box["height"] / float(cam["image_height"])
+    du, dv = u * cam_sx * sx - cx, v * cam_sy * sy - cy
+    assert math.hypot(du, dv) < 0.03 * img_h, f"projected tip off the drawn tip by ({du:.0f}, {dv:.0f}) px"
+    boxes = label_boxes(frame, wire, cam, cam_sx * sx, cam_sy * sy)
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            assert not overlap(boxes[i][1], boxes[j][1]), f"labels overlap: {boxes[i]} and {boxes[j]}"
+    panel = frame.locator("[data-gauge='0']").first
+    if panel.is_visible():
+        pb = frame.locator("[data-gauge='0']").first.evaluate(
+            "e => { let p = e; for (let k = 0; k < 8 && p.parentElement; k++) p = p.parentElement;"
+            " const r = p.getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; }")
+        pbox = (pb[0] * sx, pb[1] * sy, pb[2] * sx, pb[3] * sy)
+        for name, b in boxes:
+            assert not overlap(b, pbox), f"label {name} under the legend panel: {b} vs {pbox}"
+    return {"tip_px": (cx, cy), "labels": len(boxes), "size": (img_w, img_h)}
+
+
+def wait_rendered(page, canvas, wire: ViserWire, timeout_s: float = 150.0) -> None:
+    """Until the software-rendered scene shows the tip marker (first frames are slow without a GPU)."""
+    t_end = time.monotonic() + timeout_s
+    png = b""
+    while time.monotonic() < t_end:
+        png = shoot(page, canvas)
+        if magenta_centroid(png)[2] >= 12:
+            return
+        time.sleep(3.0)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "view3d_not_rendered.png").write_bytes(png)
+    cam = wire.camera and {k: wire.camera[k] for k in ("position", "look_at", "fov", "image_width")}
+    raise AssertionError(f"the 3D view never drew the tip (last frame: {ARTIFACTS / 'view3d_not_rendered.png'}; "
+                         f"{len(wire.nodes)} scene nodes, camera {cam})")
+
+
+def dismiss_notices(frame) -> None:
+    """Close viser's 'software WebGL' notice (a GPU-less test machine's, not the view's)."""
+    for btn in frame.get_by_role("alert").locator("button").all():
+        with contextlib.suppress(Exception):
+            btn.click(timeout=5000)
+
+
+def viser_frame(page, server: Server):
+    """The console's embedded viser iframe as a Playwright Frame."""
+    return next(f for f in page.frames if f":{server.viser_port}" in (f.url or ""))
+
+
+# ---------------------------------------------------------------- tests
+@pytest.mark.parametrize(("width", "height"), SIZES)
+def test_view_framing_presets_and_labels(browser, server: Server, width: int, height: int) -> None:
+    """The viser page itself: initial framing and each camera preset keep the tip in the central
+    third, no labels overlap; screenshots of every preset."""
+    ctx = browser.new_context(viewport={"width": width, "height": height})
+    page = ctx.new_page()
+    page.set_default_timeout(120_000)   # software GL on a shared machine: first frames take a minute
+    wire = ViserWire(server.viser_port)
+    wire.attach(page)
+    try:
+        page.goto(f"http://127.0.0.1:{server.viser_port}/")
+        canvas = page.locator("canvas").first
+        canvas.wait_for()
+        wait_rendered(page, canvas, wire)
+        dismiss_notices(page)
+        time.sleep(1.0)
+        figures = {}
+        for preset, label in PRESET_BUTTONS.items():
+            if preset != "follow":
+                page.get_by_role("button", name=label, exact=True).click()
+                time.sleep(2.5)
+            shot = SHOTS / f"view3d_{preset}_{width}x{height}.png" if preset == "follow" or width == 1280 else None
+            figures[preset] = check_view(page, page, canvas, wire, server, shot)
+        assert wire.decode_errors == 0
+        print(f"\n{width}x{height}: " + "; ".join(f"{k}: tip {v['tip_px'][0]:.0f},{v['tip_px'][1]:.0f} px, "
+                                                 f"{v['labels']} labels on screen" for k, v in figures.items()))
+    finally:
+        ctx.close()
+
+
+@pytest.mark.parametrize(("width", "height"), SIZES)
+def test_console_large_3d_tile_keeps_keyboard(browser, server: Server, width: int, height: int) -> None:
+    """The console's 'large' layout gives the 3D view most of the middle; the view is framed as
+    on its own page; after a click into the view, Space still triggers the console's E-STOP."""
+    ctx, con = open_console(browser, server, width, height,
+                            storage={"emns.view3d": "on", "emns.layout3d": "large"})
+    wire = ViserWire(server.viser_port)
+    wire.attach(con.page)
+    page = con.page
+    page.set_default_timeout(120_000)
+    try:
+        page.reload()
+        page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5", timeout=20000)
+        assert page.locator("#view3d-large").is_checked()
+        tile = page.locator("#viser").bounding_box()
+        # the largest tile on the page: ≥ 40 % of the width, ≥ 25 % of the whole window
+        assert tile["width"] >= 0.4 * width and tile["width"] * tile["height"] >= 0.25 * width * height, \
+            f"3D tile {tile} is small"
+        frame = page.frame_locator("#viser")
+        canvas = frame.locator("canvas").first
+        canvas.wait_for()
+        wait_rendered(page, canvas, wire)
+        dismiss_notices(frame)
+        time.sleep(1.5)
+        fig = check_view(page, viser_frame(page, server), canvas, wire, server, None)
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SHOTS / f"console_large3d_{width}x{height}.png"))
+        # keyboard: orbit in the view, then Space must reach the console
+        assert server.state()["state"] != "estop"
+        b = canvas.bounding_box()
+        page.mouse.move(b["x"] + b["width"] * 0.3, b["y"] + b["height"] * 0.6)
+        page.mouse.down()
+        page.mouse.move(b["x"] + b["width"] * 0.35, b["y"] + b["height"] * 0.62, steps=4)
+        page.mouse.up()
+        time.sleep(0.3)
+        page.keyboard.press("Space")
+        server.wait_state(lambda s: s.get("state") == "estop", timeout_s=5.0, what="E-STOP from Space")
+        print(f"\nconsole {width}x{height}: 3D tile {tile['width']:.0f}x{tile['height']:.0f} px, "
+              f"tip {fig['tip_px'][0]:.0f},{fig['tip_px'][1]:.0f} px of {fig['size']}, {fig['labels']} labels")
+        errors = [e for e in con.errors if "WebGL" not in e]
+        assert not errors, errors
+    finally:
+        ctx.close()
+        with contextlib.suppress(Exception):
+            tok = server.post("/api/operator/claim", {"name": "view3d-test"})["token"]
+            server.post("/api/reset", token=tok)
+            server.post("/api/operator/release", token=tok)
+
+
+def test_view_follows_the_tip_as_it_advances(browser, server: Server) -> None:
+    """Driving the advancer from the console moves the tip ≥ 15 mm; the viewer's camera keeps
+    looking at it (reported look-at within 3 mm) and it stays in the central third."""
+    ctx, con = open_console(browser, server, 1280, 800, storage={"emns.view3d": "on", "emns.layout3d": "large"})
+    wire = ViserWire(server.viser_port)
+    wire.attach(con.page)
+    page = con.page
+    page.set_default_timeout(120_000)
+    token = None
+    try:
+        page.reload()
+        page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5", timeout=20000)
+        frame = page.frame_locator("#viser")
+        canvas = frame.locator("canvas").first
+        canvas.wait_for()
+        wait_rendered(page, canvas, wire)
+        token = con.claim()
+        page.locator("input[name=mode][value=manual]").check(force=True)
+        server.wait_state(lambda s: s.get("mode") == "manual", what="manual mode")
+        p0 = np.asarray(server.state()["tip"]["p"], float)
+        page.keyboard.down("Shift")
+        page.keyboard.down("KeyR")
+        time.sleep(3.0)
+        page.keyboard.up("KeyR")
+        page.keyboard.up("Shift")
+        time.sleep(2.0)
+        p1 = np.asarray(server.state()["tip"]["p"], float)
+        moved_mm = float(np.linalg.norm(p1 - p0)) * 1e3
+        assert moved_mm >= 15.0, f"the tip moved only {moved_mm:.1f} mm"
+        look = np.asarray(wire.camera["look_at"], float)
+        assert float(np.linalg.norm(look - p1)) * 1e3 < 3.0, f"camera looks at {look}, tip at {p1}"
+        check_view(page, viser_frame(page, server), canvas, wire, server, None)
+        print(f"\ntip advanced {moved_mm:.1f} mm; camera look-at {np.linalg.norm(look - p1) * 1e3:.2f} mm from it")
+    finally:
+        ctx.close()
+        if token:
+            with contextlib.suppress(Exception):
+                server.post("/api/operator/release", token=token)
