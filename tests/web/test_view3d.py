@@ -25,9 +25,10 @@ import pytest
 import zstandard
 from PIL import Image
 
-from tests.web.conftest import ARTIFACTS, REPO, Server, open_console
+from tests.harness import ROOT, Server
+from tests.web.conftest import ARTIFACTS, open_console
 
-SHOTS = REPO / "docs" / "screenshots"
+SHOTS = ROOT / "docs" / "screenshots"
 SIZES = [(1280, 800), (1920, 1080)]
 LABEL_FONT = '-apple-system, BlinkMacSystemFont, "Segoe UI", "Roboto", "Helvetica Neue", Arial, sans-serif'
 PRESET_BUTTONS = {"follow": "Follow tip", "top": "Top", "side_alpha": "Side α", "side_beta": "Side β"}
