@@ -27,6 +27,7 @@ import numpy as np
 
 from control.config import Config
 from control.frames import RigidTransform
+from control.frames import quaternion_wxyz as wxyz_from_matrix
 from server.view3d.cameras import ViewerCameras
 from server.view3d.frame import ViewFrame, view_frame
 from server.view3d.geometry import (
@@ -39,7 +40,6 @@ from server.view3d.geometry import (
     frame_from_z,
     guidewire_points,
     torque_world,
-    wxyz_from_matrix,
 )
 from server.view3d.legend import legend_html
 

@@ -12,6 +12,7 @@ import pytest
 
 from control.config import load_config
 from control.frames import n_from_angles
+from control.frames import quaternion_wxyz as wxyz_from_matrix
 from server.view3d.frame import view_frame
 from server.view3d.geometry import (
     Z_W,
@@ -21,7 +22,6 @@ from server.view3d.geometry import (
     coil_label_positions_w,
     gauge_colour,
     torque_world,
-    wxyz_from_matrix,
 )
 from server.view3d.legend import legend_html
 
