@@ -100,8 +100,8 @@ def tracking_claims(m: dict) -> list[Claim]:
     ok15 = within(ratio, 1.0) and act15 > 0.0
     why = [] if ok15 else [s for s, bad in (
         (f"no active constraint (the paper's 15 Hz run has one): {100 * act15:.1f} % of periods", act15 <= 0.0),
-        (f"RMSE {ratio:.2f}× the 100 Hz run: the slower, delayed pose supports less loop gain, so the "
-         "amplitude falls short and the peaks never reach 45 A", not within(ratio, 1.0))) if bad]
+        (f"RMSE {ratio:.2f}× the 100 Hz run: the slower, delayed pose supports less loop gain (the spec "
+         "halves k_p at 15 Hz)", not within(ratio, 1.0))) if bad]
     out.append(Claim("α tracking at 437 mm, 15 Hz pose feedback, under active constraints", "Fig. allocation_limit",
                      Q_15, "comparable to 100 Hz", f"{_rmse_text(a15, 'alpha')}, {ratio:.2f}× the 100 Hz run; "
                      f"constraint active {100 * act15:.1f} %", verdict(ok15),
@@ -135,8 +135,8 @@ def tracking_claims(m: dict) -> list[Claim]:
                      "n/a" if fd is None else f"{fd:.1f}° ({drop:.1f}° from 90°; inactive median {fd_in:.1f}°)",
                      verdict(okd), "the drop from 90° within 0.5–1.5× of 13°",
                      "" if okd else "the parallel field component grows with how far the commanded torque exceeds "
-                     "what pinv realises within 45 A; the twin's trial exceeds it by a few %, and at this pose even "
-                     "the largest torque 45 A can give leaves the angle near 85°"))
+                     "what pinv realises within 45 A; the twin's pinv exceeds the limit by less than the lab's "
+                     "(clipping error row)"))
     fm = b549["force_moment_ratio_max"]
     out.append(Claim("force-induced moment relative to the torque, 549 mm", "Fig. max_distance", Q_FM, "< 2 %",
                      f"{100 * fm:.2f} % (max)", verdict(fm < 0.02), "below the paper's bound",
