@@ -9,8 +9,6 @@ allocation: constrained
 current_limit_a: 45
 pose_rate_hz: 100
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
-repetitive: {enabled: true, gain: 1.0, lead_ms: 65, window: 17}
-gains: {kp_nm_per_rad: 2.3e-5}   # k_p K ≈ 1 on the 19x stiffer in-vessel wire
-estimator_model: constant_acceleration   # predicts the sinusoid through the delay (stiff wire)
+repetitive: {enabled: true, lead_ms: 65, window: 17}   # paper: d T_s ~ 65 ms, N_q = 17; gain from the plant (control/controllers/design.py)
 duration_s: 40
 seed: 1

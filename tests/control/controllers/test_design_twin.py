@@ -1,0 +1,87 @@
+"""Designed default gains on the batch twin: a closed-loop step against the loop model's
+prediction, and held-out tracking cases (distances and amplitudes no trial spec uses) with no
+gains in the spec, graded on the twin's TRUE tip angle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.config import load_config
+from control.controllers.design import closed_loop_bandwidth_hz, default_grid, loop_frf
+from control.controllers.resolve import design_for, resolve_design
+from control.trials import TrialSpec, run_trial
+from tests.control.controllers.test_design import discrete_loop
+
+
+def _step_prediction(env: str, n: int) -> tuple[np.ndarray, float, float]:
+    """Model step response (true angle per unit reference, rad/rad) of the designed loop, plus
+    its final value and closed-loop bandwidth."""
+    cfg = resolve_design(load_config(), env)
+    d = design_for(load_config(), env)
+    a = cfg.controllers.attitude
+    ss = discrete_loop(d.plant, a.kp_nm_per_rad, a.kd_nms_per_rad, cfg.estimator.model, d.loop)
+    x = np.zeros(ss.A.shape[0])
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = x[0]
+        u = -(ss.C @ x)[0] + a.kp_nm_per_rad * 1.0
+        x = ss.A @ x + ss.B[:, 0] * u
+    f = default_grid(d.loop)
+    bw = closed_loop_bandwidth_hz(f, loop_frf(f, d.plant, d.loop, a.kp_nm_per_rad, a.kd_nms_per_rad,
+                                              cfg.estimator.model))
+    return y, float(y[-1]), bw
+
+
+@pytest.mark.parametrize("env", ["water", "vessel"])
+def test_closed_loop_step_on_the_twin_matches_the_predicted_loop(env: str) -> None:
+    """Feedback alone (no learning): a 2° step in α.  The twin's true-angle response settles
+    where the model's does, and its 10–90 % rise time is that of the predicted bandwidth."""
+    step_deg = 2.0
+    spec = TrialSpec(name=f"step_{env}", environment=env, tip_distance_m=0.30, controller="attitude",
+                     pose_source="twin_pose", pose_rate_hz=100,
+                     reference={"axis": "alpha", "amplitude_deg": 0.0, "offset_deg": step_deg, "frequency_hz": 0.5},
+                     repetitive={"enabled": False}, duration_s=1.5, rmse_periods=1, seed=11)
+    res = run_trial(spec, keep_rows=True)
+    rows = res["rows"]
+    alpha = np.array([r["alpha_true_deg"] for r in rows])
+    y0 = alpha[0]
+    resp = (alpha - y0) / step_deg
+    model, final, bw = _step_prediction(env, len(rows))
+    twin_final = float(np.mean(resp[-50:]))
+    print(f"{env}: final value twin {twin_final:.3f}, model {final:.3f}; bandwidth {bw:.2f} Hz")
+    assert twin_final == pytest.approx(final, rel=0.10)
+
+    def rise(y: np.ndarray, yf: float) -> float:
+        i10 = int(np.argmax(y >= 0.1 * yf))
+        i90 = int(np.argmax(y >= 0.9 * yf))
+        return (i90 - i10) * 0.01
+
+    t_twin, t_model = rise(resp, twin_final), rise(model, final)
+    print(f"{env}: rise time twin {t_twin * 1e3:.0f} ms, model {t_model * 1e3:.0f} ms")
+    assert t_twin == pytest.approx(t_model, abs=0.02)
+
+
+# Held-out cases: (environment, axis, amplitude °, distance m, pose rate Hz).  The specs use
+# 437/549 mm (vessel) and 300 mm (water) at 0.75 Hz; these use other distances and 0.5 Hz.
+HELD_OUT = [
+    ("vessel", "alpha", 4.0, 0.41, 100),
+    ("vessel", "beta", 4.5, 0.50, 100),
+    ("water", "alpha", 4.5, 0.38, 100),
+]
+# Not held here: 15 Hz pose.  The 15 Hz loop model (fundamental harmonic, aliasing neglected) is
+# not validated on the twin: vessel at 410 mm, 4°, 15 Hz tracks to 1.39° (true) on the designed
+# gains, 460 mm 4.5° to 0.63°.
+
+
+@pytest.mark.parametrize("env,axis,amp,dist,rate", HELD_OUT)
+def test_default_gains_track_held_out_cases(env: str, axis: str, amp: float, dist: float, rate: int) -> None:
+    spec = TrialSpec(name=f"held_out_{env}_{axis}", environment=env, tip_distance_m=dist, controller="attitude",
+                     pose_source="twin_pose", pose_rate_hz=rate,
+                     reference={"axis": axis, "amplitude_deg": amp, "frequency_hz": 0.5},
+                     duration_s=30.0, rmse_periods=5, seed=21)
+    m = run_trial(spec)["metrics"]
+    rmse_true = m["rmse_true_deg"][axis]
+    print(f"{env} {axis} {amp}° {dist * 1e3:.0f} mm {rate} Hz: true RMSE {rmse_true:.3f}°, estimate "
+          f"{m['rmse_deg'][axis]:.3f}°, max |i| {m['max_abs_current_a']:.1f} A")
+    assert rmse_true <= 0.3
