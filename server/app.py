@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse
@@ -54,26 +55,33 @@ async def _start(st: ServerState) -> None:
         st.event("loop_started", f"pid {st.loop.pid}")
     st.hub.start(aloop)
     s = st.cfg.server
+    def viser() -> Any:
+        from server.view3d import ViserView
+
+        return ViserView(st.cfg, st.hub.latest_frame, host=s.viser_host, port=s.viser_port, max_hz=s.viser_max_hz)
+
+    def foxglove() -> Any:
+        from server.foxglove_bridge import FoxgloveBridge
+
+        return FoxgloveBridge(st.cfg, st.hub.latest_frame, host=s.host, port=s.foxglove_port,
+                              max_hz=s.foxglove_max_hz)
+
     if s.viser_enabled:
-        try:
-            from server.view3d import ViserView
-
-            st.viser = ViserView(st.cfg, st.hub.latest_frame, host=s.viser_host, port=s.viser_port,
-                                 max_hz=s.viser_max_hz)
-            st.viser.start()
-        except Exception as exc:
-            log.error("viser view not started: %s", exc)
-            st.viser = None
+        st.viser = _start_view("viser view", viser)
     if s.foxglove_port:
-        try:
-            from server.foxglove_bridge import FoxgloveBridge
+        st.foxglove = _start_view("Foxglove server", foxglove)
 
-            st.foxglove = FoxgloveBridge(st.cfg, st.hub.latest_frame, host=s.host, port=s.foxglove_port,
-                                         max_hz=s.foxglove_max_hz)
-            st.foxglove.start()
-        except Exception as exc:
-            log.error("Foxglove server not started: %s", exc)
-            st.foxglove = None
+
+def _start_view(what: str, make: Callable[[], Any]) -> Any:
+    """Build and start a view-only follower of the telemetry (viser, Foxglove); a view that cannot
+    start (port taken, missing package) is logged and left out: the console runs without it."""
+    try:
+        view = make()
+        view.start()
+        return view
+    except Exception as exc:
+        log.error("%s not started: %s", what, exc)
+        return None
 
 
 async def _stop(st: ServerState) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 from control.config import Config
 from control.frames import RigidTransform
 from control.frames import quaternion_wxyz as wxyz_from_matrix
+from server.frame_follower import FrameFollower
 from server.view3d.cameras import ViewerCameras
 from server.view3d.frame import ViewFrame, view_frame
 from server.view3d.geometry import (
@@ -79,8 +80,7 @@ class ViserView:
         self.world_from_holder: RigidTransform = cfg.world_from_holder
         self.r_wh = np.asarray(self.world_from_holder.rotation, float)
         self.tau_ref_nm = float(cfg.controllers.manual.max_torque_nm)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._follower = FrameFollower("viser-view", latest, self.update, max_hz)
         self._lock = threading.Lock()
         self.cameras = ViewerCameras(self.server, self.r_wh, CAMERA_FOV_RAD, SMALL_CANVAS_PX)
         self._tip_w = np.asarray(self.world_from_holder.translation_m, float)   # until a pose arrives
@@ -250,27 +250,11 @@ class ViserView:
             self._t_camera = now
             self.cameras.tick(now, p)
 
-    def _run(self) -> None:
-        dt = 1.0 / self.max_hz
-        last_seq = None
-        while not self._stop.wait(dt):
-            f = self.latest()
-            if f is None or f.get("seq") == last_seq:
-                continue
-            last_seq = f.get("seq")
-            try:
-                self.update(f)
-            except Exception:
-                log.exception("viser update failed")
-
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)
-        self._thread.start()
+        self._follower.start()
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
+        self._follower.stop()
         self.server.stop()
 
 
