@@ -5,8 +5,20 @@ noise-free pose path (linear interpolation between substeps, axis renormalised).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class PoseFrame:
+    """A delivered pose measurement (noise-free twin pose path): capture time, magnet centre (m)
+    and axis in H."""
+
+    t_capture_s: float
+    p_h_m: np.ndarray
+    n_h: np.ndarray
+    index: int
 
 
 class PoseHistory:

@@ -258,3 +258,41 @@ def tip_chunk(
     if fric:
         contact.stuck = stuck
     return out, (tcx, tcy, tcz)
+
+
+def truth_rows_h(truth, world_from_holder, mpem_to_world, p_h: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The true field model's per-ampere rows at ``p_h`` in the holder frame H, for the tip chunks:
+    ``f`` (C, 9) ``[b (T/A), g_xx, g_xy, g_xz, g_yy, g_yz, g_zz (T/(m A))]``, the offset's ``f0`` (9,),
+    and their first-order change with position ``df`` (C, 9, 3), ``df0`` (9, 3) (b moves with the
+    gradient; the gradient rows are held).  ``truth`` is an ``MpemModel`` in its own frame M."""
+    r_hm = world_from_holder.rotation.T @ mpem_to_world.rotation
+    p_m = mpem_to_world.inverse().apply(world_from_holder.apply(p_h))
+    b_m, g_m = truth.field_gradient_per_amp(p_m)
+    b0_m, g0_m = truth.offset_field(p_m)
+    g_h = np.einsum("ij,cjk,lk->cil", r_hm, g_m, r_hm)            # (C, 3, 3)
+    g0_h = r_hm @ g0_m @ r_hm.T
+    rows, cols = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
+    f = np.concatenate([b_m @ r_hm.T, g_h[:, rows, cols]], axis=1)
+    f0 = np.concatenate([r_hm @ b0_m, g0_h[rows, cols]])
+    df = np.concatenate([g_h, np.zeros((g_h.shape[0], 6, 3))], axis=1)
+    df0 = np.concatenate([g0_h, np.zeros((6, 3))], axis=0)
+    return f, f0, df, df0
+
+
+def ramped_travel(v0_m_s: float, v_target_m_s: float, a_max_m_s2: float, h_s: float) -> tuple[float, float]:
+    """Distance (m) and final speed (m/s) over ``h_s`` of a drive that ramps from ``v0`` towards
+    ``v_target`` at ``a_max`` and then holds it (trapezoidal speed profile)."""
+    dv = v_target_m_s - v0_m_s
+    if abs(dv) <= a_max_m_s2 * h_s:
+        t1 = abs(dv) / a_max_m_s2 if a_max_m_s2 > 0 else 0.0
+        ds = v0_m_s * t1 + 0.5 * math.copysign(a_max_m_s2, dv) * t1 * t1 + v_target_m_s * (h_s - t1)
+        return ds, v_target_m_s
+    return v0_m_s * h_s + 0.5 * math.copysign(a_max_m_s2, dv) * h_s * h_s, v0_m_s + math.copysign(a_max_m_s2 * h_s, dv)
+
+
+def ou_step(x: float, h_s: float, tau_s: float, sigma: float, z: float) -> float:
+    """One exact step of an Ornstein–Uhlenbeck process of correlation time ``tau_s`` and stationary
+    standard deviation ``sigma`` over ``h_s``, driven by the standard normal draw ``z``."""
+    a = math.exp(-h_s / tau_s)
+    return a * x + sigma * math.sqrt(1.0 - a * a) * z

@@ -29,7 +29,6 @@ readback does not show (``twin.amplifier.output_*``) and the field gain saturati
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,24 +41,22 @@ from control.magnetics.wrench import effective_torque
 from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
 from control.twin.clock import SimClock
 from control.twin.delays import DelayBudget, delay_budget
-from control.twin.history import PoseHistory
-from control.twin.physics import ContactState, TipParams, amplifier_chunk, make_amp_params, tip_chunk
+from control.twin.history import PoseFrame, PoseHistory
+from control.twin.physics import (
+    ContactState,
+    TipParams,
+    amplifier_chunk,
+    make_amp_params,
+    ou_step,
+    ramped_travel,
+    tip_chunk,
+    truth_rows_h,
+)
 from control.twin.vessel import VesselPath, VesselTree, rotation_between
 
 CHUNK_STEPS = 10
 
 __all__ = ["CHUNK_STEPS", "DelayBudget", "PoseFrame", "TwinSystem", "delay_budget"]
-
-
-@dataclass(frozen=True)
-class PoseFrame:
-    """A delivered pose measurement (noise-free twin pose path): capture time, magnet centre (m)
-    and axis in H."""
-
-    t_capture_s: float
-    p_h_m: np.ndarray
-    n_h: np.ndarray
-    index: int
 
 
 class TwinSystem:
@@ -235,24 +232,9 @@ class TwinSystem:
 
     def _field_per_amp_h(self, p_h: np.ndarray) -> None:
         """Evaluate and cache the truth model's per-ampere field/gradient and offset at p (H)."""
-        r_hw = self._world_from_holder.rotation.T
-        r_hm = r_hw @ self._mpem_to_world.rotation
-        p_w = self._world_from_holder.apply(p_h)
-        p_m = self._mpem_to_world.inverse().apply(p_w)
-        b_m, g_m = self.truth.field_gradient_per_amp(p_m)
-        b0_m, g0_m = self.truth.offset_field(p_m)
-        g_h = np.einsum("ij,cjk,lk->cil", r_hm, g_m, r_hm)            # (C, 3, 3)
-        g0_h = r_hm @ g0_m @ r_hm.T
         self._cache_p_h = p_h.copy()
-        self._cache_g = g_h
-        self._cache_g0 = g0_h
-        rows, cols = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
-        # Per-ampere rows [b (3), g_xx, g_xy, g_xz, g_yy, g_yz, g_zz] (C, 9) and the offset (9,).
-        self._cache_f = np.concatenate([b_m @ r_hm.T, g_h[:, rows, cols]], axis=1)
-        self._cache_f0 = np.concatenate([r_hm @ b0_m, g0_h[rows, cols]])
-        # First-order extrapolation of b: d(rows)/dp (C, 9, 3), gradient rows held.
-        self._cache_df = np.concatenate([g_h, np.zeros((g_h.shape[0], 6, 3))], axis=1)
-        self._cache_df0 = np.concatenate([g0_h, np.zeros((6, 3))], axis=0)
+        self._cache_f, self._cache_f0, self._cache_df, self._cache_df0 = truth_rows_h(
+            self.truth, self._world_from_holder, self._mpem_to_world, p_h)
 
     def _chunk(self, n: int, ramp: bool, switch: tuple[int, list[float]] | None) -> None:
         fault, stuck = self._coil_fault_indices()
@@ -297,9 +279,8 @@ class TwinSystem:
         """Advance the Ornstein-Uhlenbeck friction level over ``h_s`` (exact discretisation)."""
         p = self.preset
         if p.friction_variation > 0.0:
-            a = math.exp(-h_s / p.friction_correlation_s)
-            self._ou_x = a * self._ou_x + p.friction_variation * math.sqrt(1.0 - a * a) * float(
-                self._rng_contact.standard_normal())
+            self._ou_x = ou_step(self._ou_x, h_s, p.friction_correlation_s, p.friction_variation,
+                                 float(self._rng_contact.standard_normal()))
         self._contact.level = max(0.0, 1.0 + self._ou_x)
 
     # --- advancer / vessel ----------------------------------------------------------------------
@@ -316,16 +297,7 @@ class TwinSystem:
             self._contact.wall_angle_rad = math.asin(min(max(room, 0.0) / self._tip.lever_m, 1.0))
 
     def _advance_advancer(self, h: float) -> None:
-        a = self.cfg.twin.advancer.max_accel_mm_s2 * 1e-3
-        v0, vt = self._v_m_s, self._v_target_m_s
-        dv = vt - v0
-        if abs(dv) <= a * h:
-            t1 = abs(dv) / a
-            ds = v0 * t1 + 0.5 * math.copysign(a, dv) * t1 * t1 + vt * (h - t1)
-            v1 = vt
-        else:
-            ds = v0 * h + 0.5 * math.copysign(a, dv) * h * h
-            v1 = v0 + math.copysign(a * h, dv)
+        ds, v1 = ramped_travel(self._v_m_s, self._v_target_m_s, self.cfg.twin.advancer.max_accel_mm_s2 * 1e-3, h)
         s_new = self._s_m + ds
         s_cl = self._path.update(s_new, np.asarray(self._n))
         if s_cl != s_new:

@@ -23,8 +23,8 @@ from control.controllers.design import (
     kinematic_transition,
     loop_frf,
     q_response,
-    stability_margins,
 )
+from control.controllers.margins import stability_margins
 from control.estimation import discretise_kinematic
 
 PLANTS = {

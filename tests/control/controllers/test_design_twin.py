@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from control.config import load_config
-from control.controllers.design import closed_loop_bandwidth_hz, default_grid, loop_frf
+from control.controllers.design import default_grid, loop_frf
+from control.controllers.margins import closed_loop_bandwidth_hz
 from control.controllers.resolve import design_for, resolve_design
 from control.trials import TrialSpec, run_trial
 from tests.control.controllers.test_design import discrete_loop
