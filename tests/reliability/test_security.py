@@ -128,7 +128,8 @@ def test_api_key_and_token_never_logged(server: Server) -> None:
     h = server.http
     r = h.post("/api/operator/claim", json={"name": "nokey"})
     assert r.status_code == 401 and KEY not in r.text
-    r = h.post("/api/operator/claim", json={"name": "wrong"}, headers={"X-API-Key": KEY[:-1] + "Z"})
+    wrong = KEY[:-1] + ("A" if KEY[-1] != "A" else "B")   # a key one character off (never the key itself)
+    r = h.post("/api/operator/claim", json={"name": "wrong"}, headers={"X-API-Key": wrong})
     assert r.status_code == 403 and KEY not in r.text
     r = h.post("/api/trials", json={"name": "nokey", "duration_s": 0.5})
     assert r.status_code == 401

@@ -3,6 +3,8 @@ margins below target and bad bodies."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from control.controllers.design import Loop, Plant, design_controller
@@ -45,3 +47,24 @@ def test_design_rejects_bad_bodies(client, bad):
     r = client.post("/api/tune/design", json={**WATER, **bad})
     assert r.status_code == 422
     assert r.json()["detail"]
+
+
+@pytest.mark.parametrize("corner", [
+    {"K_rad_per_nm": 1.0}, {"K_rad_per_nm": 1e10}, {"f0_hz": 0.05}, {"f0_hz": 500.0}, {"damping": 1e-4},
+    {"damping": 20.0}, {"delay_s": 0.0}, {"delay_s": 1.0}, {"pose_rate_hz": 1.0}, {"pose_latency_s": 1.0},
+    {"K_rad_per_nm": 1e10, "f0_hz": 500.0, "damping": 1e-4, "delay_s": 1.0, "pose_rate_hz": 1.0},
+])
+def test_design_answers_every_plant_in_range(client, corner):
+    """Every plant inside the accepted ranges gets a proposal (or a 422 naming why not), never a 500;
+    a margin that does not exist (no crossing) is null, not inf."""
+    r = client.post("/api/tune/design", json={**WATER, **corner})
+    assert r.status_code in (200, 422), r.text
+    if r.status_code == 200:
+        body = r.json()
+        assert body["gain_margin_db"] is None or math.isfinite(body["gain_margin_db"])
+
+
+def test_design_refuses_denormal_plants(client):
+    tiny = {"K_rad_per_nm": 5e-324, "f0_hz": 5e-324, "damping": 5e-324}
+    r = client.post("/api/tune/design", json={**WATER, **tiny})
+    assert r.status_code == 422 and "K_rad_per_nm" in r.text
