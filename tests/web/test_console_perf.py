@@ -7,6 +7,7 @@ the seat stays claimed, no page errors.  The redraw-rate target (≥ 30/s) is a 
 from __future__ import annotations
 
 import os
+import statistics
 import time
 from pathlib import Path
 
@@ -66,8 +67,10 @@ def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
         time.sleep(25.0)   # warm-up past the 20 s plot window (the drawn arrays reach full length), JIT settles
 
         def heap() -> tuple[float, list[float]]:
-            """Retained JS heap: the lowest of three post-GC readings 1 s apart (a single reading
-            carries ±0.5 MB of whatever is in flight, a tenth of this page's heap)."""
+            """Retained JS heap: the median of three post-GC readings 1 s apart.  A single reading
+            carries ±0.5 MB of whatever is in flight (a tenth of this page's heap), and one of three
+            can be an outlier either way: the lowest once read 4.03 MB beside 4.90 and 4.91, which
+            made a flat heap (4.91 → 4.94 MB) look like +22 %."""
             got = []
             for i in range(3):
                 if i:
@@ -75,7 +78,7 @@ def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
                 cdp.send("HeapProfiler.collectGarbage")
                 cdp.send("HeapProfiler.collectGarbage")
                 got.append(float(cdp.send("Runtime.getHeapUsage")["usedSize"]))
-            return min(got), got
+            return statistics.median(got), got
 
         h0, h0s = heap()
         c0 = (*cpu_seconds(server.proc.pid), time.monotonic())
