@@ -30,8 +30,6 @@ class FoxgloveBridge:
 
     def __init__(self, cfg: Config, latest: Callable[[], dict[str, Any] | None], host: str = "127.0.0.1",
                  port: int = 8765, max_hz: float = 30.0) -> None:
-        self.latest = latest
-        self.max_hz = max_hz
         self.static = SceneStatic.from_config(cfg)
         self.ctx = foxglove.Context()
         self.server = foxglove.start_server(name="emns-console", host=host, port=port, context=self.ctx)

@@ -11,7 +11,7 @@ import numpy as np
 
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
-from control.fluoroscopy.reconstruct import bead_centroid, bead_rois, reconstruct, register
+from control.fluoroscopy.reconstruct import reconstruct, register_from_exposure
 from control.fluoroscopy.render import Scene, render, roi_around
 
 
@@ -22,12 +22,7 @@ def pose_errors(cfg: FluoroscopyConfig, n_poses: int = 30, seed: int = 0, magnet
     rng = np.random.default_rng(seed)
     cams = biplane(cfg)
     truth = perturbed_placement(cfg, rng)
-    beads = Scene(np.zeros(3), np.asarray(axis_w), 0.0, 0.0, np.zeros((0, 3)), np.asarray(cfg.fiducials_w_m))
-    cents: tuple[list, list] = ([], [])
-    for v, cam in enumerate(cams):
-        for roi in bead_rois(cfg, cam):
-            cents[v].append(bead_centroid(render(cfg, cam, truth, beads, roi, rng), roi))
-    reg = register(cfg, cams, cents)
+    reg = register_from_exposure(cfg, cams, truth, rng)
     iso = np.asarray(cfg.isocentre_w_m)
     fwd = np.asarray(axis_w, dtype=float)
     pos, ang = [], []

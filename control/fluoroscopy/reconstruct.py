@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from control.fluoroscopy.config import FluoroscopyConfig
-from control.fluoroscopy.render import Roi, roi_around
+from control.fluoroscopy.render import Roi, Scene, render, roi_around
 from control.frames import RigidTransform
 from control.tracking.camera_model import PinholeCamera
 from control.tracking.registration import kabsch
@@ -132,6 +132,19 @@ def along_axis_centre(cams: tuple[PinholeCamera, PinholeCamera], blobs: list[Blo
     return p_c + (num / den) * n_c if den > 0 else p_c
 
 
+def register_from_exposure(cfg: FluoroscopyConfig, cams: tuple[PinholeCamera, PinholeCamera],
+                           world_from_carm: RigidTransform, rng: np.random.Generator | None) -> Registration:
+    """Expose the beads in both views with the C-arm at its (true) ``world_from_carm``, find each
+    where the nominal geometry puts it, and register C to W (``register``)."""
+    beads = Scene(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, np.zeros((0, 3)),
+                  np.asarray(cfg.fiducials_w_m, dtype=float))
+    cents: tuple[list, list] = ([], [])
+    for v, cam in enumerate(cams):
+        for roi in bead_rois(cfg, cam):
+            cents[v].append(bead_centroid(render(cfg, cam, world_from_carm, beads, roi, rng), roi))
+    return register(cfg, cams, cents)
+
+
 def reconstruct(cams: tuple[PinholeCamera, PinholeCamera], images: tuple[np.ndarray, np.ndarray],
                 rois: tuple[Roi, Roi], reg: Registration, threshold: float, length_m: float,
                 forward_w: np.ndarray) -> FluoroPose:
@@ -153,4 +166,5 @@ def reconstruct(cams: tuple[PinholeCamera, PinholeCamera], images: tuple[np.ndar
     return FluoroPose(p_w, n_w / np.linalg.norm(n_w), True, "", est.reprojection_px)
 
 
-__all__ = ["FluoroPose", "Registration", "bead_centroid", "bead_rois", "reconstruct", "register", "segment_magnet"]
+__all__ = ["FluoroPose", "Registration", "bead_centroid", "bead_rois", "reconstruct", "register",
+           "register_from_exposure", "segment_magnet"]

@@ -20,7 +20,7 @@ import numpy as np
 
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
-from control.fluoroscopy.reconstruct import Registration, bead_centroid, bead_rois, reconstruct, register
+from control.fluoroscopy.reconstruct import Registration, reconstruct, register_from_exposure
 from control.fluoroscopy.render import Roi, Scene, render, roi_around
 from control.frames import RigidTransform
 from control.pose_source import PoseMeasurement, PoseSource
@@ -39,7 +39,7 @@ class FluoroscopyPoseSource(PoseSource):
         self.cams = biplane(cfg)
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 19]))
         self.true_world_from_carm = perturbed_placement(cfg, self._rng)
-        self.registration: Registration = self._register()
+        self.registration: Registration = register_from_exposure(cfg, self.cams, self.true_world_from_carm, self._rng)
         self._last_index: int | None = None
         self._last_p_c: np.ndarray | None = None
         self.last_images: tuple[np.ndarray, np.ndarray] | None = None
@@ -47,17 +47,6 @@ class FluoroscopyPoseSource(PoseSource):
 
     def world_from_holder(self) -> RigidTransform:
         return self.twin.world_from_holder
-
-    def _register(self) -> Registration:
-        """Render the beads in both views (where the nominal geometry puts them) and fit C → W."""
-        beads = np.asarray(self.cfg.fiducials_w_m, dtype=float)
-        scene = Scene(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, np.zeros((0, 3)), beads)
-        cents: tuple[list, list] = ([], [])
-        for v, cam in enumerate(self.cams):
-            for roi in bead_rois(self.cfg, cam):
-                img = render(self.cfg, cam, self.true_world_from_carm, scene, roi, self._rng)
-                cents[v].append(bead_centroid(img, roi))
-        return register(self.cfg, self.cams, cents)
 
     def scene_at(self, t_s: float) -> Scene:
         """What the X-rays see at ``t_s`` (W): the true magnet and the wire back to the holder."""

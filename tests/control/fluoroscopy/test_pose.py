@@ -12,8 +12,7 @@ from control.config import ConfigError, config_from_dict, load_config_dict
 from control.fluoroscopy.accuracy import pose_errors
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
-from control.fluoroscopy.reconstruct import bead_centroid, bead_rois, register
-from control.fluoroscopy.render import Scene, render
+from control.fluoroscopy.reconstruct import register_from_exposure
 
 
 def test_registration_recovers_the_carm_placement() -> None:
@@ -21,12 +20,7 @@ def test_registration_recovers_the_carm_placement() -> None:
     cams = biplane(cfg)
     rng = np.random.default_rng(4)
     truth = perturbed_placement(cfg, rng)
-    scene = Scene(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, np.zeros((0, 3)), np.asarray(cfg.fiducials_w_m))
-    cents: tuple[list, list] = ([], [])
-    for v, cam in enumerate(cams):
-        for roi in bead_rois(cfg, cam):
-            cents[v].append(bead_centroid(render(cfg, cam, truth, scene, roi, rng), roi))
-    reg = register(cfg, cams, cents)
+    reg = register_from_exposure(cfg, cams, truth, rng)
     ang = np.degrees(np.arccos(np.clip((np.trace(reg.world_from_carm.rotation.T @ truth.rotation) - 1) / 2, -1, 1)))
     assert reg.n_beads == 5
     assert ang < 0.05
