@@ -44,6 +44,19 @@ class EmnsError(RuntimeError):
         self.detail = detail
 
 
+def _raise_for(r: httpx.Response) -> None:
+    """Raise :class:`EmnsError` for a refused request, with the server's ``detail`` when the body is
+    JSON and the raw text otherwise (a proxy's HTML page, an empty body)."""
+    if r.status_code < 400:
+        return
+    try:
+        body = r.json()
+        detail = body.get("detail", r.text) if isinstance(body, dict) else r.text
+    except ValueError:
+        detail = r.text
+    raise EmnsError(r.status_code, str(detail) or r.reason_phrase)
+
+
 class EmnsClient:
     """REST and WebSocket client of one console server.
 
@@ -80,12 +93,7 @@ class EmnsClient:
 
     def _call(self, method: str, path: str, body: Any = None, *, auth: bool = False) -> Any:
         r = self._http.request(method, path, json=body, headers=self._headers(auth))
-        if r.status_code >= 400:
-            try:
-                detail = r.json().get("detail", r.text)
-            except ValueError:
-                detail = r.text
-            raise EmnsError(r.status_code, str(detail))
+        _raise_for(r)
         return r.json() if r.content else None
 
     def _ws_url(self, path: str) -> str:
@@ -198,8 +206,7 @@ class EmnsClient:
     def download(self, trial_id: str, what: Literal["figure", "recording", "timeseries"], path: str | Path) -> Path:
         """Save a trial output (``figure.png``, ``recording.mcap`` or ``timeseries.csv``) to ``path``."""
         r = self._http.get(f"/api/trials/{trial_id}/{what}")
-        if r.status_code >= 400:
-            raise EmnsError(r.status_code, r.json().get("detail", r.text))
+        _raise_for(r)
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_bytes(r.content)

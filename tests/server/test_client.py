@@ -6,9 +6,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 
-from server.client import EmnsClient, EmnsError
+from server.client import EmnsClient, EmnsError, _raise_for
 from tests.harness import Server
 
 
@@ -81,3 +82,19 @@ def test_batch_trial_submit_wait_and_outputs(emns: EmnsClient, tmp_path: Path) -
     with pytest.raises(EmnsError) as exc:
         emns.trial("no-such-trial")
     assert exc.value.status == 404
+
+
+@pytest.mark.parametrize(("status", "content", "ctype", "detail"), [
+    (404, b'{"detail": "no trial abc"}', "application/json", "no trial abc"),
+    (502, b"<html>Bad Gateway</html>", "text/html", "<html>Bad Gateway</html>"),
+    (422, b'[{"loc": ["body"]}]', "application/json", '[{"loc": ["body"]}]'),
+    (503, b"", "text/plain", "Service Unavailable"),
+])
+def test_a_refusal_is_an_emns_error_whatever_its_body(status: int, content: bytes, ctype: str,
+                                                     detail: str) -> None:
+    """A refused download or call raises EmnsError with the server's detail, also when the body is not
+    a JSON object (a proxy's HTML page, a list, nothing) -- not a JSON decoding error."""
+    r = httpx.Response(status, content=content, headers={"content-type": ctype})
+    with pytest.raises(EmnsError) as exc:
+        _raise_for(r)
+    assert exc.value.status == status and exc.value.detail == detail
