@@ -66,9 +66,9 @@ async def _start(st: ServerState) -> None:
         return FoxgloveBridge(st.cfg, st.hub.latest_frame, host=s.host, port=s.foxglove_port,
                               max_hz=s.foxglove_max_hz)
 
-    if s.viser_enabled:
+    if st.start_loop and s.viser_enabled:          # the views follow the loop's frames: none without it
         st.viser = _start_view("viser view", viser)
-    if s.foxglove_port:
+    if st.start_loop and s.foxglove_port:
         st.foxglove = _start_view("Foxglove server", foxglove)
 
 
@@ -99,7 +99,8 @@ async def _stop(st: ServerState) -> None:
 
 
 def create_app(cfg: Config | AppConfig, start_loop: bool = True, web_dir: Path | None = None) -> FastAPI:
-    """The console's FastAPI app; ``start_loop=False`` runs it without a loop process (routing only)."""
+    """The console's FastAPI app; ``start_loop=False`` runs it without a loop process (routing only:
+    no loop, no viser view, no Foxglove server)."""
     st = ServerState(app_config(cfg), start_loop=start_loop)
 
     @asynccontextmanager

@@ -148,3 +148,24 @@ def test_telemetry_websocket_rejects_bad_credit(client: TestClient) -> None:
         assert "NaN" in ws.receive_json()["error"]
         ws.send_text(json.dumps({"type": "subscribe"}))
         assert "unknown message type" in ws.receive_json()["error"]
+
+
+def test_without_a_loop_no_view_starts_or_binds_a_port(tmp_path: Path) -> None:
+    """``start_loop=False`` (routing only) starts neither viser nor the Foxglove server, even when the
+    config enables them: their ports stay free for the next app."""
+    import socket
+
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    cfg = load_app_config(extra={"server": {"record_dir": str(tmp_path), "viser_enabled": True,
+                                            "viser_port": ports[0], "foxglove_port": ports[1],
+                                            "record_live": False}})
+    with TestClient(create_app(cfg, start_loop=False)) as client:
+        st = state_of(client)
+        assert st.viser is None and st.foxglove is None
+        for port in ports:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", port))          # free: nothing listens there
