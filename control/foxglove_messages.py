@@ -260,6 +260,12 @@ def frame_messages(frame: dict[str, Any], static: SceneStatic, t_unix_s: float,
     return out
 
 
+def log_line(t_unix_s: float, message: str, name: str, error: bool = False) -> Log:
+    """One ``/log`` entry (``foxglove.Log``) at Unix time ``t_unix_s`` (s) from the logger ``name``."""
+    return Log(timestamp=_ts(t_unix_s), level=LogLevel.Error if error else LogLevel.Info, message=message,
+               name=name, file="", line=0)
+
+
 def encoded(topic: str, msg: Any) -> list[tuple[Schema, str, bytes]]:
     """(schema, message encoding, bytes) of one topic's message(s), as an MCAP writer stores them:
     Foxglove messages as protobuf with their own schema, plot topics as JSON with ``json_schema``."""
@@ -280,4 +286,5 @@ def _clean(x: Any) -> Any:
     return x
 
 
-__all__ = ["JSON_TOPICS", "FrameDiff", "SceneStatic", "encoded", "frame_messages", "json_schema", "static_scene"]
+__all__ = ["JSON_TOPICS", "FrameDiff", "SceneStatic", "encoded", "frame_messages", "json_schema", "log_line",
+           "static_scene"]

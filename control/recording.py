@@ -30,7 +30,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from control.foxglove_messages import FrameDiff, SceneStatic, encoded, frame_messages, static_scene
+from control.foxglove_messages import FrameDiff, SceneStatic, encoded, frame_messages, log_line, static_scene
 from control.telemetry import frame_json_schema
 
 _OBJECT = {"type": "object"}
@@ -62,11 +62,12 @@ def _json_bytes(obj: Any) -> bytes:
 
 class McapRecorder:
     """Thread-safe MCAP writer with periodic flushing (a finished chunk at least every
-    ``flush_interval_s``).  ``write(channel, obj_or_json_bytes, log_time_ns)``."""
+    ``flush_interval_s``).  ``write(channel, obj_or_json_bytes, log_time_ns)``; ``schemas`` replaces
+    or adds channel schemas (the server's typed ``/events``)."""
 
     def __init__(self, path: Path | str, flush_interval_s: float = 0.5, channels: tuple[str, ...] | None = None,
                  metadata: dict[str, str] | None = None, foxglove: SceneStatic | None = None,
-                 foxglove_hz: float = 20.0) -> None:
+                 foxglove_hz: float = 20.0, schemas: dict[str, dict[str, Any]] | None = None) -> None:
         if not 0.0 < flush_interval_s <= 1.0:
             raise ValueError(f"flush_interval_s must be in (0, 1] s, got {flush_interval_s}")
         self.path = Path(path)
@@ -79,7 +80,8 @@ class McapRecorder:
         self._lock = threading.Lock()
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
-        for name in channels or tuple(SCHEMAS):
+        self._schemas = {**SCHEMAS, **(schemas or {})}
+        for name in channels or tuple(self._schemas):
             self._register(name)
         self._flush_interval_s = flush_interval_s
         self._dirty = False
@@ -100,7 +102,7 @@ class McapRecorder:
         self._flusher.start()
 
     def _register(self, name: str) -> int:
-        schema = SCHEMAS.get(name, {"type": "object"})
+        schema = self._schemas.get(name, {"type": "object"})
         sid = self._writer.register_schema(name=schema.get("title", name), encoding="jsonschema",
                                            data=_json_bytes(schema))
         cid = self._writer.register_channel(topic=name, message_encoding="json", schema_id=sid)
@@ -130,6 +132,11 @@ class McapRecorder:
             frame = obj if isinstance(obj, dict) else json.loads(data)
             for topic, msg in frame_messages(frame, self._scene, t_ns * 1e-9, self._fg_diff).items():
                 self._write_foxglove(topic, msg, t_ns)
+
+    def write_log(self, t_unix_s: float, message: str, name: str, error: bool = False) -> None:
+        """One line on the Foxglove ``/log`` channel (recorders with ``foxglove=`` only)."""
+        if self._scene is not None:
+            self._write_foxglove("/log", [log_line(t_unix_s, message, name, error)], int(t_unix_s * 1e9))
 
     def _write_foxglove(self, topic: str, msg: Any, t_ns: int) -> None:
         """One topic's Foxglove message(s), with its schema (protobuf or JSON Schema) registered once."""

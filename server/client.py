@@ -112,9 +112,10 @@ class EmnsClient:
         """``GET /api/config``: the configuration the server runs."""
         return self._call("GET", "/api/config")
 
-    def events(self) -> list[dict[str, Any]]:
-        """``GET /api/events``: the server's recent events (claims, faults, trials)."""
-        return self._call("GET", "/api/events")
+    def events(self, since: int = 0, limit: int = 200) -> dict[str, Any]:
+        """``GET /api/events``: a page of the session timeline (claims, modes, faults, trials, …) with
+        ``id > since``; ``next_since`` of the reply asks for the next page (``server/events.py``)."""
+        return self._call("GET", f"/api/events?since={int(since)}&limit={int(limit)}")
 
     # --- the operator seat ----------------------------------------------------------------------
     def claim(self, name: str = "operator") -> str:

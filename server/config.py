@@ -57,6 +57,11 @@ class ServerConfig(StrictModel):
     allow_fault_injection: bool = False
     batch_trial_workers: int = Field(1, ge=1, le=8)
     recording_flush_s: float = Field(0.5, gt=0.0, le=1.0)
+    # The session timeline (server/events.py): events kept in memory, and the debouncing of the
+    # constraint-activity episodes (an episode lasts at least min_on; gaps shorter than min_off join).
+    events_max: int = Field(2000, ge=10, le=100000)
+    constraint_min_on_s: float = Field(0.05, ge=0.0, le=10.0)
+    constraint_min_off_s: float = Field(0.25, ge=0.0, le=10.0)
 
 
 class AppConfig(Config):

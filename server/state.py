@@ -12,7 +12,6 @@ import contextlib
 import json
 import logging
 import time
-from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ from control.foxglove_messages import SceneStatic
 from control.recording import McapRecorder
 from server.auth import ClaimManager, load_api_key
 from server.config import AppConfig
+from server.events import EventKind, EventLog, SessionEvent, TelemetryEvents, event_json_schema, event_to_wire
 from server.loop_process import LoopDiedError, LoopProcess
 from server.models import Ack
 from server.registry import TrialRegistry
@@ -52,22 +52,32 @@ class ServerState:
         self.scene = SceneStatic.from_config(self.cfg) if s.record_foxglove else None
         self.trials = TrialManager(self.registry, self.cfg_dict, self.record_dir / "trials",
                                    workers=s.batch_trial_workers, on_event=self.event, scene=self.scene)
-        self.events: deque[dict] = deque(maxlen=500)
+        self.timeline = EventLog(s.events_max)
+        self.timeline.add_listener(self._record_event)
+        self.telemetry_events = TelemetryEvents(self.timeline, s.constraint_min_on_s, s.constraint_min_off_s)
         self.t_start = time.time()
         self.n_operator_ws = 0
         self.loop_was_alive = False
         self.restarting = False
         self.viser: Any = None
         self.foxglove: Any = None
-        self._seen_events: deque[tuple] = deque(maxlen=64)
 
     # -- events and recording --
-    def event(self, kind: str, message: str, data: dict | None = None) -> None:
-        ev = {"t": time.time(), "kind": kind, "message": message, "data": data or {}}
-        self.events.append(ev)
-        if self.recorder is not None:
-            self.recorder.write("/events", ev)
+    def event(self, kind: EventKind, message: str, data: dict | None = None) -> SessionEvent:
+        """A server event on the session timeline (``server/events.py``), now."""
+        ev = self.timeline.add(kind, message, t_unix_s=time.time(), data=data)
         log.info("event %s: %s", kind, message)
+        return ev
+
+    def _record_event(self, ev: SessionEvent) -> None:
+        """Every timeline event into the live recording (``/events``); those the telemetry frames
+        do not already put on Foxglove's ``/log`` (faults, the loop's own events) go there too."""
+        rec = self.recorder
+        if rec is None:
+            return
+        rec.write("/events", event_to_wire(ev), int(ev.t_unix_s * 1e9))
+        if ev.source != "loop" and ev.kind not in ("fault", "fault_cleared"):
+            rec.write_log(ev.t_unix_s, f"{ev.kind}: {ev.message}", f"emns.{ev.source}")
 
     def start_recording(self) -> None:
         """The live-session MCAP (``record_dir/live/session-….mcap``) when ``server.record_live``."""
@@ -76,25 +86,22 @@ class ServerState:
             self.recorder = McapRecorder(self.record_dir / "live" / time.strftime("session-%Y%m%d-%H%M%S.mcap"),
                                          flush_interval_s=s.recording_flush_s,
                                          metadata={"kind": "live", "config": json.dumps(self.cfg_dict)},
-                                         foxglove=self.scene)
+                                         foxglove=self.scene, schemas={"/events": event_json_schema()})
 
     def record_command(self, source: str, command: dict, ack: dict) -> None:
         if self.recorder is not None:
             self.recorder.write("/commands", {"source": source, "command": command, "ack": ack})
 
     def on_frame_bytes(self, idx: int, wall_t: float, data: bytes) -> None:
+        """Every frame the loop published (hub thread): the recording, the timeline's telemetry
+        events (every frame, so an episode's bounds are the loop's periods), realtime trials."""
         if self.recorder is not None:
             self.recorder.write("/telemetry", data, int(wall_t * 1e9))
+        with contextlib.suppress(ValueError):
+            self.telemetry_events.feed(json.loads(data), wall_t)
         self.trials.on_frame_bytes(wall_t, data)
 
     def on_frame(self, frame: dict) -> None:
-        for ev in frame.get("events") or ():
-            key = (ev.get("t"), ev.get("code"), ev.get("message"))
-            if key not in self._seen_events:
-                self._seen_events.append(key)
-                if self.recorder is not None:
-                    self.recorder.write("/events", {"t": time.time(), "kind": f"loop.{ev.get('code')}",
-                                                    "message": str(ev.get("message")), "data": ev})
         self.trials.on_frame(frame, self._fetch_trial_result)
 
     def _fetch_trial_result(self) -> dict | None:

@@ -1,5 +1,5 @@
 """Reads, open to anyone who can reach the server: ``/api/health``, ``/api/state`` (the newest
-telemetry frame), ``/api/config`` and ``/api/events``."""
+telemetry frame) and ``/api/config`` (the timeline, ``/api/events``, is ``server/routes/events.py``)."""
 
 from __future__ import annotations
 
@@ -56,8 +56,3 @@ async def state(st: State) -> dict[str, Any]:
 @router.get("/config", response_model=dict[str, Any])
 async def config(st: State) -> dict[str, Any]:
     return st.cfg_dict
-
-
-@router.get("/events", response_model=list[dict[str, Any]])
-async def events(st: State) -> list[dict[str, Any]]:
-    return list(st.events)

@@ -56,7 +56,7 @@ def test_second_claim_refused_and_first_kept(client: TestClient) -> None:
 
 def test_bodies_checked_against_the_command_models(client: TestClient) -> None:
     h = claim(client)
-    n_events = len(client.get("/api/events").json())
+    n_events = client.get("/api/events").json()["newest_id"]
     cases = [
         ("/api/mode", {"mode": "warp"}, "mode"),
         ("/api/mode", {"mode": "manual", "extra": 1}, "extra"),
@@ -73,7 +73,7 @@ def test_bodies_checked_against_the_command_models(client: TestClient) -> None:
     # a valid body passes the model and reaches the loop, which is not running here: 409
     r = client.put("/api/command", json={"torque_norm": [0.1, 0.0]}, headers=h)
     assert r.status_code == 409 and "not running" in r.json()["detail"]
-    assert len(client.get("/api/events").json()) == n_events
+    assert client.get("/api/events").json()["newest_id"] == n_events
 
 
 def test_body_guard(client: TestClient) -> None:
