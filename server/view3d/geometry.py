@@ -166,3 +166,44 @@ def camera_preset(name: str, tip_w: np.ndarray, r_wh: np.ndarray, distance_m: fl
     else:
         raise ValueError(f"unknown camera preset {name!r}; one of {', '.join(PRESETS)}")
     return CameraPose(tip + distance_m * d, tip.copy(), np.asarray(up, float))
+
+
+# ---------------------------------------------------------------------------- headroom ring, steer sphere
+def headroom_ring_segments(tip_w: np.ndarray, directions_w: np.ndarray, torque_nm: np.ndarray,
+                           m_per_nm: float) -> np.ndarray:
+    """The headroom ring (D, 2, 3) in W (m): the closed polyline through ``tip + m_per_nm·τ_j·û_j``
+    (``û_j`` the headroom's unit directions ⟂ n, ``τ_j`` the largest torque along each, N m),
+    drawn to scale: the radius along each direction is proportional to the realisable torque."""
+    r_m = m_per_nm * np.asarray(torque_nm, float)
+    pts = np.asarray(tip_w, float) + r_m[:, None] * np.asarray(directions_w, float)
+    return np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)
+
+
+def ring_scale_m_per_nm(tau_ref_nm: float, radius_ref_m: float) -> float:
+    """Metres of ring radius per N m: ``tau_ref_nm`` draws ``radius_ref_m``."""
+    if not (tau_ref_nm > 0.0 and radius_ref_m > 0.0):
+        raise ValueError("the ring's reference torque and radius must be > 0")
+    return radius_ref_m / tau_ref_nm
+
+
+def ray_sphere_direction(origin_w: np.ndarray, ray_w: np.ndarray, centre_w: np.ndarray,
+                         radius_m: float) -> np.ndarray:
+    """Unit direction from the sphere's centre to where a pointer ray meets the sphere.
+
+    The first intersection in front of the ray's origin (the side facing the viewer); a ray that
+    misses takes the sphere's point nearest to the ray (on its silhouette), so a drag that slides
+    off the sphere keeps steering along its rim."""
+    o, c = np.asarray(origin_w, float), np.asarray(centre_w, float)
+    d = np.asarray(ray_w, float)
+    d = d / np.linalg.norm(d)
+    oc = o - c
+    t_mid = -float(d @ oc)                      # the ray's closest approach to the centre
+    miss2 = float(oc @ oc) - t_mid * t_mid      # squared distance of that approach
+    if miss2 <= radius_m * radius_m:
+        t = t_mid - math.sqrt(radius_m * radius_m - miss2)
+        if t < 0.0:                             # the origin is inside the sphere: the far hit
+            t = t_mid + math.sqrt(radius_m * radius_m - miss2)
+        v = oc + t * d
+    else:
+        v = oc + t_mid * d
+    return v / np.linalg.norm(v)

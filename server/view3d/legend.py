@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import html
+import math
 
 from server.view3d.geometry import gauge_colour
 
@@ -41,4 +42,21 @@ def legend_html(b_mt: float, tau_un_m: float, currents_a: list[float], limit_a: 
             f'background:{_hex(gauge_colour(frac))}"></span></span>'
             f'<span style="text-align:right;font-variant-numeric:tabular-nums">{i:+.1f} / {limit_a:.0f} A</span>'
             '</div>')
+    return '<div style="font-size:12px;line-height:1.5">' + "".join(rows) + "</div>"
+
+
+def ring_legend_html(ring_colours: dict[str, tuple[int, int, int]], mm_per_un_m: float,
+                     least_un_m: tuple[float, float] | None) -> str:
+    """HTML of the headroom ring's legend: its two colours, its scale (mm of radius per µN m)
+    and the least headroom of each (µN m; "–" without a pose)."""
+    sw = ("display:inline-block;width:18px;height:4px;border-radius:2px;vertical-align:middle;"
+          "margin-right:6px;background:{}")
+    least = least_un_m or (math.nan, math.nan)
+    rows = [f'<div><span style="{sw.format(_hex(ring_colours[k]))}"></span>headroom, {label} '
+            f'<span style="opacity:.7">least</span> <b data-legend="headroom_{k}_uNm">'
+            f'{"–" if not math.isfinite(v) else f"{v:.2f} µN m"}</b></div>'
+            for (k, label), v in zip((("constrained", "constrained"), ("pinv", "pinv")), least, strict=True)]
+    rows.append(f'<div data-legend="ring_scale" style="opacity:.7;font-size:11px;margin:2px 0 6px">'
+                f'ring radius to scale: 1 µN m = {mm_per_un_m:.1f} mm (the largest torque the coils can '
+                'make in each direction ⟂ n)</div>')
     return '<div style="font-size:12px;line-height:1.5">' + "".join(rows) + "</div>"

@@ -8,7 +8,11 @@ and the workspace box.  Dynamic part, refreshed at ≤ ``max_hz`` from the newes
 in its own thread (it only reads ``latest()``, never blocks the loop or the server): the
 guidewire, a tip marker, the tip direction n with a trail of its recent directions, the field b
 and the commanded torque τ as arrows whose length is logarithmic in the magnitude (the values
-are in the legend panel), and per-coil current gauges (|i| against the limit) in the legend.
+are in the legend panel), per-coil current gauges (|i| against the limit) in the legend, and the
+torque headroom (telemetry ``headroom``) as two closed rings around the tip in the plane ⟂ n,
+constrained and pinv allocation, whose radius along each direction is the largest realisable
+torque at ``RING_RADIUS_REF_M`` per ``controllers.manual.max_torque_nm`` (the legend states
+the scale), redrawn at ``RING_HZ``.
 
 The panel's only controls move this viewer's own camera (presets, follow the tip): nothing on
 this port commands the system.
@@ -40,14 +44,20 @@ from server.view3d.geometry import (
     coil_placements,
     frame_from_z,
     guidewire_points,
+    headroom_ring_segments,
+    ring_scale_m_per_nm,
     torque_world,
 )
-from server.view3d.legend import legend_html
+from server.view3d.legend import legend_html, ring_legend_html
 
 log = logging.getLogger("emns.viser")
 
 COIL_COLOURS = [(220, 80, 60), (70, 170, 90), (70, 110, 220)]
 VECTOR_COLOURS = {"n": (255, 226, 80), "b": (60, 150, 255), "tau": (255, 120, 30)}
+# headroom ring: constrained (nullspace) and pinv allocation, colours nothing else in the scene uses
+RING_COLOURS = {"constrained": (0, 230, 190), "pinv": (170, 120, 255)}
+RING_RADIUS_REF_M = 0.06          # ring radius at the operator's torque limit (manual.max_torque_nm)
+RING_HZ = 20.0                    # ring redraw rate (≤ max_hz; the loop recomputes it at 20 Hz)
 TIP_MARKER_RGB = (255, 0, 255)    # a colour nothing else in the scene uses (tests find the tip by it)
 TIP_MARKER_RADIUS_M = 0.005
 N_ARROW_M = 0.05                  # drawn length of the tip direction n
@@ -80,12 +90,14 @@ class ViserView:
         self.world_from_holder: RigidTransform = cfg.world_from_holder
         self.r_wh = np.asarray(self.world_from_holder.rotation, float)
         self.tau_ref_nm = float(cfg.controllers.manual.max_torque_nm)
+        self.ring_m_per_nm = ring_scale_m_per_nm(self.tau_ref_nm, RING_RADIUS_REF_M)
         self._follower = FrameFollower("viser-view", latest, self.update, max_hz)
         self._lock = threading.Lock()
         self.cameras = ViewerCameras(self.server, self.r_wh, CAMERA_FOV_RAD, SMALL_CANVAS_PX)
         self._tip_w = np.asarray(self.world_from_holder.translation_m, float)   # until a pose arrives
         self._trail: deque[np.ndarray] = deque(maxlen=round(TRAIL_S / TRAIL_DT_S) + 1)
-        self._t_trail = self._t_camera = self._t_legend = -math.inf
+        self._t_trail = self._t_camera = self._t_legend = self._t_ring = -math.inf
+        self.ring_draws = 0
         self.updates = 0
         self._build_static()
         self._build_dynamic()
@@ -166,6 +178,10 @@ class ViserView:
         self._trail_line = sc.add_line_segments("/tip_trail", np.zeros((n_seg, 2, 3), np.float32),
                                                 colors=self._trail_colours, thickness=3.0,
                                                 thickness_units="screen", visible=False)
+        ring = np.zeros((36, 2, 3), np.float32)
+        self._rings = {k: sc.add_line_segments(f"/headroom/{k}", ring, colors=rgb, thickness=4.0,
+                                               thickness_units="screen", visible=False)
+                       for k, rgb in RING_COLOURS.items()}
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -174,9 +190,11 @@ class ViserView:
         n = len(self.coil_names)
         self._legend = gui.add_html(self._legend_text(0.0, 0.0, [0.0] * n, self.cfg.coils.current_limit_a))
 
-    def _legend_text(self, b_mt: float, tau_un_m: float, currents_a: list[float], limit_a: float) -> str:
-        return legend_html(b_mt, tau_un_m, currents_a, limit_a, self.coil_names, COIL_COLOURS, VECTOR_COLOURS,
-                           TRAIL_S)
+    def _legend_text(self, b_mt: float, tau_un_m: float, currents_a: list[float], limit_a: float,
+                     headroom_un_m: tuple[float, float] | None = None) -> str:
+        return (legend_html(b_mt, tau_un_m, currents_a, limit_a, self.coil_names, COIL_COLOURS, VECTOR_COLOURS,
+                            TRAIL_S)
+                + ring_legend_html(RING_COLOURS, self.ring_m_per_nm * 1e-3, headroom_un_m))
 
     # -- cameras --
     def _set_initial_camera(self) -> None:
@@ -212,12 +230,30 @@ class ViserView:
         now = time.monotonic() if now_s is None else now_s
         if f.tip_p_w is not None:
             self._draw_tip(f, now)
+        if now - self._t_ring >= 1.0 / RING_HZ:
+            self._t_ring = now
+            self._draw_ring(f)
         if now - self._t_legend >= 1.0 / LEGEND_HZ:
             self._t_legend = now
             tau_un_m = float(np.linalg.norm(f.tau_body_nm)) * 1e6
+            hr = f.headroom
+            least = None if hr is None else (float(hr.torque_max_nm.min()) * 1e6,
+                                             float(hr.torque_max_pinv_nm.min()) * 1e6)
             self._legend.content = self._legend_text(float(np.linalg.norm(f.b_w_t)) * 1e3, tau_un_m,
-                                                     [float(i) for i in f.currents_a], f.limit_a)
+                                                     [float(i) for i in f.currents_a], f.limit_a, least)
         self.updates += 1
+
+    def _draw_ring(self, f: ViewFrame) -> None:
+        """The headroom rings around the tip, to scale (``ring_m_per_nm``), or hidden without one."""
+        hr = f.headroom
+        show = hr is not None and f.tip_p_w is not None
+        if show:
+            for key, torque in (("constrained", hr.torque_max_nm), ("pinv", hr.torque_max_pinv_nm)):
+                seg = headroom_ring_segments(f.tip_p_w, hr.directions_w, torque, self.ring_m_per_nm)
+                self._rings[key].points = seg.astype(np.float32)
+            self.ring_draws += 1
+        for h in self._rings.values():
+            h.visible = show
 
     def _draw_tip(self, f: ViewFrame, now: float) -> None:
         p, n = f.tip_p_w, f.tip_n_w

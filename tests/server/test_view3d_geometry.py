@@ -21,9 +21,12 @@ from server.view3d.geometry import (
     camera_preset,
     coil_label_positions_w,
     gauge_colour,
+    headroom_ring_segments,
+    ray_sphere_direction,
+    ring_scale_m_per_nm,
     torque_world,
 )
-from server.view3d.legend import legend_html
+from server.view3d.legend import legend_html, ring_legend_html
 
 CFG = load_config()
 R_WH = np.asarray(CFG.world_from_holder.rotation, float)
@@ -176,5 +179,107 @@ def test_viser_view_draws_frames_off_a_real_server() -> None:
         trail = np.asarray(view._trail_line.points)
         assert np.allclose(trail[-1, 1], TIP + 0.004 * n + 0.05 * n, atol=1e-6)   # newest direction sample
         assert "+40.0 / 45 A" in view._legend.content
+    finally:
+        view.stop()
+
+
+def _headroom_frame(n: np.ndarray, tip: np.ndarray, seq: int = 0) -> dict:
+    """A telemetry frame with the headroom that control.headroom computes at this pose (Λ of the
+    real Navion calibration), directions at the body frame's polar angles."""
+    from control.frames import angles_from_n, body_rotation
+    from control.headroom import headroom_at_pose
+    from control.magnetics import allocation_matrix, load_mpem
+
+    model = load_mpem(CFG.resolve(CFG.magnetics.model_file))
+    w2m = CFG.mpem_to_world.inverse()
+    lam_m = allocation_matrix(w2m.apply_vector(n), w2m.apply(tip), model, CFG.tip.m_abs_am2, CFG.tip.lever_m)
+    a, b = angles_from_n(n, R_WH)
+    hr = headroom_at_pose(lam_m, body_rotation(a, b, R_WH), CFG.mpem_to_world.rotation, 45.0)
+    return {"seq": seq, "t": 0.1 * seq, "tip": {"p": list(tip), "n": list(n)}, "field": {"b": [2e-3, 0.0, 1e-3]},
+            "torque": {"cmd_body_nm": [2e-6, 1e-6]}, "currents": {"cmd": [40.0, -5.0, 0.0], "limit": 45.0},
+            "headroom": {"t": 0.1 * seq, "directions_w": hr.directions.tolist(),
+                         "torque_max_nm": hr.torque_max_nm.tolist(),
+                         "torque_max_pinv_nm": hr.torque_max_pinv_nm.tolist(),
+                         "coil_margin_a": hr.coil_margin_a.tolist()}}
+
+
+def test_headroom_ring_is_a_closed_polyline_to_scale() -> None:
+    rng = np.random.default_rng(7)
+    n = n_from_angles(0.3, -0.2, R_WH)
+    e1 = np.cross(n, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    th = np.arange(36) * (2 * math.pi / 36)
+    u = np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2
+    tau = rng.uniform(2e-6, 1.5e-5, 36)
+    k = ring_scale_m_per_nm(1e-5, 0.04)
+    assert k == pytest.approx(4000.0)
+    seg = headroom_ring_segments(TIP, u, tau, k)
+    assert seg.shape == (36, 2, 3)
+    assert np.allclose(seg[1:, 0], seg[:-1, 1]) and np.allclose(seg[0, 0], seg[-1, 1])     # closed
+    r = seg[:, 0] - TIP
+    assert np.allclose(np.linalg.norm(r, axis=1), 4000.0 * tau)                          # radius ∝ torque
+    assert np.abs(r @ n).max() < 1e-12                                                   # in the plane ⟂ n
+    assert np.allclose(r / np.linalg.norm(r, axis=1)[:, None], u)
+    with pytest.raises(ValueError):
+        ring_scale_m_per_nm(0.0, 0.04)
+
+
+def test_ray_sphere_direction_against_closed_forms() -> None:
+    rng = np.random.default_rng(11)
+    c, rad = np.array([0.01, -0.02, 0.4]), 0.03
+    for _ in range(200):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        w = rng.normal(size=3)
+        w = w - 2 * min(0.0, float(w @ u)) * u           # a viewpoint on the side that sees the point
+        w /= np.linalg.norm(w)
+        if w @ u < 0.2:
+            continue
+        o = c + rad * u + rng.uniform(0.2, 1.0) * w
+        d = (c + rad * u) - o
+        assert np.allclose(ray_sphere_direction(o, d * rng.uniform(0.5, 3.0), c, rad), u, atol=1e-9)
+    # a ray that misses: the direction of its closest approach (brute force along the ray)
+    o, d = np.array([0.2, 0.0, 0.4]), np.array([-1.0, 0.2, 0.5])
+    ts = np.linspace(0.0, 1.0, 200001)
+    pts = o + ts[:, None] * (d / np.linalg.norm(d))
+    near = pts[np.argmin(np.linalg.norm(pts - c, axis=1))]
+    assert np.linalg.norm(near - c) > rad
+    assert np.allclose(ray_sphere_direction(o, d, c, rad), (near - c) / np.linalg.norm(near - c), atol=1e-5)
+
+
+def test_view_frame_reads_the_headroom_and_rejects_a_bad_one() -> None:
+    f = view_frame(_headroom_frame(n_from_angles(0.1, 0.05, R_WH), TIP), 45.0)
+    assert f.headroom is not None and f.headroom.directions_w.shape == (36, 3)
+    assert (f.headroom.torque_max_nm >= f.headroom.torque_max_pinv_nm - 1e-15).all()
+    for bad in ({"directions_w": [[1, 0, 0]] * 36, "torque_max_nm": [1e-5] * 35, "torque_max_pinv_nm": [1e-5] * 36},
+                {"directions_w": [[2, 0, 0]] * 36, "torque_max_nm": [1e-5] * 36, "torque_max_pinv_nm": [1e-5] * 36},
+                {"directions_w": [[1, 0, 0]] * 36, "torque_max_nm": [-1.0] * 36, "torque_max_pinv_nm": [1e-5] * 36},
+                None, "x"):
+        assert view_frame({"headroom": bad}, 45.0).headroom is None
+    h = ring_legend_html({"constrained": (0, 1, 2), "pinv": (3, 4, 5)}, 4.0, (7.61, 6.5))
+    assert "1 µN m = 4.0 mm" in h and "7.61 µN m" in h and "6.50 µN m" in h
+    assert "–" in ring_legend_html({"constrained": (0, 1, 2), "pinv": (3, 4, 5)}, 4.0, None)
+
+
+def test_viser_view_draws_the_headroom_rings_to_scale() -> None:
+    """A real ViserView: both rings around the tip, each vertex at the ring scale times the
+    headroom control.headroom computed (constrained outside pinv); hidden without a headroom."""
+    from server.view3d import ViserView
+
+    view = ViserView(CFG, lambda: None, port=0)
+    try:
+        n = n_from_angles(0.2, -0.1, R_WH)
+        frame = _headroom_frame(n, TIP)
+        view.update(frame, now_s=0.0)
+        k = view.ring_m_per_nm
+        for key, field in (("constrained", "torque_max_nm"), ("pinv", "torque_max_pinv_nm")):
+            seg = np.asarray(view._rings[key].points, float)
+            r = seg[:, 0] - TIP
+            assert np.allclose(np.linalg.norm(r, axis=1), k * np.array(frame["headroom"][field]), rtol=1e-5)
+            assert np.abs(r @ n).max() < 1e-6 and view._rings[key].visible
+        assert "least" in view._legend.content and "µN m = 6.0 mm" in view._legend.content
+        view.update({**frame, "headroom": None}, now_s=1.0)
+        assert not any(h.visible for h in view._rings.values())
     finally:
         view.stop()

@@ -8,6 +8,9 @@ Independent checks (none uses the view's own geometry code):
   (``ViewerCameraMessage``, OpenCV pinhole), sized with the browser's own text metrics for the
   font viser draws labels with; no two boxes on screen may overlap, nor a label the legend panel.
   The projection is validated against the pixel-found tip (and the telemetry tip position).
+- headroom rings: pixels of each ring's colour lie on its vertices (from the wire, binary
+  buffers decoded) projected with the browser's camera, and the vertices are the telemetry's
+  headroom at the scale the legend states.
 Screenshots go to docs/screenshots/ (shown in the README).
 """
 
@@ -36,11 +39,26 @@ PRESET_BUTTONS = {"follow": "Follow tip", "top": "Top", "side_alpha": "Side α",
 
 # ---------------------------------------------------------------- the viser wire, read independently
 def _decode_server_frame(payload: bytes) -> list[dict]:
-    """Messages of one server → browser frame: [8 B inner size][8 B zstd size][zstd msgpack]…"""
+    """Messages of one server → browser frame: [8 B inner size][8 B zstd size][zstd msgpack], then
+    the raw binary buffers (each 8-byte aligned; their lengths in ``binaryBufferLengths``) that
+    ``{"__binary_index", "dtype"}`` placeholders in the messages refer to (decoded to numpy)."""
     n_comp = int.from_bytes(payload[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(payload[16:16 + n_comp],
-                                                    max_output_size=int.from_bytes(payload[:8], "little"))
-    return list(msgspec.msgpack.decode(inner).get("messages", []))
+    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(
+        payload[16:16 + n_comp], max_output_size=int.from_bytes(payload[:8], "little")))
+    buffers, off = [], 16 + n_comp
+    for n in inner.get("binaryBufferLengths") or ():
+        off += (8 - off % 8) % 8
+        buffers.append(payload[off:off + n])
+        off += n
+
+    def resolve(v):
+        if isinstance(v, dict):
+            if "__binary_index" in v and "dtype" in v:
+                return np.frombuffer(buffers[v["__binary_index"]], dtype=np.dtype(v["dtype"]))
+            return {k: resolve(x) for k, x in v.items()}
+        return [resolve(x) for x in v] if isinstance(v, list) else v
+
+    return [resolve(m) for m in inner.get("messages", [])]
 
 
 def _quat_rot(wxyz) -> np.ndarray:
@@ -149,6 +167,57 @@ def magenta_centroid(png: bytes) -> tuple[float, float, int]:
     return float(xs.mean()), float(ys.mean()), len(xs)
 
 
+RING_HUE_DEG = {"constrained": (150.0, 185.0), "pinv": (258.0, 288.0)}   # view.py RING_COLOURS, as drawn
+
+
+def ring_pixels(png: bytes) -> dict[str, np.ndarray]:
+    """(x, y) px of each headroom ring's colour in a screenshot, by hue (the renderer's colour
+    management lightens the configured RGB; nothing else in the scene has these hues)."""
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(float) / 255.0
+    mx, mn = a.max(axis=2), a.min(axis=2)
+    r, g, b = a[..., 0], a[..., 1], a[..., 2]
+    c = np.where(mx - mn > 0, mx - mn, 1.0)
+    hue = np.where(mx == r, ((g - b) / c) % 6.0, np.where(mx == g, (b - r) / c + 2.0, (r - g) / c + 4.0)) * 60.0
+    ok = (mx > 0.5) & ((mx - mn) / np.maximum(mx, 1e-9) > 0.25)
+    return {k: np.argwhere(ok & (hue >= lo) & (hue <= hi))[:, ::-1].astype(float)
+            for k, (lo, hi) in RING_HUE_DEG.items()}
+
+
+def check_ring(png: bytes, wire: ViserWire, cam: dict, scale_x: float, scale_y: float, legend_text: str,
+               headroom: dict) -> dict:
+    """Both rings are drawn where the wire's ring vertices project (the pixels of each colour
+    lie within 6 px of its projected polygon), and the vertices are the telemetry's headroom at
+    the scale the legend states (mm of radius per µN m, within the 3 digits it prints)."""
+    import re
+
+    m = re.search(r"1 µN m = ([0-9.]+) mm", legend_text)
+    assert m, f"no ring scale in the legend: {legend_text!r}"
+    mm_per_un_m = float(m.group(1))
+    px = ring_pixels(png)
+    out = {}
+    for key, field in (("constrained", "torque_max_nm"), ("pinv", "torque_max_pinv_nm")):
+        node = wire.nodes.get(f"/headroom/{key}")
+        assert node is not None and node["visible"], f"ring {key} not on the wire"
+        seg = np.asarray(node["props"]["points"], float).reshape(-1, 2, 3)
+        centre, _ = wire.world("/tip")
+        radii_mm = np.linalg.norm(seg[:, 0] - centre, axis=1) * 1e3
+        want = np.asarray(headroom[field], float) * 1e6 * mm_per_un_m
+        # the wire's tip and ring are from one period; the legend's scale has 3 digits
+        assert np.allclose(radii_mm, want, rtol=0.03, atol=0.3), f"ring {key}: {radii_mm[:4]} vs {want[:4]} mm"
+        uv = np.array([project(cam, p)[:2] for p in seg[:, 0]]) * [scale_x, scale_y]
+        pts = px[key]
+        assert len(pts) >= 40, f"ring {key}: only {len(pts)} pixels of its colour drawn"
+        # distance of each coloured pixel to the projected polygon's edges
+        a, b = uv, np.roll(uv, -1, axis=0)
+        ab = b - a
+        t = np.clip(((pts[:, None, :] - a[None]) * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0, 1)
+        d = np.linalg.norm(pts[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
+        near = float(np.mean(d <= 6.0))
+        assert near >= 0.9, f"ring {key}: only {near:.0%} of its pixels near the projected ring"
+        out[key] = (len(pts), float(radii_mm.min()), float(radii_mm.max()))
+    return out
+
+
 def label_boxes(frame, wire: ViserWire, cam: dict, scale_x: float, scale_y: float) -> list[tuple[str, tuple]]:
     """Screen boxes (x0, y0, x1, y1) CSS px of the labels in front of the camera and inside the canvas."""
     labels = wire.labels()
@@ -182,8 +251,9 @@ def shoot(page, canvas) -> bytes:
     return page.screenshot(clip={k: box[k] for k in ("x", "y", "width", "height")})
 
 
-def check_view(page, frame, canvas, wire: ViserWire, server: Server, shot: Path | None) -> dict:
-    """Screenshot the canvas; the tip in its central third; no overlapping labels (nor with the panel)."""
+def check_view(page, frame, canvas, wire: ViserWire, server: Server, shot: Path | None, ring: bool = False) -> dict:
+    """Screenshot the canvas; the tip in its central third; no overlapping labels (nor with the
+    panel); with ``ring``, the headroom rings (``check_ring``)."""
     box = canvas.bounding_box()
     png = shoot(page, canvas)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
@@ -217,7 +287,11 @@ def check_view(page, frame, canvas, wire: ViserWire, server: Server, shot: Path 
         pbox = (pb[0] * sx, pb[1] * sy, pb[2] * sx, pb[3] * sy)
         for name, b in boxes:
             assert not overlap(b, pbox), f"label {name} under the legend panel: {b} vs {pbox}"
-    return {"tip_px": (cx, cy), "labels": len(boxes), "size": (img_w, img_h)}
+    out = {"tip_px": (cx, cy), "labels": len(boxes), "size": (img_w, img_h)}
+    if ring:
+        legend = frame.locator("[data-legend='ring_scale']").first.text_content()
+        out["ring"] = check_ring(png, wire, cam, cam_sx * sx, cam_sy * sy, legend, server.state()["headroom"])
+    return out
 
 
 def wait_rendered(page, canvas, wire: ViserWire, timeout_s: float = 150.0) -> None:
@@ -271,10 +345,13 @@ def test_view_framing_presets_and_labels(browser, server: Server, width: int, he
                 page.get_by_role("button", name=label, exact=True).click()
                 time.sleep(2.5)
             shot = SHOTS / f"view3d_{preset}_{width}x{height}.png" if preset == "follow" or width == 1280 else None
-            figures[preset] = check_view(page, page, canvas, wire, server, shot)
+            figures[preset] = check_view(page, page, canvas, wire, server, shot,
+                                         ring=preset in ("follow", "side_alpha"))
         assert wire.decode_errors == 0
         print(f"\n{width}x{height}: " + "; ".join(f"{k}: tip {v['tip_px'][0]:.0f},{v['tip_px'][1]:.0f} px, "
                                                  f"{v['labels']} labels on screen" for k, v in figures.items()))
+        print("headroom rings (pixels, radius min–max mm): "
+              + "; ".join(f"{k}: {v['ring']}" for k, v in figures.items() if "ring" in v))
     finally:
         ctx.close()
 
