@@ -115,10 +115,15 @@ def test_real_actions_on_the_timeline_the_push_and_the_recording(server: Server)
     # for the debounce time before and after it (the loop's clock, frame by frame)
     frames = [f for _, f in recorded_frames(rec)]
     t0, t1 = end["t_loop_s"] - end["duration_s"], end["t_loop_s"]
-    act = {round(f["t"], 6): f["allocation"]["active_constraint"] for f in frames}
-    assert act[round(t0, 6)] and act[round(t1, 6)]
+    act = [(f["t"], f["allocation"]["active_constraint"]) for f in frames]
+    eps = 1e-6                                      # the frames' times are rounded to the microsecond
+
+    def at(t_s: float) -> bool:
+        return next(a for t, a in act if abs(t - t_s) < eps)
+
+    assert at(t0) and at(t1)
     on_s, off_s = OVERLAY["server"]["constraint_min_on_s"], OVERLAY["server"]["constraint_min_off_s"]
     assert t1 - t0 >= on_s
-    assert not any(a for t, a in act.items() if t1 < t <= t1 + off_s - 1e-3)
-    before = [a for t, a in act.items() if t0 - off_s + 1e-3 <= t < t0]
-    assert before and not any(before)
+    after = [a for t, a in act if t1 + eps < t <= t1 + off_s - 1e-3]
+    before = [a for t, a in act if t0 - off_s + 1e-3 <= t < t0 - eps]
+    assert after and before and not any(after) and not any(before)
