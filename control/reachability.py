@@ -4,8 +4,11 @@ The rule, shared by the console's α–β pad (``web/js/steer.js`` mirrors it) a
 
 1. **Holding torque.**  The identified plant maps torque to angle with the static gain K
    (rad/N m, paper Eq. guidewire_identified_model), linear about the present pose.  The torque
-   commanded now, ``τ_now`` (body frame B, N m), holds the present direction n; holding the
-   setpoint direction n_SP needs, to first order, ``τ_req = τ_now + φ_B / K`` where
+   that holds the present direction n, ``τ_now`` (body frame B, N m), is at rest the torque the
+   coils realise: the command clipped to the headroom (``clip_to_headroom_nm``; a saturated
+   command is not realised beyond it), which the console averages over 0.25 s so that the
+   plant's transients do not count.  Holding the setpoint direction n_SP needs, to first
+   order, ``τ_req = τ_now + φ_B / K`` where
    ``φ_B = θ R_WBᵀ (n × n_SP)/‖n × n_SP‖`` is the rotation vector from n to n_SP in B
    (θ = ∠(n, n_SP); its z component is zero since n = e_Bz).  For small angles
    ``τ_Bx ≈ τ_now,x + Δβ/K`` and ``τ_By ≈ τ_now,y + Δα cos β/K`` (the axes of the attitude law).
@@ -34,8 +37,8 @@ import numpy as np
 
 from control.frames import body_rotation, cross3, n_from_angles
 
-__all__ = ["Reach", "SetpointReach", "body_polar_angles_rad", "headroom_fraction", "holding_torque_body_nm",
-           "polygon_radius_nm", "setpoint_reach"]
+__all__ = ["Reach", "SetpointReach", "body_polar_angles_rad", "clip_to_headroom_nm", "headroom_fraction",
+           "holding_torque_body_nm", "polygon_radius_nm", "setpoint_reach"]
 
 Reach = Literal["pinv", "constrained", "unreachable"]
 
@@ -94,6 +97,15 @@ def headroom_fraction(tau_body_nm: np.ndarray, angles_rad: np.ndarray, radii_nm:
         return 0.0
     rho = polygon_radius_nm(angles_rad, radii_nm, math.atan2(ty, tx))
     return math.inf if rho <= 0.0 else mag / rho
+
+
+def clip_to_headroom_nm(tau_body_nm: np.ndarray, angles_rad: np.ndarray, radii_nm: np.ndarray) -> np.ndarray:
+    """τ scaled back radially onto the headroom polygon where it lies beyond it (2,) N m: the
+    torque a saturated command realises, to first order (the allocator's least-residual torque
+    lies on the boundary; the radial point stands in for it)."""
+    tau = np.asarray(tau_body_nm, dtype=float)[:2]
+    f = headroom_fraction(tau, angles_rad, radii_nm)
+    return tau.copy() if f <= 1.0 else (np.zeros(2) if math.isinf(f) else tau / f)
 
 
 def holding_torque_body_nm(alpha_rad: float, beta_rad: float, alpha_sp_rad: float, beta_sp_rad: float,

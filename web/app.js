@@ -10,6 +10,9 @@ import { Api, TelemetryClient, OperatorClient } from "./js/net.js";
 import { LivePlots } from "./js/plots.js";
 import { drawStick, drawAttitudePad, padToAngles } from "./js/canvases.js";
 import { Trials } from "./js/trials.js";
+import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVERAGE_S } from "./js/headroom.js";
+import { Haptics } from "./js/haptics.js";
+import { PadSteer, setpointReach, shadeReach, REACH_TEXT } from "./js/steer.js";
 
 const $ = (id) => document.getElementById(id);
 const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
@@ -18,8 +21,9 @@ const MODE_DESC = {
   idle: "Idle — coil currents are zero; nothing is commanded. Stick input is ignored.",
   manual: "Manual — hold the deadman (RB / Shift): the left stick commands the body torque (τx, τy) "
     + "directly and the allocator turns it into coil currents. Release = zero torque (hold).",
-  attitude: "Attitude — the reduced-attitude controller holds the tip at the setpoint (α, β): use the sliders "
-    + "or click the pad. Hold the deadman to run; the stick's torque is not used, the advancer follows the right stick.",
+  attitude: "Attitude — the reduced-attitude controller holds the tip at the setpoint (α, β): use the sliders, "
+    + "or hold the deadman and drag on the pad (shaded: beyond the torque headroom). Hold the deadman to run; "
+    + "the stick's torque is not used, the advancer follows the right stick.",
   field_alignment: "Field alignment — conventional control: a field of the set magnitude points along the "
     + "setpoint (α, β) and the tip aligns with it; needs more current than torque control. Hold the deadman to run.",
 };
@@ -50,6 +54,12 @@ const S = {
   lastPing: 0,
   health: null,
   holderName: null,
+  rWH: null,           // holder rotation (rows), config holder.world_from_holder
+  plantK: null,        // identified static gain K (rad/N m) of the run's plant (controllers.plants)
+  hb: null,            // the newest frame's headroom in the body frame (js/headroom.js)
+  hbFrame: null,
+  tauHold: [0, 0],     // average of the realised torque (N m, body): what holds the present pose
+  tauHoldT: null,
 };
 
 // Diagnostics for the browser tests and the status line (read-only views of the state).
@@ -64,6 +74,14 @@ window.__emns = {
   get maxTorqueNm() { return S.maxTorqueNm; },
   get telRate() { return S.telRate; },
   get drawRate() { return S.drawRate; },
+  get headroom() { return S.hb; },
+  get headroomFrame() { return S.hbFrame; },
+  get plantK() { return S.plantK; },
+  get setpoint() { return [...S.setpoint]; },
+  get tauHold() { return [...S.tauHold]; },
+  get setpointReach() { return reachOf(S.setpoint[0], S.setpoint[1]); },
+  get steer() { return { moves: steer.moves, refused: steer.refused, dragging: steer.dragging }; },
+  get rumblePlays() { return haptics.plays; },
 };
 
 function loadSettings() {
@@ -116,6 +134,38 @@ async function loadConfig() {
   const rep = cfg?.controllers?.repetitive?.enabled;
   if (typeof rep === "boolean") $("repetitive").checked = rep;
   $("t-max").textContent = (S.maxTorqueNm * 1e6).toFixed(2);
+  const rot = cfg?.holder?.world_from_holder?.rotation;
+  if (Array.isArray(rot) && rot.length === 3) S.rWH = rot;
+  // the plant the gains were designed from (control/controllers/resolve.py plant_name)
+  const pname = cfg?.controllers?.plant ?? cfg?.twin?.guidewire?.preset;
+  const k = cfg?.controllers?.plants?.[pname]?.K_rad_per_nm;
+  if (k > 0) S.plantK = k;
+}
+
+/** The newest frame's headroom in the body frame, recomputed when a frame brings a new one. */
+function currentHeadroom() {
+  const f = S.frame;
+  if (f !== S.hbFrame) {
+    S.hbFrame = f;
+    S.hb = headroomBody(f, S.rWH);
+  }
+  return S.hb;
+}
+
+/** Per frame: the realised torque (the command clipped to the headroom), averaged over HOLD_AVERAGE_S. */
+function updateHoldingTorque(f) {
+  const hb = currentHeadroom();
+  const tau = f?.torque?.cmd_body_nm;
+  if (!hb || !tau || !Number.isFinite(f.t)) { S.tauHold = [0, 0]; S.tauHoldT = null; return; }
+  const r = clipToHeadroom(tau, hb.angles, hb.rc);
+  const w = S.tauHoldT == null ? 1 : 1 - Math.exp(-Math.max(0, f.t - S.tauHoldT) / HOLD_AVERAGE_S);
+  S.tauHold = [S.tauHold[0] + w * (r[0] - S.tauHold[0]), S.tauHold[1] + w * (r[1] - S.tauHold[1])];
+  S.tauHoldT = f.t;
+}
+
+/** A setpoint's reach class by the rule of control/reachability.py (null when unknown). */
+function reachOf(a, b) {
+  return setpointReach(S.frame, currentHeadroom(), S.rWH, S.plantK, a, b, S.tauHold);
 }
 
 let viserUrl;
@@ -449,9 +499,18 @@ function renderTeleop() {
     sent: [w.torque_body_nm[0] / S.maxTorqueNm, w.torque_body_nm[1] / S.maxTorqueNm],
     enable: live, adv: S.maxAdvancerMmS > 0 ? w.advancer_mm_s / S.maxAdvancerMmS : 0,
   };
+  const hb = currentHeadroom();
+  const tau = S.frame?.torque?.cmd_body_nm ?? [0, 0];
+  if (hb) st.overlay = (ctx, cx, cy, R) => drawHeadroom(ctx, cx, cy, R, S.maxTorqueNm, hb, tau);
   const key = `${raw[0].toFixed(3)},${raw[1].toFixed(3)},${st.sent[0].toFixed(3)},${st.sent[1].toFixed(3)},`
-    + `${st.deadzone},${live},${st.adv.toFixed(3)}`;
-  if (key !== lastStickKey) { lastStickKey = key; drawStick($("stick"), st); }
+    + `${st.deadzone},${live},${st.adv.toFixed(3)},${hb?.t},${tau[0]},${tau[1]}`;
+  if (key !== lastStickKey) {
+    lastStickKey = key;
+    drawStick($("stick"), st);
+    const frac = hb ? headroomFraction(tau, hb.angles, hb.rc) : NaN;
+    setText("t-headroom", !hb ? "—" : Number.isFinite(frac) ? `${Math.round(frac * 100)} %` : "none");
+    $("t-headroom").classList.toggle("warn", frac > 0.8);
+  }
 }
 
 function padLabel() {
@@ -486,11 +545,17 @@ function frameLoop(now) {
   if (!$("attitude-panel").hidden && now - lastPadDraw > 50) {
     lastPadDraw = now;
     const f = S.frame;
+    const sp = reachOf(S.setpoint[0], S.setpoint[1]);
     drawAttitudePad($("att-pad"), {
-      rangeDeg: 30, setpoint: S.setpoint,
+      rangeDeg: 30, setpoint: S.setpoint, setpointClass: sp?.reach,
       ref: f?.ref ? [f.ref.alpha_deg, f.ref.beta_deg] : null,
       tip: f?.tip ? [f.tip.alpha_deg, f.tip.beta_deg] : null,
+      underlay: sp ? (ctx, w, h) => shadeReach(ctx, w, h, 30, (a, b) => reachOf(a, b)?.reach) : null,
     });
+    const el = $("sp-reach");
+    setText("sp-reach", sp ? `setpoint ${REACH_TEXT[sp.reach]}: needs ${(Math.hypot(...sp.torque) * 1e6).toFixed(2)} µN m,`
+      + ` ${Math.round(sp.fraction * 100)} % of the headroom` : "setpoint reach: — (no pose or headroom yet)");
+    el.dataset.reach = sp?.reach ?? "";
   }
   requestAnimationFrame(frameLoop);
 }
@@ -499,6 +564,7 @@ const tel = new TelemetryClient({
   onFrame: (f) => {
     S.frame = f;
     S.frameDirty = true;
+    updateHoldingTorque(f);
     S.telCount++;
     plots.push(f);
   },
@@ -571,11 +637,35 @@ for (const r of document.querySelectorAll("input[name=mode]")) {
 }
 $("alpha-sp").addEventListener("input", (e) => setSetpoint(Number(e.target.value), S.setpoint[1]));
 $("beta-sp").addEventListener("input", (e) => setSetpoint(S.setpoint[0], Number(e.target.value)));
-$("att-pad").addEventListener("click", (e) => {
-  if (!S.isOperator) { say("claim the operator seat first", true); return; }
-  const [a, b] = padToAngles($("att-pad"), e.offsetX, e.offsetY, 30);
-  setSetpoint(Math.round(a * 2) / 2, Math.round(b * 2) / 2);
+// drag-to-steer: only with the seat and the deadman held (js/steer.js)
+const steer = new PadSteer($("att-pad"), {
+  isOperator: () => S.isOperator,
+  deadmanHeld: () => Boolean(S.lastCmd.enable),
+  toAngles: (x, y) => padToAngles($("att-pad"), x, y, 30),
+  set: (a, b, final) => { setSetpoint(a, b, false); sendSetpoint(final); },
+  say,
 });
+const haptics = new Haptics(() => {
+  const gp = S.padIndex != null && navigator.getGamepads ? navigator.getGamepads()[S.padIndex] : null;
+  return gp && gp.connected ? gp : null;
+});
+haptics.enabled = localStorage.getItem("emns.rumble") !== "off";
+$("rumble").checked = haptics.enabled;
+$("rumble").addEventListener("change", (e) => {
+  haptics.enabled = e.target.checked;
+  localStorage.setItem("emns.rumble", e.target.checked ? "on" : "off");
+});
+setInterval(() => {
+  const f = S.frame;
+  const hb = currentHeadroom();
+  const tau = f?.torque?.cmd_body_nm;
+  haptics.update({
+    state: f?.state ?? null,
+    fraction: hb && tau ? headroomFraction(tau, hb.angles, hb.rc) : null,
+    warn: S.isOperator && Boolean(S.lastWire.enable),
+  });
+  setText("haptics-status", haptics.status());
+}, 100);
 $("field-mt").addEventListener("input", (e) => { $("field-out").textContent = `${Number(e.target.value).toFixed(1)} mT`; });
 $("repetitive").addEventListener("change", (e) => {
   if (!sendOp({ type: "repetitive", enabled: e.target.checked })) e.target.checked = !e.target.checked;

@@ -22,6 +22,7 @@ from control.headroom import headroom_at_pose
 from control.magnetics import MpemModel
 from control.reachability import (
     body_polar_angles_rad,
+    clip_to_headroom_nm,
     headroom_fraction,
     holding_torque_body_nm,
     polygon_radius_nm,
@@ -169,6 +170,11 @@ def test_setpoint_classes() -> None:
     # along +τy (a sample direction, 90°) the polygon is exact: fraction = |τ| / 2 µN m
     assert got[0].fraction == pytest.approx(0.03 / k / 2e-6, rel=1e-9)
     assert got[2].fraction == pytest.approx(0.12 / k / 2e-6, rel=1e-9)
+    # a saturated command counts with what it realises: 3 µN m along +τy realises 2 µN m
+    ang = np.arange(36) * math.pi / 18
+    assert clip_to_headroom_nm([0.0, 3e-6], ang, np.full(36, 2e-6)) == pytest.approx([0.0, 2e-6], rel=1e-12)
+    assert clip_to_headroom_nm([1e-6, 0.0], ang, np.full(36, 2e-6)) == pytest.approx([1e-6, 0.0], rel=1e-12)
+    assert (clip_to_headroom_nm([1e-6, 0.0], ang, np.zeros(36)) == 0).all()
     held = setpoint_reach(0.0, 0.0, math.degrees(0.03), 0.0, r_wh, [0.0, 1.5e-6], k, dirs, np.full(36, 2e-6),
                           np.full(36, 1e-6))
     assert held.reach == "unreachable"

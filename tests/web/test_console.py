@@ -234,10 +234,13 @@ def test_modes_and_setpoint_reach_the_server(console: Console, server: Server) -
     page.get_by_label("beta setpoint (degrees)").fill("-2.5")
     server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 4.0) < 1e-6 and abs(f["ref"]["beta_deg"] + 2.5) < 1e-6,
                       what="setpoint (4, -2.5) from the sliders")
-    # a click on the α–β pad: up-left quadrant → α > 0, β < 0
+    # a click on the α–β pad with the deadman held (Shift; tests/web/test_aids.py has the drag and
+    # the refusal without it): up-left quadrant → α > 0, β < 0
     box = page.locator("#att-pad").bounding_box()
+    page.keyboard.down("Shift")
     page.locator("#att-pad").click(position={"x": box["width"] * 0.25, "y": box["height"] * 0.25})
     f = server.wait_state(lambda f: f["ref"]["alpha_deg"] > 5 and f["ref"]["beta_deg"] < -5, what="pad setpoint")
+    page.keyboard.up("Shift")
     assert abs(f["ref"]["alpha_deg"] - float(page.locator("#alpha-out").text_content().rstrip("°"))) < 1e-6
     # the repetitive-controller toggle goes over /ws/operator and the loop logs it
     box = page.get_by_label("Repetitive control")

@@ -18,7 +18,8 @@ function fitCanvas(cv) {
  * Left stick (raw position, deadzone ring, the torque actually sent) and the advancer bar.
  * @param {HTMLCanvasElement} cv
  * @param {{raw:[number,number], sent:[number,number], deadzone:number, enable:boolean, adv:number}} s
- *   raw: stick in [-1,1]² (x right, y up); sent: torque as a fraction of the maximum; adv in [-1,1].
+ *   raw: stick in [-1,1]² (x right, y up); sent: torque as a fraction of the maximum; adv in [-1,1];
+ *   overlay (optional): (ctx, cx, cy, R) → draws on the stick's polar plot (the torque headroom).
  */
 export function drawStick(cv, s) {
   const { ctx, w, h } = fitCanvas(cv);
@@ -39,6 +40,7 @@ export function drawStick(cv, s) {
   ctx.font = "10px system-ui, sans-serif";
   ctx.fillText("+τy", cx + 3, cy - R + 10);
   ctx.fillText("+τx", cx + R - 20, cy - 3);
+  if (s.overlay) { ctx.save(); s.overlay(ctx, cx, cy, R); ctx.restore(); }
   // sent torque vector
   const sx = cx + s.sent[0] * R;
   const sy = cy - s.sent[1] * R;
@@ -62,12 +64,13 @@ export function drawStick(cv, s) {
 }
 
 /**
- * α–β pad: crosshair, the setpoint (ring), the reference (cross) and the tip (dot).
- * Returns the pixel → degrees mapping for clicks.
+ * α–β pad: crosshair, the setpoint (ring; red and crossed out when `setpointClass` is
+ * "unreachable"), the reference (cross) and the tip (dot); `underlay(ctx, w, h)` draws first.
  */
-export function drawAttitudePad(cv, { rangeDeg, setpoint, ref, tip }) {
+export function drawAttitudePad(cv, { rangeDeg, setpoint, ref, tip, setpointClass, underlay }) {
   const { ctx, w, h } = fitCanvas(cv);
   ctx.clearRect(0, 0, w, h);
+  if (underlay) { ctx.save(); underlay(ctx, w, h); ctx.restore(); }
   const toPx = (b, a) => [w / 2 + (b / rangeDeg) * (w / 2 - 8), h / 2 - (a / rangeDeg) * (h / 2 - 8)];
   ctx.strokeStyle = "#37474f";
   ctx.lineWidth = 1;
@@ -90,9 +93,16 @@ export function drawAttitudePad(cv, { rangeDeg, setpoint, ref, tip }) {
   }
   if (setpoint) {
     const [x, y] = toPx(setpoint[1], setpoint[0]);
-    ctx.strokeStyle = "#ffd740";
+    const bad = setpointClass === "unreachable";
+    ctx.strokeStyle = bad ? "#ff5252" : setpointClass === "constrained" ? "#ffab40" : "#ffd740";
     ctx.lineWidth = 2;
     ctx.beginPath(); ctx.arc(x, y, 8, 0, 2 * Math.PI); ctx.stroke();
+    if (bad) {
+      ctx.beginPath(); ctx.moveTo(x - 6, y - 6); ctx.lineTo(x + 6, y + 6); ctx.moveTo(x + 6, y - 6); ctx.lineTo(x - 6, y + 6);
+      ctx.stroke();
+      ctx.fillStyle = "#ff5252";
+      ctx.fillText("unreachable", Math.min(x + 11, w - 62), Math.max(y - 9, 10));
+    }
   }
   if (tip && Number.isFinite(tip[0]) && Number.isFinite(tip[1])) {
     const [x, y] = toPx(tip[1], tip[0]);
