@@ -82,6 +82,7 @@ window.__emns = {
   get setpointReach() { return reachOf(S.setpoint[0], S.setpoint[1]); },
   get steer() { return { moves: steer.moves, refused: steer.refused, dragging: steer.dragging }; },
   get rumblePlays() { return haptics.plays; },
+  get hapticUpdates() { return haptics.updates; },
 };
 
 function loadSettings() {

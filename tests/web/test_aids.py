@@ -136,7 +136,10 @@ def test_headroom_outline_in_the_body_frame(console: Console, vessel: Server) ->
     assert np.allclose(got["hb"]["angles"], ang, atol=1e-9)
     assert np.allclose(got["hb"]["rc"], rc, rtol=0, atol=1e-15) and np.allclose(got["hb"]["rp"], rp, rtol=0, atol=1e-15)
     # the loop computed them at its body frame's polar angles (the page's pose is the same frame's)
-    assert np.allclose(np.exp(1j * ang), np.exp(1j * np.arange(36) * math.pi / 18), atol=0.02)
+    tip = got["frame"]["tip"]
+    raw = body_polar_angles_rad(np.array(got["frame"]["headroom"]["directions_w"]),
+                                body_rotation(math.radians(tip["alpha_deg"]), math.radians(tip["beta_deg"]), rot))
+    assert np.allclose(np.exp(1j * raw), np.exp(1j * np.arange(36) * math.pi / 18), atol=0.02)
     assert (rc >= rp - 1e-15).all() and rc.min() > 0
     stick = page.locator("#stick").screenshot(path=str(ROOT / "tests" / "_artifacts" / "aids_stick.png"))
     assert colour_pixels(stick, (0xFF, 0xD7, 0x40)) > 40, "constrained outline not drawn"
@@ -170,7 +173,7 @@ def rumble_since(con: Console, t0: float) -> list[dict]:
 def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, vessel: Server) -> None:
     """At 30 %, 75 % and 200 % of the headroom along +τx: no rumble, a weak one in proportion
     (the documented ramp of the Python fraction), both motors at full; on the e-stop three
-    strong pulses and no warning after them."""
+    strong pulses and no warning after them; the same pulses on a fault."""
     page, rot = console.page, r_wh(vessel)
     tmax = float(vessel.get("/api/config")["controllers"]["manual"]["max_torque_nm"])
     enter(console, "manual", "Manual")
@@ -184,8 +187,8 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
         page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
         vessel.wait_state(lambda f, w=want: abs(f["torque"]["cmd_body_nm"][0] - w) < 1e-9, what=f"torque {level}")
         page.wait_for_function(f"__emns.headroomFrame.torque.cmd_body_nm[0] > {0.99 * want}")
-        t0 = console.now_ms()
-        page.wait_for_function(f"performance.now() > {t0 + 700}")   # ~7 haptic updates
+        t0, u0 = console.now_ms(), page.evaluate("__emns.hapticUpdates")
+        page.wait_for_function(f"__emns.hapticUpdates >= {u0 + 6}")   # the haptic update runs at 10 Hz
         plays = rumble_since(console, t0)
         f = page.evaluate("__emns.headroomFrame")
         ang, rc, _ = python_body(f, rot)
@@ -211,6 +214,23 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
     assert len(pulses) == 3 and all(p["strongMagnitude"] == 1 and p["duration"] == 150 for p in pulses)
     last_pulse = max(p["t"] for p in pulses)
     assert not [p for p in after if p["t"] > last_pulse], "a warning after the e-stop pattern"
+
+    # the same pattern on a fault (an amplifier fault injected on the twin while driving)
+    page.evaluate("__pad.buttons[5] = 0")
+    page.get_by_role("button", name="Reset").click()
+    vessel.wait_state(lambda f: f["state"] in ("idle", "hold") and not f["faults"], timeout_s=5.0, what="reset")
+    page.get_by_role("radio", name="Manual").check()      # a reset returns to idle
+    vessel.wait_state(lambda f: f["mode"] == "manual", what="mode manual")
+    page.evaluate("__pad.buttons[5] = 1")
+    vessel.wait_state(lambda f: f["state"] == "running", what="running again")
+    t_fault = console.now_ms()
+    vessel.post("/api/debug/fault_knobs", {"set": {"amplifier_fault_coil": 1}})
+    try:
+        vessel.wait_state(lambda f: f["state"] == "fault", timeout_s=5.0, what="fault")
+        page.wait_for_function(f"window.__rumble.filter((e) => e.t >= {t_fault} && e.weakMagnitude === 0"
+                               " && e.strongMagnitude === 1).length >= 3", timeout=10_000)
+    finally:
+        vessel.post("/api/debug/fault_knobs", {"clear": True})
     page.evaluate("__pad.buttons[5] = 0")
 
 
@@ -265,7 +285,7 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
     page.get_by_label("beta setpoint (degrees)").fill("0")
     vessel.wait_state(lambda f: f["ref"]["alpha_deg"] == 0 and f["ref"]["beta_deg"] == 0, what="setpoint 0")
     g = pad_geometry(console)
-    page.locator("body").click(position={"x": 5, "y": 1000})   # focus the page for the keyboard deadman
+    page.evaluate("document.activeElement?.blur()")   # the keyboard deadman goes to the page, not a control
 
     refused = page.evaluate("__emns.steer.refused")
     drag(page, g, [(1.0, 1.0), (2.0, -1.0), (3.0, -2.0)])

@@ -44,6 +44,7 @@ export class Haptics {
     this.patternUntil = 0;
     this.lastWarn = 0;
     this.plays = 0;
+    this.updates = 0;
   }
 
   /** What the settings line shows. */
@@ -65,6 +66,7 @@ export class Haptics {
    * commanded), warn (this page drives: seat held and the deadman down).
    */
   update({ state, fraction, warn, now = performance.now() }) {
+    this.updates++;
     const entered = (state === "fault" || state === "estop") && this.lastState !== state && this.lastState !== null;
     this.lastState = state ?? this.lastState;
     const gp = this.getPad();
