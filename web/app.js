@@ -13,6 +13,7 @@ import { Trials } from "./js/trials.js";
 import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVERAGE_S } from "./js/headroom.js";
 import { Haptics } from "./js/haptics.js";
 import { PadSteer, setpointReach, shadeReach, REACH_TEXT } from "./js/steer.js";
+import { Timeline } from "./js/timeline.js";
 
 const $ = (id) => document.getElementById(id);
 const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
@@ -561,8 +562,12 @@ function frameLoop(now) {
   requestAnimationFrame(frameLoop);
 }
 
+const timeline = new Timeline(api, { strip: $("tl-strip"), detail: $("tl-detail"), windowSel: $("tl-window"),
+  axis: $("tl-axis") });
+
 const tel = new TelemetryClient({
   onFrame: (f) => {
+    timeline.serverTime(f.server_t);
     S.frame = f;
     S.frameDirty = true;
     updateHoldingTorque(f);
@@ -727,6 +732,7 @@ async function main() {
   startCommands();
   requestAnimationFrame(frameLoop);
   new Trials(api, { say, fail, isOperator: () => S.isOperator }).start();
+  timeline.start();
 }
 
 main();
