@@ -11,11 +11,13 @@ from __future__ import annotations
 import numpy as np
 
 from control.config import Config
+from control.controllers.adaptive_repetitive import AdaptiveRepetitiveController
 from control.controllers.attitude import ReducedAttitudeController, damping_matrix
 from control.controllers.base import ControlOutput, ControlState
 from control.controllers.field_alignment import FieldAlignmentController
 from control.controllers.manual import ManualTorqueController, limit_radial
 from control.controllers.repetitive import RepetitiveController
+from control.controllers.resolve import plant_of
 from control.trial_hooks import TrialOverrides
 
 MODES = ("idle", "manual", "attitude", "field_alignment")
@@ -24,15 +26,22 @@ MODES = ("idle", "manual", "attitude", "field_alignment")
 class ControllerBank:
     """Every controller, the mode and the repetitive switch; one ``step`` per period."""
 
-    def __init__(self, cfg: Config, period_s: float) -> None:
+    def __init__(self, cfg: Config, period_s: float, preset: str | None = None) -> None:
         c = cfg.controllers
         self._cfg = cfg
         self.period_s = period_s
         self.manual = ManualTorqueController(c.manual.max_torque_nm)
         self.attitude = ReducedAttitudeController(c.attitude.kp_nm_per_rad, c.attitude.kd_nms_per_rad)
         ref_s = cfg.loop.reference_period_s
-        self.repetitive = RepetitiveController(self.attitude, ref_s, period_s, c.repetitive.gain,
-                                               c.repetitive.lead_ms * 1e-3, c.repetitive.window)
+        rc = c.repetitive
+        if rc.period_source == "estimated":
+            p = plant_of(cfg, preset)
+            self.repetitive: RepetitiveController | AdaptiveRepetitiveController = AdaptiveRepetitiveController(
+                self.attitude, period_s, rc.gain, rc.lead_ms * 1e-3, rc.window,
+                (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m)
+        else:
+            self.repetitive = RepetitiveController(self.attitude, ref_s, period_s, rc.gain, rc.lead_ms * 1e-3,
+                                                   rc.window)
         self.field_alignment = FieldAlignmentController(
             c.field_alignment.field_mt * 1e-3, cfg.tip.m_abs_am2, ref_s, period_s,
             c.repetitive.gain if c.repetitive.enabled else 0.0, c.repetitive.lead_ms * 1e-3, c.repetitive.window)
@@ -75,6 +84,15 @@ class ControllerBank:
     def set_repetitive(self, enabled: bool) -> None:
         self.repetitive_enabled = enabled
         self.repetitive.reset()
+
+    def disturbance_status(self) -> tuple[float | None, bool]:
+        """(estimated disturbance period s or None, compensation engaged) of the attitude mode's
+        repetitive law on an estimated period; (None, False) for the paper's law."""
+        r = self.repetitive
+        if not isinstance(r, AdaptiveRepetitiveController):
+            return None, False
+        active = self.mode == "attitude" and self.repetitive_enabled
+        return r.period_s, bool(active and r.engaged)
 
     def step(self, cs: ControlState, operator_tau_nm: np.ndarray, profile_tau_nm: np.ndarray | None) -> ControlOutput:
         """One period of the active controller (``mode`` must not be idle)."""

@@ -73,7 +73,8 @@ class Runtime:
 
     def __init__(self, cfg: Config, backend: Backend, model: MpemModel) -> None:
         # gains the config leaves null: designed from the run's identified plant (docs/architecture.md §2)
-        cfg = resolve_design(cfg, getattr(getattr(backend, "twin", None), "preset_name", None))
+        preset = getattr(getattr(backend, "twin", None), "preset_name", None)
+        cfg = resolve_design(cfg, preset)
         co = cfg.coils
         self.cfg = cfg
         self.backend = backend
@@ -82,7 +83,7 @@ class Runtime:
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.supervisor = Supervisor(cfg.safety, co.n_coils, co.current_limit_a, co.slew_limit_a_per_s, self.period_s,
                                      co.resistance_ohm, co.inductance_h, co.bus_voltage_v, co.voltage_headroom)
-        self.controllers = ControllerBank(cfg, self.period_s)
+        self.controllers = ControllerBank(cfg, self.period_s, preset)
         self.estimator = DelayAwareKalman.from_config(cfg.estimator)
         self.qp = QpAllocator(co.n_coils)
         self.allocation_method = cfg.allocation.method

@@ -155,7 +155,7 @@ def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate
         "operator": OperatorTelemetry(op.seq, op.enable, (t - op.t_received_s) * 1e3
                                       if math.isfinite(op.t_received_s) else None),
         "controller": ControllerTelemetry(ctl.repetitive_enabled, ctl.field_alignment.field_t * 1e3,
-                                          ctl.attitude.kp_nm_per_rad, info),
+                                          ctl.attitude.kp_nm_per_rad, info, *ctl.disturbance_status()),
         "trial": trial.status() if trial is not None else None,
         "truth": truth,
         "events": _events(rt),

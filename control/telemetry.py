@@ -239,6 +239,11 @@ class ControllerTelemetry:
     """Attitude stiffness k_p (N m/rad)."""
     info: dict[str, float | list[float]] = field(default_factory=dict)
     """Controller-specific values (e.g. ``tau_fb_nm``, ``tau_rc_nm``; units in the names)."""
+    disturbance_period_s: float | None = None
+    """Estimated period of the physiological disturbance (s) while the estimator is locked
+    (repetitive control on an estimated period), else null."""
+    compensation_engaged: bool = False
+    """Disturbance compensation is applied (estimator locked, attitude mode, repetitive on)."""
 
 
 @with_config(_DOCS)

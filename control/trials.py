@@ -23,10 +23,11 @@ from control.schema import StrictModel
 from control.telemetry import TelemetryFrame, TrialStatus, encode_frame
 from control.trial_hooks import HookDefaults, TrialOverrides
 from control.trial_outputs import TIMESERIES_COLUMNS, compute_metrics, write_outputs
+from control.twin.physiology import PhysiologyConfig
 
 # What only a batch run can choose (it builds its own twin); the live system keeps its own.
 LIVE_FIXED_FIELDS = ("environment", "tip_distance_m", "tip_position_m", "pose_rate_hz", "pose_source",
-                     "estimator_model")
+                     "estimator_model", "physiology")
 
 
 class TrialCancelled(RuntimeError):  # noqa: N818 - the name the server and CLI catch
@@ -60,6 +61,7 @@ class RepetitiveSpec(StrictModel):
     gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: int | None = Field(None, ge=1, le=101)
+    period_source: Literal["reference", "estimated"] | None = None
 
 
 class FieldAlignmentSpec(StrictModel):
@@ -138,6 +140,8 @@ class TrialSpec(StrictModel):
     gains: GainsSpec = GainsSpec()
     torque_profile: TorqueProfileSpec | None = None
     estimator_model: Literal["constant_velocity", "constant_acceleration", "second_order"] | None = None
+    # The batch twin's physiological disturbances (twin.physiology; None: the configuration's, off)
+    physiology: PhysiologyConfig | None = None
     duration_s: float = Field(40.0, gt=0.0, le=3600.0)
     rmse_periods: int = Field(5, ge=1, le=1000)
     seed: int = Field(1, ge=0)
@@ -154,6 +158,9 @@ class TrialSpec(StrictModel):
             if fixed:
                 raise ValueError(f"a realtime trial runs on the live system as it is: remove {', '.join(fixed)} "
                                  "(they shape a batch twin only)")
+            if self.repetitive.period_source is not None:
+                raise ValueError("a realtime trial uses the live system's controllers.repetitive.period_source: "
+                                 "remove repetitive.period_source")
         return self
 
     def tip_position_w(self) -> np.ndarray | None:
@@ -182,6 +189,8 @@ class TrialSpec(StrictModel):
             ov["loop"]["pose_source"] = self.pose_source
         if self.estimator_model is not None:
             ov["estimator"] = {"model": self.estimator_model}
+        if self.physiology is not None:
+            ov["twin"] = {"physiology": self.physiology.model_dump(mode="json")}
         att: dict[str, Any] = {}
         if self.gains.kp_nm_per_rad is not None:
             att["kp_nm_per_rad"] = self.gains.kp_nm_per_rad

@@ -9,8 +9,11 @@ repeated here so that ``control.config`` can import this module without an impor
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, field_validator
 
+from control.controllers.period_estimator import PeriodEstimateConfig
 from control.schema import StrictModel
 
 
@@ -32,12 +35,17 @@ class RepetitiveConfig(StrictModel):
 
     ``gain`` is dimensionless: torque mode learns ``u += gain · k_p · e`` (N m), field alignment
     learns ``u += gain · e`` (rad).  ``None``: designed from the plant.
+    ``period_source``: ``reference`` learns over the reference's period (the paper);
+    ``estimated`` over the disturbance period estimated from the commanded torque
+    (``control.controllers.adaptive_repetitive``, attitude mode; ``estimate`` configures it).
     """
 
     enabled: bool = True
     gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: int | None = Field(None, ge=1, le=101)
+    period_source: Literal["reference", "estimated"] = "reference"
+    estimate: PeriodEstimateConfig = PeriodEstimateConfig()
 
     @field_validator("window")
     @classmethod

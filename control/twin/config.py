@@ -15,6 +15,7 @@ from pydantic import Field, field_validator, model_validator
 
 from control.schema import StrictModel
 from control.twin.faults import FaultsConfig
+from control.twin.physiology import PhysiologyConfig
 
 
 class GuidewirePreset(StrictModel):
@@ -268,3 +269,4 @@ class TwinConfig(StrictModel):
     advancer: AdvancerConfig = AdvancerConfig()
     vessel: VesselConfig = VesselConfig()
     faults: FaultsConfig = FaultsConfig()
+    physiology: PhysiologyConfig = PhysiologyConfig()

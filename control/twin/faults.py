@@ -26,6 +26,14 @@ class FaultKnobs:
     loop_stall_s: float = 0.0             # the next coil write blocks this long (one shot)
     extra: dict = field(default_factory=dict)
 
+    def coil_indices(self, n_coils: int) -> tuple[int | None, int | None]:
+        """(amplifier_fault_coil, stuck_coil) as coil indices; ValueError if not in 0..n_coils − 1."""
+        f, s = self.amplifier_fault_coil, self.stuck_coil
+        for name, v in (("amplifier_fault_coil", f), ("stuck_coil", s)):
+            if v is not None and not (0 <= int(v) < n_coils):
+                raise ValueError(f"fault knob {name} = {v} is not a coil index (0..{n_coils - 1})")
+        return (None if f is None else int(f)), (None if s is None else int(s))
+
     def set(self, **kwargs: object) -> None:
         names = {f.name for f in fields(self)}
         for k, v in kwargs.items():

@@ -162,6 +162,7 @@ class ContactState:
 def tip_chunk(
     prm: TipParams, n_h: list[float], w_h: list[float], rest_h: list[float],
     field_rows: list[list[float]], pivot_h_m: list[float], k0: int, contact: ContactState | None = None,
+    tau_ext_h: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> tuple[list[tuple[float, ...]], tuple[float, float, float]]:
     """Advance the tip ``len(field_rows)`` substeps in place (n, ω lists, holder frame;
     ``contact`` updated in place when the preset has a wall or friction).
@@ -169,12 +170,14 @@ def tip_chunk(
     ``field_rows[k]`` = (b_x, b_y, b_z, g_xx, g_xy, g_xz, g_yy, g_yz, g_zz): the true field (T)
     and gradient (T/m) at the magnet during substep k (holder frame).  Returns the history rows
     (step index, magnet centre (3) m, axis (3)) after each substep and the effective torque τ_c
-    (N m, H) of the last substep."""
+    (N m, H) of the last substep.  ``tau_ext_h``: an external torque held over the chunk (N m,
+    H; the physiological flow torque, control.twin.physiology)."""
     px, py, pz = pivot_h_m
     k = k0
     nx, ny, nz = n_h
     wx, wy, wz = w_h
     rx, ry, rz = rest_h
+    ex, ey, ez = tau_ext_h
     m, lev, kel, dt = prm.m_abs_am2, prm.lever_m, prm.stiffness_nm_per_rad, prm.dt_s
     lm = lev * m
     hj = dt / prm.inertia_kg_m2
@@ -220,9 +223,9 @@ def tip_chunk(
                 rx_ += fw * dx
                 ry_ += fw * dy
                 rz_ += fw * dz
-        tx = tcx + rx_
-        ty = tcy + ry_
-        tz = tcz + rz_
+        tx = tcx + rx_ + ex
+        ty = tcy + ry_ + ey
+        tz = tcz + rz_ + ez
         tn = tx * nx + ty * ny + tz * nz
         wx = (wx + hj * (tx - tn * nx)) * inv
         wy = (wy + hj * (ty - tn * ny)) * inv
@@ -278,6 +281,15 @@ def truth_rows_h(truth, world_from_holder, mpem_to_world, p_h: np.ndarray
     df = np.concatenate([g_h, np.zeros((g_h.shape[0], 6, 3))], axis=1)
     df0 = np.concatenate([g0_h, np.zeros((6, 3))], axis=0)
     return f, f0, df, df0
+
+
+def truth_field_w(truth, mpem_to_world, p_w: np.ndarray, currents_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true field b (3,) T and gradient 5-vector g (5,) T/m at ``p_w`` (m, W) for effective
+    currents (A): the truth model ``truth`` in its frame M, rotated into W."""
+    b_m, g_m = truth.field(mpem_to_world.inverse().apply(p_w), currents_a)
+    r = mpem_to_world.rotation
+    g_w = r @ g_m @ r.T
+    return r @ b_m, np.array([g_w[0, 0], g_w[0, 1], g_w[0, 2], g_w[1, 1], g_w[1, 2]])
 
 
 def ramped_travel(v0_m_s: float, v_target_m_s: float, a_max_m_s2: float, h_s: float) -> tuple[float, float]:

@@ -24,6 +24,8 @@ allocates with the shipped calibration), the true lever arm (``twin.tip.lever_m`
 the controller's 10 mm: a different centre of rotation), the vessel's friction and wall
 (``control.twin.physics``, per preset), the delivered-current noise and per-coil offset that the
 readback does not show (``twin.amplifier.output_*``) and the field gain saturation above 40 A.
+Physiological motion (``twin.physiology``, ``control.twin.physiology``; off by default) moves the
+pivot, the rest direction and the holder and adds a pulsatile flow torque, chunk by chunk.
 """
 
 from __future__ import annotations
@@ -50,8 +52,10 @@ from control.twin.physics import (
     ou_step,
     ramped_travel,
     tip_chunk,
+    truth_field_w,
     truth_rows_h,
 )
+from control.twin.physiology import PhysioClock, PhysioSample, chunk_disturbance
 from control.twin.vessel import VesselPath, VesselTree, rotation_between
 
 CHUNK_STEPS = 10
@@ -124,6 +128,9 @@ class TwinSystem:
         self._mpem_to_world = cfg.mpem_to_world
         self._world_from_holder = cfg.world_from_holder
         self._cache_p_h: np.ndarray | None = None
+        # Physiological motion (control.twin.physiology; off by default).
+        self._physio = PhysioClock(tw.physiology, seed) if tw.physiology.enabled else None
+        self.physio_now: PhysioSample | None = None
 
         # Vessel and advancer.
         self.vessel = VesselTree.from_config(tw.vessel)
@@ -223,13 +230,6 @@ class TwinSystem:
 
     # --- one chunk of substeps --------------------------------------------------------------------
 
-    def _coil_fault_indices(self) -> tuple[int | None, int | None]:
-        f, s = self.faults.amplifier_fault_coil, self.faults.stuck_coil
-        for name, v in (("amplifier_fault_coil", f), ("stuck_coil", s)):
-            if v is not None and not (0 <= int(v) < self.n_coils):
-                raise ValueError(f"fault knob {name} = {v} is not a coil index (0..{self.n_coils - 1})")
-        return (None if f is None else int(f)), (None if s is None else int(s))
-
     def _field_per_amp_h(self, p_h: np.ndarray) -> None:
         """Evaluate and cache the truth model's per-ampere field/gradient and offset at p (H)."""
         self._cache_p_h = p_h.copy()
@@ -237,11 +237,13 @@ class TwinSystem:
             self.truth, self._world_from_holder, self._mpem_to_world, p_h)
 
     def _chunk(self, n: int, ramp: bool, switch: tuple[int, list[float]] | None) -> None:
-        fault, stuck = self._coil_fault_indices()
+        fault, stuck = self.faults.coil_indices(self.n_coils)
         lev = self._tip.lever_m
-        piv = self._pivot_list
+        piv, rest, tau_ext, dh = self._pivot_list, self._rest_list, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        if self._physio is not None:
+            piv, rest, tau_ext, dh = self._physio_chunk(n)
         nx, ny, nz = self._n
-        p_h = [piv[0] + lev * nx, piv[1] + lev * ny, piv[2] + lev * nz]
+        p_h = [piv[0] + lev * nx + dh[0], piv[1] + lev * ny + dh[1], piv[2] + lev * nz + dh[2]]
         c = self._cache_p_h
         if c is None or math.dist(p_h, c) > self.cfg.twin.field_cache_tol_m:
             self._field_per_amp_h(np.asarray(p_h))
@@ -256,13 +258,23 @@ class TwinSystem:
         field_rows = (cur @ f_c + f_0).tolist()
         if self._contact is not None:
             self._step_friction_level(n * self.dt_s)
-        rows, tau = tip_chunk(self._tip, self._n, self._omega, self._rest_list, field_rows, piv, self._k,
-                              self._contact)
+        rows, tau = tip_chunk(self._tip, self._n, self._omega, rest, field_rows, piv, self._k,
+                              self._contact, tau_ext)
         self._tau_h = tau
         self._k += n
         self._record(rows)
         if self._v_m_s != 0.0 or self._v_target_m_s != 0.0:
             self._advance_advancer(n * self.dt_s)
+
+    def _physio_chunk(self, n: int) -> tuple[list[float], list[float], tuple[float, float, float], np.ndarray]:
+        """Pivot, rest, flow torque for the next ``n`` substeps (disturbance at their middle), holder shift in H."""
+        s = self.physio_now = self._physio.sample((self._k + 0.5 * n) * self.dt_s)
+        piv, rest, tan, tau = chunk_disturbance(
+            s, self._pivot_h, self._rest_h, self._tangent_h, self._n, self._physio.cfg, self._tip.lever_m,
+            self._magnet_radius_m * 2.0, self.cfg.tip.magnet_length_m)
+        if self._contact is not None:
+            self._contact.tangent_h = tan
+        return piv, rest, tau, self._world_from_holder.rotation.T @ s.holder_translation_w_m
 
     def _delivered(self, cur: np.ndarray, fault: int | None) -> np.ndarray:
         """Delivered currents (n, C) A: the regulated ones plus the per-coil offset and white
@@ -288,7 +300,7 @@ class TwinSystem:
     def _update_pivot(self) -> None:
         self._pivot_h = self._path.point_at(self._s_m)
         self._pivot_list = self._pivot_h.tolist()
-        tangent = self._path.tangent_at(self._s_m)
+        tangent = self._tangent_h = self._path.tangent_at(self._s_m)
         self._rest_h = rotation_between(np.array([0.0, 0.0, 1.0]), tangent) @ self._rest_local
         self._rest_list = self._rest_h.tolist()
         if getattr(self, "_contact", None) is not None:
@@ -350,8 +362,11 @@ class TwinSystem:
 
     @property
     def world_from_holder(self) -> RigidTransform:
-        """The TRUE holder pose (what motion capture sees)."""
-        return self._world_from_holder
+        """The TRUE holder pose (what motion capture sees; moved by physiological motion)."""
+        if self.physio_now is None:
+            return self._world_from_holder
+        t = self._world_from_holder
+        return RigidTransform(t.rotation, t.translation_m + self.physio_now.holder_translation_w_m)
 
     def set_world_from_holder(self, t: RigidTransform) -> None:
         self._world_from_holder = t
@@ -410,7 +425,7 @@ class TwinSystem:
 
     def true_tip_pose_w(self) -> tuple[np.ndarray, np.ndarray]:
         """Magnet centre (3,) m and dipole axis n (3,) in W, now."""
-        t = self._world_from_holder
+        t = self.world_from_holder
         return t.apply(self.magnet_position_h()), t.apply_vector(np.asarray(self._n))
 
     def true_tip_angles_rad(self) -> tuple[float, float]:
@@ -439,15 +454,9 @@ class TwinSystem:
     def true_field_at_tip(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact true field b (3,) T and gradient 5-vector g (5,) T/m at the magnet, in W
         (truth model at the effective delivered currents, field offset included)."""
-        p_w, _ = self.true_tip_pose_w()
-        t = self._mpem_to_world
-        p_m = t.inverse().apply(p_w)
         amp = self.cfg.twin.amplifier
         eff = effective_current_a(self.delivered_currents_a(), amp.saturation_knee_a, amp.saturation_width_a)
-        b_m, g_m = self.truth.field(p_m, eff)
-        r = t.rotation
-        g_w = r @ g_m @ r.T
-        return r @ b_m, np.array([g_w[0, 0], g_w[0, 1], g_w[0, 2], g_w[1, 1], g_w[1, 2]])
+        return truth_field_w(self.truth, self._mpem_to_world, self.true_tip_pose_w()[0], eff)
 
     def true_torque_w(self) -> np.ndarray:
         """Effective torque τ_c = m × b + ℓ n × f (N m, W) at the current state, exact."""
@@ -458,7 +467,7 @@ class TwinSystem:
 
     def applied_torque_w(self) -> np.ndarray:
         """τ_c the integrator applied in its last substep (cached field), N m in W."""
-        return self._world_from_holder.apply_vector(np.asarray(self._tau_h))
+        return self.world_from_holder.apply_vector(np.asarray(self._tau_h))
 
     def rest_direction_h(self) -> np.ndarray:
         return self._rest_h.copy()
@@ -482,8 +491,8 @@ class TwinSystem:
     def vessel_mesh_w(self) -> tuple[np.ndarray, np.ndarray]:
         """The phantom's tube mesh: vertices (V, 3) m in W, faces (F, 3)."""
         v, f = self.vessel.tube_mesh()
-        return self._world_from_holder.apply(v), f
+        return self.world_from_holder.apply(v), f
 
     def markers_w(self) -> np.ndarray:
         """True marker positions (K, 3) m in W."""
-        return self._world_from_holder.apply(np.asarray(self.cfg.twin.mocap.markers_h_m, dtype=float))
+        return self.world_from_holder.apply(np.asarray(self.cfg.twin.mocap.markers_h_m, dtype=float))

@@ -24,6 +24,10 @@ def test_presets_validate() -> None:
     {"name": "x", "current_limit_a": float("nan")},
     {"name": "x", "bogus": 1},
     {"name": "../etc"},
+    {"name": "x", "realtime": True, "physiology": {"enabled": True}},      # the batch twin's physiology
+    {"name": "x", "realtime": True, "repetitive": {"period_source": "estimated"}},
+    {"name": "x", "physiology": {"enabled": True, "heart_rate_bpm": 500}},
+    {"name": "x", "repetitive": {"period_source": "guessed"}},
 ])
 def test_bad_specs_rejected(bad: dict) -> None:
     with pytest.raises(ValidationError):
@@ -32,3 +36,14 @@ def test_bad_specs_rejected(bad: dict) -> None:
 
 def test_realtime_spec_without_batch_fields_is_fine() -> None:
     assert TrialSpec.model_validate({"name": "live", "realtime": True, "duration_s": 3}).realtime
+
+
+def test_physiology_and_period_source_reach_the_batch_config() -> None:
+    from control.trials import spec_config
+
+    spec = load_spec("config/trials/physio_cerebral.yaml")
+    cfg = spec_config(spec)
+    assert cfg.twin.physiology.enabled and cfg.twin.physiology.heart_rate_bpm == 72.0
+    assert cfg.controllers.repetitive.period_source == "estimated"
+    plain = spec_config(load_spec("config/trials/alpha_437mm.yaml"))
+    assert not plain.twin.physiology.enabled and plain.controllers.repetitive.period_source == "reference"

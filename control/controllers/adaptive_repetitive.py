@@ -1,0 +1,215 @@
+"""Repetitive control on an estimated disturbance period (docs/architecture.md §4,
+"Physiological disturbance rejection"; the paper's outlook: repetitive control as a basis for
+the automatic rejection of physiological disturbances).
+
+The paper's law (``control.controllers.repetitive``) learns over the period of a reference it
+was given.  A heartbeat's period is not given and not constant, so here:
+
+- the period T̂ comes from ``PeriodEstimator`` fed with the measured motion of the vessel: the
+  centre of rotation ``C = p − ℓ n`` (m, W; ``estimate.signal: pivot``, the default) from the
+  tip pose, which the controller does not move (it turns the tip about C), so the estimate
+  neither fades as the correction takes over nor follows the correction's own period.  Or
+  (``estimate.signal: disturbance``, for a disturbance that turns the tip without moving the
+  vessel) with the equivalent input disturbance
+  ``d̂ = G⁻¹ y − u`` (N m, per channel; α with τ_By, β with τ_Bx): the identified plant
+  ``G = K ω0² / (s² + 2Dω0 s + ω0²) e^{−sT_d}`` (paper Eq. guidewire_identified_model) inverted
+  on the estimated angle, ``G⁻¹ y = (y + 2D ẏ/ω0 + ÿ/ω0²) / K``, minus the command ``T_d``
+  earlier: the disturbance torque whichever law cancels it, but a plant-gain error leaks part of
+  the correction into it (on the twin, whose true field and lever differ from the controller's,
+  the estimate then settles ≈ 3 % short of the heart period; the commanded torque alone, worse,
+  would let a wrong T̂ confirm itself);
+- the memory is indexed by a phase φ ∈ [0, 1) that advances by ``dt / T̂`` each period
+  (``PhaseLearner``), so a drifting T̂ stretches the learned waveform instead of shifting it;
+  ``M = round(T̂ / dt)`` bins at lock, resampled when T̂ moves more than 10 % from M dt;
+- the learning update is the paper's: ``u[(i − d) mod M] += k_rc k_p e[i]``, d the phase lead
+  in bins (``lead / T̂ · M``), the zero-phase Q-filter once per cycle, on the error less its
+  running mean over about a period; the memory is kept zero-mean (it rejects the periodic part,
+  the static error is the feedback's: a static error learned through bins that a drifting T̂
+  visits unevenly would come back as a comb of spikes);
+- compensation is engaged only while the estimator is locked; losing lock stops applying and
+  learning, and the memory is kept for a re-lock within 10 % of its period (else forgotten).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.controllers.attitude import ReducedAttitudeController
+from control.controllers.base import Controller, ControlOutput, ControlState
+from control.controllers.period_estimator import PeriodEstimateConfig, PeriodEstimator
+from control.controllers.repetitive import q_filter
+
+RESAMPLE_REL = 0.10
+
+
+class PhaseLearner:
+    """A periodic correction store indexed by phase (no units of its own; ``gain`` sets them)."""
+
+    def __init__(self, n_channels: int, m_bins: int, window: int) -> None:
+        if m_bins < 2:
+            raise ValueError(f"a phase learner needs at least 2 bins, got {m_bins}")
+        if window < 1 or window % 2 == 0:
+            raise ValueError(f"Q-filter window must be an odd integer >= 1, got {window}")
+        self.m = int(m_bins)
+        self.window = int(window)
+        self.u = np.zeros((int(n_channels), self.m))
+        self.phase = 0.0
+        self.cycle_index = 0
+        self.sample_index = 0
+
+    def resample(self, m_bins: int) -> None:
+        """Keep the learned waveform over a new number of bins (linear, periodic)."""
+        if m_bins == self.m:
+            return
+        old = np.arange(self.m + 1) / self.m
+        new = np.arange(m_bins) / m_bins
+        self.u = np.stack([np.interp(new, old, np.append(row, row[0])) for row in self.u])
+        self.m = int(m_bins)
+
+    def step(self, dt_s: float, period_s: float, error: np.ndarray, gain: float, lead_s: float,
+             learn: bool = True) -> np.ndarray:
+        """The correction to apply now (the bin at the phase); then learn ``gain · error`` over
+        the bins this period's phase interval [φ, φ + dt/T) covers, each weighted by the part of
+        it covered (so every bin learns once per cycle whatever T̂ is), ``lead_s`` earlier, and
+        advance the phase (on every wrap: the Q-filter, and the memory's mean removed)."""
+        b0 = self.phase * self.m
+        i = min(int(b0), self.m - 1)
+        self.sample_index = i
+        out = self.u[:, i].copy()
+        b1 = b0 + dt_s / period_s * self.m
+        if learn:
+            d = round(lead_s / period_s * self.m)
+            e = gain * np.asarray(error, dtype=float)
+            j = int(b0)
+            while j < b1:
+                w = min(b1, j + 1.0) - max(b0, float(j))
+                if w > 0.0:
+                    self.u[:, (j - d) % self.m] += w * e
+                j += 1
+        self.phase = b1 / self.m
+        if self.phase >= 1.0:
+            self.phase -= np.floor(self.phase)
+            self.u = q_filter(self.u, self.window)
+            self.u -= self.u.mean(axis=1, keepdims=True)
+            self.cycle_index += 1
+        return out
+
+
+class AdaptiveRepetitiveController(Controller):
+    """Reduced-attitude PD plus a correction learned over the ESTIMATED disturbance period
+    (module docstring).  Channels and units as ``RepetitiveController``: α → τ_By, β → τ_Bx,
+    ``gain`` relative to k_p."""
+
+    name = "repetitive"
+
+    def __init__(self, inner: ReducedAttitudeController, dt_s: float, gain: float, lead_s: float, window: int,
+                 plant: tuple[float, float, float, float], estimate: PeriodEstimateConfig | None = None,
+                 lever_m: float = 0.01) -> None:
+        """``plant`` = (K rad/(N m), f0 Hz, D, T_d s): the identified plant of the run, T_d from
+        the command to the (latency-compensated) estimated angle."""
+        if not (np.isfinite(gain) and gain >= 0.0):
+            raise ValueError(f"repetitive gain must be finite and >= 0, got {gain}")
+        if not (np.isfinite(lead_s) and lead_s >= 0.0):
+            raise ValueError(f"lead_s must be finite and >= 0, got {lead_s}")
+        self.inner = inner
+        self.gain = float(gain)
+        self.lead_s = float(lead_s)
+        self.window = int(window)
+        self.dt_s = float(dt_s)
+        est = estimate or PeriodEstimateConfig()
+        self.signal = est.signal
+        self.lever_m = float(lever_m)
+        self.estimator = PeriodEstimator(est, dt_s, 3 if est.signal == "pivot" else 2)
+        k, f0, damping, delay = (float(x) for x in plant)
+        if not (k > 0.0 and f0 > 0.0 and damping > 0.0 and delay >= 0.0):
+            raise ValueError(f"plant (K, f0, D, T_d) must be positive, got {plant}")
+        w0 = 2.0 * np.pi * f0
+        self._inv = (1.0 / k, 2.0 * damping / (w0 * k), 1.0 / (w0 * w0 * k))
+        self._u_hist = np.zeros((max(1, round(delay / self.dt_s)) + 1, 2))   # (τx, τy) ring
+        self._rate_last: np.ndarray | None = None
+        self._e_mean: np.ndarray | None = None
+        self.learner: PhaseLearner | None = None
+        self._learner_period_s: float | None = None
+        self._was_locked = False
+
+    # --- what the telemetry shows -----------------------------------------------------------------
+    @property
+    def period_s(self) -> float | None:
+        """The estimated disturbance period (s) while locked, else None."""
+        return self.estimator.period_s if self.estimator.locked else None
+
+    @property
+    def engaged(self) -> bool:
+        """Compensation is applied (the estimator is locked and the learner runs)."""
+        return self.estimator.locked and self.learner is not None
+
+    @property
+    def cycle_index(self) -> int:
+        return 0 if self.learner is None else self.learner.cycle_index
+
+    def set_reference(self, period_s: float | None = None, t0_s: float | None = None) -> None:
+        """A new setpoint: forget the learned correction (the period estimate is the
+        disturbance's, it stays); ``period_s`` is not used (the period is estimated)."""
+        self.learner, self._learner_period_s = None, None
+        self.inner.reset()
+
+    def reset(self) -> None:
+        self.learner, self._learner_period_s = None, None
+        self.estimator.reset()
+        self._u_hist[:] = 0.0
+        self._rate_last = None
+        self._e_mean = None
+        self.inner.reset()
+
+    def disturbance_nm(self, state: ControlState, tau_nm: np.ndarray) -> np.ndarray:
+        """The equivalent input disturbance (τx, τy) N m of this period (module docstring);
+        ``tau_nm`` is this period's command, which acts T_d later."""
+        y = np.array([state.beta_rad, state.alpha_rad])
+        rate = np.array([state.beta_rate_rad_s, state.alpha_rate_rad_s])
+        acc = np.zeros(2) if self._rate_last is None else (rate - self._rate_last) / self.dt_s
+        self._rate_last = rate
+        a0, a1, a2 = self._inv
+        u_then = self._u_hist[0].copy()
+        self._u_hist = np.roll(self._u_hist, -1, axis=0)
+        self._u_hist[-1] = tau_nm
+        return a0 * y + a1 * rate + a2 * acc - u_then
+
+    def _learner_for(self, period_s: float) -> PhaseLearner:
+        """The learner for the locked period: made at lock (or at a re-lock more than 10 % from
+        the kept memory's period), resampled as the period drifts more than 10 % while locked."""
+        m = max(2, round(period_s / self.dt_s))
+        rel = None if self._learner_period_s is None else abs(period_s / self._learner_period_s - 1.0)
+        if self.learner is None or rel is None or (rel > RESAMPLE_REL and not self._was_locked):
+            self.learner = PhaseLearner(2, m, self.window)
+            self._learner_period_s = period_s
+        elif rel > RESAMPLE_REL:
+            self.learner.resample(m)
+            self._learner_period_s = period_s
+        return self.learner
+
+    def step(self, state: ControlState, dt_s: float) -> ControlOutput:
+        tau_fb = self.inner.torque(state)
+        e = np.array([state.alpha_ref_rad - state.alpha_rad, state.beta_ref_rad - state.beta_rad])
+        period = self.period_s
+        # the error's slow part (running mean over about a period) is the feedback's: learn the rest
+        tau_m = period if period is not None else self.estimator.cfg.period_max_s
+        a = min(1.0, self.dt_s / tau_m)
+        self._e_mean = e.copy() if self._e_mean is None else self._e_mean + a * (e - self._e_mean)
+        u = np.zeros(2)
+        if period is not None:   # locked: apply and learn; unlocked: neither (the memory is kept)
+            ln = self._learner_for(period)
+            u = ln.step(self.dt_s, period, e - self._e_mean, self.gain * self.inner.kp_nm_per_rad, self.lead_s,
+                        learn=state.pose_valid)
+        self._was_locked = period is not None
+        tau_rc = np.array([u[1], u[0]])  # (τx, τy) = (β correction, α correction)
+        tau = tau_fb + tau_rc
+        d = self.disturbance_nm(state, tau)
+        self.estimator.push(state.p_w_m - self.lever_m * state.n_w if self.signal == "pivot" else d)
+        return ControlOutput(
+            tau_body_nm=tau, b_sp_w_t=None,
+            info={"tau_fb_nm": tau_fb, "tau_rc_nm": tau_rc, "rc_cycle": self.cycle_index,
+                  "rc_period_est_s": self.estimator.last_estimate_s, "rc_period_score": self.estimator.score},
+        )
+
+
+__all__ = ["AdaptiveRepetitiveController", "PhaseLearner"]
