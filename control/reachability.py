@@ -37,10 +37,15 @@ import numpy as np
 
 from control.frames import body_rotation, cross3, n_from_angles
 
-__all__ = ["Reach", "SetpointReach", "body_polar_angles_rad", "clip_to_headroom_nm", "headroom_fraction",
-           "holding_torque_body_nm", "polygon_radius_nm", "setpoint_reach"]
+__all__ = ["HOLD_AVERAGE_S", "Reach", "SetpointReach", "average_holding_torque_nm", "body_polar_angles_rad",
+           "clip_to_headroom_nm", "headroom_fraction", "holding_torque_body_nm", "polygon_radius_nm",
+           "setpoint_reach"]
 
 Reach = Literal["pinv", "constrained", "unreachable"]
+# Time constant (s) of the average of the realised torque that stands for τ_now (web/js/headroom.js
+# HOLD_AVERAGE_S is the same number): long against the plant's transients (13 Hz, D 0.5 in the
+# vessel), short against an operator's steering.
+HOLD_AVERAGE_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,19 @@ def clip_to_headroom_nm(tau_body_nm: np.ndarray, angles_rad: np.ndarray, radii_n
     tau = np.asarray(tau_body_nm, dtype=float)[:2]
     f = headroom_fraction(tau, angles_rad, radii_nm)
     return tau.copy() if f <= 1.0 else (np.zeros(2) if math.isinf(f) else tau / f)
+
+
+def average_holding_torque_nm(prev_nm: np.ndarray | None, cmd_body_nm: np.ndarray, dt_s: float,
+                              angles_rad: np.ndarray, radii_nm: np.ndarray,
+                              tau_s: float = HOLD_AVERAGE_S) -> np.ndarray:
+    """One step of τ_now's exponential average (2,) N m: the realised torque
+    ``clip_to_headroom_nm(cmd)`` weighted ``1 − exp(−dt/τ)`` (the first sample taken as is)."""
+    r = clip_to_headroom_nm(cmd_body_nm, angles_rad, radii_nm)
+    if prev_nm is None:
+        return r
+    w = 1.0 - math.exp(-max(0.0, float(dt_s)) / tau_s)
+    p = np.asarray(prev_nm, dtype=float)
+    return p + w * (r - p)
 
 
 def holding_torque_body_nm(alpha_rad: float, beta_rad: float, alpha_sp_rad: float, beta_sp_rad: float,

@@ -21,6 +21,7 @@ from control.frames import body_rotation, n_from_angles
 from control.headroom import headroom_at_pose
 from control.magnetics import MpemModel
 from control.reachability import (
+    average_holding_torque_nm,
     body_polar_angles_rad,
     clip_to_headroom_nm,
     headroom_fraction,
@@ -178,3 +179,16 @@ def test_setpoint_classes() -> None:
     held = setpoint_reach(0.0, 0.0, math.degrees(0.03), 0.0, r_wh, [0.0, 1.5e-6], k, dirs, np.full(36, 2e-6),
                           np.full(36, 1e-6))
     assert held.reach == "unreachable"
+
+
+def test_average_holding_torque_steps() -> None:
+    """The first sample as is (clipped), then the exponential weight 1 − e^{−dt/τ}: after one
+    time constant 63.2 % of a step; never beyond the headroom."""
+    ang = np.arange(36) * math.pi / 18
+    rad = np.full(36, 2e-6)
+    first = average_holding_torque_nm(None, [5e-6, 0.0], 0.01, ang, rad)
+    assert first == pytest.approx([2e-6, 0.0], rel=1e-12)
+    tau = first
+    for _ in range(25):             # 25 × 10 ms = one time constant of 0.25 s
+        tau = average_holding_torque_nm(tau, [0.0, 0.0], 0.01, ang, rad)
+    assert tau[0] == pytest.approx(2e-6 * math.exp(-1.0), rel=1e-9)

@@ -126,6 +126,53 @@ def colour_pixels(png: bytes, rgb: tuple[int, int, int], tol: int = 40) -> int:
     return int((np.abs(a - np.array(rgb)).max(axis=2) <= tol).sum())
 
 
+def test_page_rule_matches_control_reachability(console: Console) -> None:
+    """web/js/headroom.js + steer.js against control/reachability.py on 300 random cases
+    (holder rotation, pose, setpoint, jittered headroom directions and radii, τ_now, K):
+    the same holding torque, fractions, class and clipped torque."""
+    from control.reachability import clip_to_headroom_nm
+
+    rng = np.random.default_rng(18)
+    cases = []
+    for _ in range(300):
+        q, _r = np.linalg.qr(rng.normal(size=(3, 3)))
+        rot = q * np.sign(np.linalg.det(q))
+        a, b = rng.uniform(-0.5, 0.5, 2)
+        rwb = body_rotation(a, b, rot)
+        th = np.arange(36) * math.pi / 18 + rng.uniform(-0.03, 0.03, 36)
+        dirs = np.cos(th)[:, None] * rwb[:, 0] + np.sin(th)[:, None] * rwb[:, 1]
+        rc = rng.uniform(0.5e-6, 5e-6, 36)
+        cases.append({"rot": rot.tolist(), "k": float(10 ** rng.uniform(4, 6)),
+                      "sp": np.degrees(rng.uniform(-0.6, 0.6, 2)).tolist(), "tau": rng.uniform(-3e-6, 3e-6, 2).tolist(),
+                      "frame": {"tip": {"alpha_deg": math.degrees(a), "beta_deg": math.degrees(b)},
+                                "headroom": {"t": 0.0, "directions_w": dirs.tolist(), "torque_max_nm": rc.tolist(),
+                                             "torque_max_pinv_nm": (rc * rng.uniform(0.7, 1.0, 36)).tolist()}}})
+    got = console.page.evaluate("""async (cases) => {
+        const h = await import('/js/headroom.js');
+        const st = await import('/js/steer.js');
+        return cases.map((c) => {
+            const hb = h.headroomBody(c.frame, c.rot);
+            return { r: st.setpointReach(c.frame, hb, c.rot, c.k, c.sp[0], c.sp[1], c.tau),
+                     clip: h.clipToHeadroom(c.tau, hb.angles, hb.rc) };
+        });
+    }""", cases)
+    classes = set()
+    for c, g in zip(cases, got, strict=True):
+        fr, hr = c["frame"], c["frame"]["headroom"]
+        rot = np.array(c["rot"])
+        py = setpoint_reach(fr["tip"]["alpha_deg"], fr["tip"]["beta_deg"], *c["sp"], rot, np.array(c["tau"]), c["k"],
+                            np.array(hr["directions_w"]), np.array(hr["torque_max_nm"]),
+                            np.array(hr["torque_max_pinv_nm"]))
+        assert np.allclose(g["r"]["torque"], py.torque_body_nm, rtol=1e-9, atol=1e-20)
+        assert g["r"]["fraction"] == pytest.approx(py.fraction, rel=1e-9)
+        assert g["r"]["fractionPinv"] == pytest.approx(py.fraction_pinv, rel=1e-9)
+        assert g["r"]["reach"] == py.reach
+        ang, rc, _ = python_body(fr, rot)
+        assert np.allclose(g["clip"], clip_to_headroom_nm(np.array(c["tau"]), ang, rc), rtol=1e-9, atol=1e-20)
+        classes.add(py.reach)
+    assert classes == {"pinv", "constrained", "unreachable"}
+
+
 def test_headroom_outline_in_the_body_frame(console: Console, vessel: Server) -> None:
     """The page's body-frame headroom is control.reachability's on the same frame (angles and
     radii), at the loop's body polar angles 0°, 10°, …; both outlines are drawn on the stick;
