@@ -68,6 +68,15 @@ def window_stats(frames: list[tuple[float, dict]], t0: float, t1: float, period_
     solve_all = [a["solve_us"] for a in alloc if a.get("method", "none") != "none" and "solve_us" in a]
     solve_con = [a["solve_us"] for a in alloc if a.get("active_constraint") and "solve_us" in a]
     seqs = [f["seq"] for f in sel]
+    # the age of each new valid capture at the first period that had it (camera latency + lateness)
+    fresh_age_ms, last_cap = [], None
+    for f in sel:
+        tip = f.get("tip") or {}
+        cap = tip.get("meas_t")
+        if cap is not None and cap != last_cap and tip.get("age_ms") is not None:
+            if last_cap is not None:
+                fresh_age_ms.append(tip["age_ms"])
+            last_cap = cap
     gaps_s = np.diff([f["t"] for f in sel]) if len(sel) > 1 else np.zeros(0)
     return {
         "periods": len(sel),
@@ -78,6 +87,7 @@ def window_stats(frames: list[tuple[float, dict]], t0: float, t1: float, period_
         "period_error_ms": pct([x["period_error_ms"] for x in tim if "period_error_ms" in x]),
         "sections_us": {k: pct(v, (50, 99)) for k, v in sections.items()},
         "allocation_solve_us": pct(solve_all, (50, 99, 100)),
+        "pose_age_at_delivery_ms": pct(fresh_age_ms, (50, 99, 100)),
         "constrained_solve_us": pct(solve_con, (50, 99, 100)),
         "states": states,
         "faults_seen": sorted({x.get("code") for f in sel for x in f.get("faults") or ()}),
@@ -144,7 +154,17 @@ def one_run(pose_source: str, overlays: list | None, budget_s: float, web_s: flo
         "budget": {**window_stats(frames, *budget.pop("window")), **budget, "cpu_cores": cpu_budget},
         "web_load": {**window_stats(frames, *web.pop("window")), **web, "cpu_cores": cpu_web},
         "loop_scheduling": health["loop"]["stats"].get("scheduling", "?"),
+        "camera_latency_ms": _camera_latency_s(overlays) * 1e3,
     }
+
+
+def _camera_latency_s(overlays: list | None) -> float:
+    """The twin cameras' configured latency (s) for this configuration."""
+    from control.config import config_from_dict, load_config_dict
+
+    cfg = config_from_dict(load_config_dict(overlays))
+    lat = cfg.twin.cameras.latency_s
+    return float(cfg.cameras.latency_s if lat is None else lat)
 
 
 def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
@@ -166,6 +186,8 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
         f"{tag} period error p50/p99/max {_tri(b['period_error_ms'])} ms, floor p99 {fp99:.3f} ms "
         f"(target p99 ≤ {tp} ms: {period_verdict(b['period_error_ms']['p99'], fp99, tp)})",
         f"{tag} sections p50/p99 µs: {sec}",
+        f"{tag} pose age when first used p50/p99/max {_tri(b['pose_age_at_delivery_ms'])} ms"
+        f" (configured camera latency {run['camera_latency_ms']:g} ms; a frame is never taken early)",
         f"{tag} allocate p99 {alloc['p99']:.0f} µs (target ≤ {ta:g} µs: {verdict(alloc['p99'], ta)});"
         f" constrained solves {con['n']}" + (f", p99 {con['p99']:.0f} µs" if con["n"] else ""),
         f"{tag} states {b['states']}; faults {b['faults_seen'] or 'none'}; gaps that would stall-fault by default"

@@ -54,9 +54,11 @@ cameras:
   # ones are the twin's: two roughly orthogonal views, 0.30/0.32 m from the holder origin.
   type: twin
   rate_hz: 100.0                 # 100 Hz, or 15 Hz (clinical fluoroscopy rate)
-  latency_s: 0.015               # capture (mid-exposure) -> frame delivered to the tracker (hardware
-                                 # drivers; the twin's cameras take twin.cameras.latency_s, by default
-                                 # the preset's delay budget: control/twin/system.py delay_budget)
+  latency_s: 0.004               # capture (mid-exposure) -> frame delivered to the tracker: a USB3
+                                 # camera's readout + transfer, and what the paper's identified
+                                 # T_d = 15 ms (water) leaves after the 5 ms command hold and the
+                                 # 6.5 ms amplifier (control/twin/delays.py). The twin's cameras
+                                 # deliver after it too (unless twin.cameras.latency_s is set).
   left:
     width: 1440
     height: 1080
@@ -165,14 +167,15 @@ controllers:
   # `emns tune` prints the design; a number here (or in a trial spec) overrides the rule.
   plant: null                    # entry of `plants` to design from; null: the twin preset of the run
   plants:                        # G(s) = exp(-s T_d) K w0^2 / (s^2 + 2 D w0 s + w0^2), at 100 Hz pose
-    air:    {K_rad_per_nm: 9.8e5, f0_hz: 4.8, damping: 0.035, delay_s: 0.048, pose_latency_s: 0.030,
+                                 # pose_latency_s: the cameras' (cameras.latency_s) within T_d
+    air:    {K_rad_per_nm: 9.8e5, f0_hz: 4.8, damping: 0.035, delay_s: 0.048, pose_latency_s: 0.004,
              pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (air)"}
-    water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015, pose_latency_s: 0.0,
+    water:  {K_rad_per_nm: 8.3e5, f0_hz: 2.9, damping: 0.40, delay_s: 0.015, pose_latency_s: 0.004,
              pose_rate_hz: 100.0, source: "paper Fig. sysid_beta (water)"}
     # vessel: the paper states no fit; multisine on the realistic twin (alpha, 437 mm, 2e-7 N m RMS,
     # M = 6, 4 kept periods): K = 4.03e4 +- 26, f0 = 12.27 +- 0.03 Hz, D = 0.517 +- 0.001,
     # T_d = 13.4 +- 0.07 ms, median sigma_nl/sigma_n = 1.05
-    vessel: {K_rad_per_nm: 4.03e4, f0_hz: 12.27, damping: 0.517, delay_s: 0.0134, pose_latency_s: 0.0,
+    vessel: {K_rad_per_nm: 4.03e4, f0_hz: 12.27, damping: 0.517, delay_s: 0.0134, pose_latency_s: 0.004,
              pose_rate_hz: 100.0, source: "identified on the twin (multisine, alpha, 437 mm)"}
   design:
     phase_margin_deg: 45.0
@@ -215,11 +218,14 @@ twin:
   history_s: 2.0                 # true-pose ring buffer (cameras render past capture times)
   field_cache_tol_m: 0.0005      # re-evaluate the per-ampere field when the magnet moved this far
   amplifier:
-    # Second-order current loop (damping 1/sqrt 2): -3 dB at 24.5 Hz for small signals (5 A);
-    # di/dt limited by the bus voltage through the coil (L di/dt = v - R i), so the bandwidth
-    # drops above ~15 A amplitude; equivalent low-frequency delay 2 zeta / omega_n = 9.2 ms.
+    # Closed current loop, -3 dB at 24.5 Hz for small signals (5 A, the paper); di/dt limited by
+    # the bus voltage through the coil (L di/dt = v - R i), so the bandwidth drops above ~15 A
+    # amplitude. order 1 (a PI loop on the coil): equivalent low-frequency delay 1/omega_c = 6.5 ms;
+    # order 2 (Butterworth, damping 1/sqrt 2): 2 zeta / omega_n = 9.2 ms, which would leave the
+    # camera ~1 ms of the identified T_d = 15 ms (water) (control/twin/amplifier.py).
     bandwidth_hz: 24.5
-    damping_ratio: 0.7071067811865476
+    order: 1
+    damping_ratio: 0.7071067811865476   # order 2 only
     inductance_h: 0.15
     bus_voltage_v: 400.0
     output_limit_a: 45.0
@@ -235,7 +241,7 @@ twin:
     # 45 A acts like 43.6 A (-3.1 %).
     saturation_knee_a: 40.0
     saturation_width_a: 4.5
-    command_latency_s: null      # null: from the preset's delay budget (control/twin/system.py)
+    command_latency_s: null      # null: what the preset's T_d leaves (control/twin/delays.py)
   tip:
     # the TRUE lever arm from the centre of rotation (the pivot on the centreline) to the magnet
     # centre; the controller assumes tip.lever_m = 10 mm. 12 mm: the magnet's half-length plus the
@@ -270,7 +276,8 @@ twin:
   cameras:
     enabled: true
     rate_hz: null                # null: cameras.rate_hz
-    latency_s: null              # null: from the preset's delay budget
+    latency_s: null              # null: cameras.latency_s (the rest of the preset's T_d is command transport)
+    worker: null                 # render + track in a worker process; null: in real time yes, batch no
   mocap:
     markers_h_m: [[0.03, 0.02, -0.20], [-0.03, 0.025, -0.18], [0.0, -0.035, -0.16],
                   [0.025, -0.01, -0.12], [-0.02, 0.0, -0.14]]

@@ -54,21 +54,29 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
     if use_images:
         import cv2
 
-        from control.pose_source import ImagePoseSource
-        from control.tracking.camera_model import StereoCalibration
         from control.tracking.registration import HolderRegistration
-        from control.tracking.tracker import StereoTracker
 
         # OpenCV on one thread: the areas of interest are ~200 × 100 px, where a thread pool costs
         # more than it saves (and the loop process is single-threaded for its scheduling anyway).
         cv2.setNumThreads(1)
-        cams = make_device("cameras", "twin", twin=twin)
-        cams.connect()
         mocap = make_device("mocap", "twin", twin=twin)
         mocap.connect()
-        tracker = StereoTracker(StereoCalibration.from_config(cfg.cameras), cfg.tracking)
         registration = HolderRegistration(np.asarray(cfg.twin.mocap.markers_h_m, dtype=float))
-        pose: PoseSource = ImagePoseSource(cams, tracker, registration, mocap)
+        in_worker = cfg.twin.cameras.worker
+        if realtime if in_worker is None else in_worker:
+            # real time: render and track in their own process, like hardware (docs/architecture.md §5)
+            from control.camera_worker import worker_pose_source
+
+            pose: PoseSource = worker_pose_source(cfg, twin, registration, mocap)
+        else:
+            from control.pose_source import ImagePoseSource
+            from control.tracking.camera_model import StereoCalibration
+            from control.tracking.tracker import StereoTracker
+
+            cams = make_device("cameras", "twin", twin=twin)
+            cams.connect()
+            tracker = StereoTracker(StereoCalibration.from_config(cfg.cameras), cfg.tracking)
+            pose = ImagePoseSource(cams, tracker, registration, mocap)
         closers = [mocap]
     elif cfg.loop.pose_source == "fluoroscopy":
         from control.fluoroscopy.source import FluoroscopyPoseSource

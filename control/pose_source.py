@@ -17,6 +17,8 @@ import numpy as np
 
 from control.frames import RigidTransform
 
+_E_Z = np.array([0.0, 0.0, 1.0])
+
 
 @dataclass(frozen=True)
 class PoseMeasurement:
@@ -40,6 +42,10 @@ class PoseSource(ABC):
     def poll(self, t_s: float) -> PoseMeasurement | None:
         """The newest measurement delivered by ``t_s`` and not returned before, else None."""
 
+    def prepare(self, t_s: float, period_s: float) -> None:  # noqa: B027 - optional hook
+        """Called after the period's write (the loop never waits on it): a source that works
+        ahead (``control.camera_worker``) triggers the exposures due before the next tick."""
+
     def world_from_holder(self) -> RigidTransform | None:
         """The current holder registration (None until known)."""
         return None
@@ -48,32 +54,14 @@ class PoseSource(ABC):
         pass
 
 
-class ImagePoseSource(PoseSource):
-    """Cameras + tracker + motion-capture registration (the paper's pipeline).
+class RegisteredPoseSource(PoseSource):
+    """A tracker's holder-frame measurements registered to W by the motion capture markers."""
 
-    The tracker runs in the loop on the area of interest the cameras read out around the tip it
-    predicts (``StereoTracker.next_windows`` → ``StereoCamera.set_windows``; full frame to
-    re-acquire), so a pair costs one window per view instead of two 1440 × 1080 frames.  Why in
-    the loop and not in a worker: (1) the same code path is the batch path, deterministic in
-    simulated time; (2) a worker thread in the SCHED_FIFO loop process would hold the GIL the
-    loop needs, and a worker process adds a hop per pose; (3) with the twin, the frame can only
-    be rendered once the physics has reached its capture time (at the tick), so an
-    asynchronous renderer delivers at the next tick at the earliest — a frame age of one loop
-    period, which the water/vessel delay budget (T_d = 15 ms = 5 ms hold + 9.2 ms amplifier +
-    1 ms transport − 0.5 ms) has no room for (docs/architecture.md §3, delay budget).
-    """
-
-    def __init__(self, cameras, tracker, registration, mocap=None, mocap_period_s: float = 0.1) -> None:
-        self.cameras = cameras
-        self.tracker = tracker
+    def __init__(self, registration, mocap=None, mocap_period_s: float = 0.1) -> None:
         self.registration = registration
         self.mocap = mocap
-        self.rate_hz = float(cameras.rate_hz)
         self._mocap_period_s = mocap_period_s
         self._next_mocap_s = -np.inf
-        bg = cameras.background()
-        if bg is not None:
-            tracker.set_background(*bg)
 
     def world_from_holder(self) -> RigidTransform | None:
         return self.registration.transform
@@ -86,6 +74,36 @@ class ImagePoseSource(PoseSource):
         if reading.status.ok:
             self.registration.update(reading.markers_w_m)
 
+    def _in_world(self, p_h_m: np.ndarray, n_h: np.ndarray, t_capture_s: float, valid: bool, reason: str,
+                  reprojection_px: float) -> PoseMeasurement:
+        T = self.registration.transform
+        if T is None:
+            return PoseMeasurement(np.zeros(3), _E_Z, t_capture_s, False, "holder not registered", reprojection_px)
+        if not valid:
+            return PoseMeasurement(np.zeros(3), _E_Z, t_capture_s, False, reason, reprojection_px, T)
+        return PoseMeasurement(T.apply(p_h_m), T.apply_vector(n_h), t_capture_s, True, "", reprojection_px, T)
+
+
+class ImagePoseSource(RegisteredPoseSource):
+    """Cameras + tracker + motion-capture registration (the paper's pipeline), in the loop.
+
+    The tracker runs on the area of interest the cameras read out around the tip it predicts
+    (``StereoTracker.next_windows`` → ``StereoCamera.set_windows``; full frame to re-acquire),
+    so a pair costs one window per view instead of two 1440 × 1080 frames.  This is the batch
+    path: deterministic in simulated time, the frame delivered at the tick rendered then from
+    the twin's history at its capture time (the configured latency earlier).  The live loop
+    runs the same cameras and tracker in a worker process (``control.camera_worker``).
+    """
+
+    def __init__(self, cameras, tracker, registration, mocap=None, mocap_period_s: float = 0.1) -> None:
+        super().__init__(registration, mocap, mocap_period_s)
+        self.cameras = cameras
+        self.tracker = tracker
+        self.rate_hz = float(cameras.rate_hz)
+        bg = cameras.background()
+        if bg is not None:
+            tracker.set_background(*bg)
+
     def poll(self, t_s: float) -> PoseMeasurement | None:
         self._refresh_registration(t_s)
         frame = self.cameras.grab(t_s)
@@ -93,14 +111,7 @@ class ImagePoseSource(PoseSource):
             return None
         m = self.tracker.track(frame)
         self.cameras.set_windows(self.tracker.next_windows())
-        T = self.registration.transform
-        if T is None:
-            return PoseMeasurement(np.zeros(3), np.array([0.0, 0.0, 1.0]), m.t_capture_s, False,
-                                   "holder not registered", m.reprojection_px)
-        if not m.valid:
-            return PoseMeasurement(np.zeros(3), np.array([0.0, 0.0, 1.0]), m.t_capture_s, False, m.reason,
-                                   m.reprojection_px, T)
-        return PoseMeasurement(T.apply(m.p_h_m), T.apply_vector(m.n_h), m.t_capture_s, True, "", m.reprojection_px, T)
+        return self._in_world(m.p_h_m, m.n_h, m.t_capture_s, m.valid, m.reason, m.reprojection_px)
 
     def close(self) -> None:
         self.cameras.close()

@@ -64,7 +64,8 @@ class RealTimeRunner:
                     gc.enable()
 
     def _run(self, rt: Runtime, clock, T: float, stop: threading.Event, max_periods: int | None) -> None:
-        t0 = clock.now()
+        # ticks on the clock's k T grid: the cameras' trigger (control.twin.delays.trigger_phase_s) is on it
+        t0 = math.ceil(clock.now() / T) * T
         k = 0
         while not stop.is_set() and (max_periods is None or self.periods < max_periods):
             deadline = t0 + k * T

@@ -348,6 +348,7 @@ class Runtime:
     def _write(self, t: float, sf: Safety) -> Written:
         wrote = self.backend.coils.write(sf.currents_a, t)
         adv = self.backend.advancer.write(sf.advancer_mm_s, t)
+        self.backend.pose.prepare(t, self.period_s)   # exposures before the next tick (never waits)
         self.loop.currents_cmd_a = wrote.applied_a
         self.loop.advancer_cmd_mm_s = adv
         return Written(wrote.applied_a, adv)

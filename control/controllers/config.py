@@ -88,11 +88,11 @@ class DesignConfig(StrictModel):
 
 def _default_plants() -> dict[str, PlantConfig]:
     return {
-        "air": PlantConfig(K_rad_per_nm=9.8e5, f0_hz=4.8, damping=0.035, delay_s=0.048, pose_latency_s=0.030,
+        "air": PlantConfig(K_rad_per_nm=9.8e5, f0_hz=4.8, damping=0.035, delay_s=0.048, pose_latency_s=0.004,
                            source="paper Fig. sysid_beta (air)"),
-        "water": PlantConfig(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015,
+        "water": PlantConfig(K_rad_per_nm=8.3e5, f0_hz=2.9, damping=0.40, delay_s=0.015, pose_latency_s=0.004,
                              source="paper Fig. sysid_beta (water)"),
-        "vessel": PlantConfig(K_rad_per_nm=4.03e4, f0_hz=12.27, damping=0.517, delay_s=0.0134,
+        "vessel": PlantConfig(K_rad_per_nm=4.03e4, f0_hz=12.27, damping=0.517, delay_s=0.0134, pose_latency_s=0.004,
                               source="identified on the twin (multisine, alpha, 437 mm)"),
     }
 

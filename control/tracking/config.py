@@ -129,7 +129,7 @@ class CamerasConfig(StrictModel):
 
     type: str = "twin"                                        # twin | opencv | basler
     rate_hz: float = Field(100.0, gt=0.0, le=1000.0)          # 100 Hz, or 15 Hz (fluoroscopy rate)
-    latency_s: float = Field(0.015, ge=0.0, le=1.0)           # capture (mid-exposure) → delivery
+    latency_s: float = Field(0.004, ge=0.0, le=1.0)           # capture (mid-exposure) → delivery
     left: CameraCalibration = Field(default_factory=_default_left)
     right: CameraCalibration = Field(default_factory=_default_right)
     render: TwinRenderConfig = TwinRenderConfig()

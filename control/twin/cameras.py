@@ -10,7 +10,9 @@ evaluated only in a window around the magnet, composited into a full-size frame 
 bank of precomputed noisy backgrounds (fresh noise is drawn inside the window every frame).
 
 ``TwinStereoCamera`` is the registered ``cameras`` driver ``twin``: frame k is captured at
-``k / rate_hz`` (mid-exposure) and delivered at ``capture + latency_s``; ``grab(t)`` renders the
+``k / rate_hz + phase_s`` (mid-exposure; the twin triggers its cameras ``latency_s`` ahead of
+the loop's tick, ``control.twin.delays.trigger_phase_s``) and delivered at ``capture +
+latency_s``; ``grab(t)`` renders the
 newest delivered frame lazily from ``pose_source(t_capture)``, in the area of interest the
 tracker asked for (``set_windows``; a window render is exactly the crop of the full render).
 Deterministic given the seed.
@@ -309,8 +311,8 @@ class TwinStereoCamera(StereoCamera):
     """The twin's stereo camera device.
 
     ``pose_source(t_s) -> (p_h_m (3,), n_h (3,))``: the TRUE magnet centre and axis direction in
-    the holder frame at a (past) time ``t_s``.  Frame k: captured at ``k / rate_hz`` (mid-exposure),
-    delivered at ``k / rate_hz + latency_s``.  ``grab(t_s)`` returns the newest delivered frame not
+    the holder frame at a (past) time ``t_s``.  Frame k: captured at ``k / rate_hz + phase_s``
+    (mid-exposure), delivered ``latency_s`` later.  ``grab(t_s)`` returns the newest delivered frame not
     yet returned (older undelivered-by-then frames are skipped), rendered from
     ``pose_source(t_capture)`` — in the window set by ``set_windows`` (the area of interest a
     real camera reads out), else the full frame; None if there is none.  Faults
@@ -321,7 +323,7 @@ class TwinStereoCamera(StereoCamera):
 
     def __init__(self, cameras_cfg: CamerasConfig, render_cfg: TwinRenderConfig | None = None,
                  pose_source: PoseSource | None = None, faults: FaultKnobs | None = None, seed: int = 0,
-                 rate_hz: float | None = None, latency_s: float | None = None) -> None:
+                 rate_hz: float | None = None, latency_s: float | None = None, phase_s: float = 0.0) -> None:
         if pose_source is None:
             raise ValueError("TwinStereoCamera needs a pose_source(t_s) -> (p_h_m, n_h)")
         self.cameras_cfg = cameras_cfg
@@ -332,8 +334,9 @@ class TwinStereoCamera(StereoCamera):
         self.seed = int(seed)
         self.rate_hz = float(rate_hz if rate_hz is not None else cameras_cfg.rate_hz)
         self.latency_s = float(latency_s if latency_s is not None else cameras_cfg.latency_s)
-        if self.rate_hz <= 0 or self.latency_s < 0:
-            raise ValueError("rate_hz must be > 0 and latency_s ≥ 0")
+        self.phase_s = float(phase_s)
+        if self.rate_hz <= 0 or self.latency_s < 0 or abs(self.phase_s) * self.rate_hz >= 1.0:
+            raise ValueError("rate_hz must be > 0, latency_s ≥ 0 and |phase_s| < 1 / rate_hz")
         self._renderer: StereoRenderer | None = None
         self._last_k = -1
         self._last_frame: StereoFrame | None = None
@@ -366,11 +369,11 @@ class TwinStereoCamera(StereoCamera):
         self._windows = None if windows is None or (windows[0] is None and windows[1] is None) else windows
 
     def capture_time(self, k: int) -> float:
-        return k / self.rate_hz
+        return k / self.rate_hz + self.phase_s
 
     def newest_capture(self, t_s: float) -> int:
         """Index of the newest capture delivered by ``t_s`` (−1 before the first)."""
-        return int(np.floor((t_s - self.latency_s) * self.rate_hz + 1e-9))
+        return int(np.floor((t_s - self.latency_s - self.phase_s) * self.rate_hz + 1e-9))
 
     def capture(self, k: int, p_h: np.ndarray, n_h: np.ndarray) -> StereoFrame | None:
         """Expose frame k with the magnet at (p_h, n_h) (the true pose at its capture time) and read
@@ -402,7 +405,7 @@ class TwinStereoCamera(StereoCamera):
         self._last_k = k_new
         if self.faults.camera_dropout:
             return None
-        p, n = self.pose_source(self.capture_time(k_new))
+        p, n = self.pose_source(max(self.capture_time(k_new), 0.0))   # before t = 0: the initial pose
         return self.capture(k_new, p, n)
 
     def background(self) -> tuple[np.ndarray, np.ndarray] | None:

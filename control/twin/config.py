@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -109,15 +110,18 @@ class GuidewireConfig(StrictModel):
 class AmplifierConfig(StrictModel):
     """Current amplifiers (Elmo Gold Drum HV on 7.5 Ω coils, paper Sec. Electromagnetic Navigation System).
 
-    A second-order closed current loop (natural frequency = ``bandwidth_hz``, damping ratio
-    1/√2: −3 dB exactly at ``bandwidth_hz`` for small signals), the current's rate of change
+    A closed current loop, −3 dB exactly at ``bandwidth_hz`` for small signals: first order
+    (``order: 1``, a PI loop on the coil, equivalent delay 6.5 ms at 24.5 Hz) or second order
+    (``order: 2``, natural frequency ``bandwidth_hz``, ``damping_ratio`` 1/√2, 9.2 ms; see
+    ``control.twin.amplifier`` for why order 1 is the default), the current's rate of change
     limited by the bus voltage through the coil, ``L di/dt = v − R i``, ``|v| ≤ bus_voltage_v``
     (so the bandwidth drops at large amplitudes), an output current limit and measurement noise.
     Gain saturation of the magnetic field above ``saturation_knee_a`` (see
     ``control.twin.amplifier.effective_current_a``)."""
 
     bandwidth_hz: float = Field(24.5, gt=0.0, le=1000.0)
-    damping_ratio: float = Field(1.0 / math.sqrt(2.0), gt=0.0, le=5.0)
+    order: Literal[1, 2] = 1
+    damping_ratio: float = Field(1.0 / math.sqrt(2.0), gt=0.0, le=5.0)   # order 2 only
     inductance_h: float = Field(0.15, gt=0.0)
     bus_voltage_v: float = Field(400.0, gt=0.0)
     output_limit_a: float = Field(45.0, gt=0.0)
@@ -154,7 +158,10 @@ class TwinCamerasConfig(StrictModel):
 
     enabled: bool = True
     rate_hz: float | None = Field(None, gt=0.0, le=1000.0)   # None: cameras.rate_hz (100 Hz)
-    latency_s: float | None = Field(None, ge=0.0, le=1.0)    # None: from the preset's delay budget
+    latency_s: float | None = Field(None, ge=0.0, le=1.0)    # None: cameras.latency_s
+    # Render and track in a worker process (control/camera_worker.py); None: in real time yes,
+    # in batch no (the in-loop path is the deterministic one).
+    worker: bool | None = None
 
 
 def _default_markers() -> list[tuple[float, float, float]]:

@@ -1,25 +1,23 @@
 """The twin's delay budget (docs/architecture.md §3): a preset's total commanded-torque →
 measured-angle delay T_d (paper Fig. sysid_beta) split over the chain.
 
-Delay budget (``delay_budget``), for the 100 Hz loop sampling frames on its tick grid:
-``T_d = T/2 (command hold) + 2ζ/ωn (amplifier, 9.2 ms) + command transport + camera frame age
-− dt/2 (integrator lead)``.  The camera frame age is the largest multiple of the loop period
-that fits; the sub-period remainder is the command transport latency (rounded to the substep),
-because a frame latency between ticks would only be seen at the next tick.  The camera's
-delivery latency is the frame age minus 0.5 ms (so a frame is ready at the tick, not a float
-rounding after it).  air: 30 ms age + 4 ms transport; water and vessel: 0 ms + 1 ms.
+``T_d = T/2 (command hold) + amplifier (1/ωc = 6.5 ms, control.twin.amplifier) + camera latency
++ command transport − dt/2 (integrator lead)``.
 
-If the camera latency is configured (``twin.cameras.latency_s``), the frame age follows from it
-and only the remainder goes to the command transport, which floors at 0: then ``realised_s``
-can exceed T_d, and ``DelayBudget.realised_s`` says by how much.
+The camera latency is the CONFIGURED one (``twin.cameras.latency_s``, else ``cameras.latency_s``:
+4 ms, mid-exposure → frame delivered), as a hardware camera has its own.  The cameras are
+triggered that much ahead of the loop's tick (``trigger_phase_s``), as a hardware trigger from the
+loop would be set up, so at 100 Hz a frame is delivered exactly at a tick and its age there is
+the latency itself.  The command transport takes what the identified T_d leaves (rounded to the
+substep, floored at 0): water and vessel 5 + 6.5 + 4 − 0.5 = 15 ms and no transport; air
+(T_d = 48 ms) 33 ms of transport.  ``DelayBudget.realised_s`` says what the chain adds up to
+(above T_d only when the configured parts alone exceed it).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-_FRAME_MARGIN_S = 5e-4
 
 
 @dataclass(frozen=True)
@@ -39,20 +37,28 @@ class DelayBudget:
         return self.hold_s + self.amplifier_s + self.command_s + self.frame_age_s + self.integrator_s
 
 
+def trigger_phase_s(latency_s: float, rate_hz: float) -> float:
+    """Capture time of frame 0 (s), in (−1/rate, 0]: frame k is exposed at ``k/rate + phase``
+    and delivered ``latency_s`` later, on the grid ``k'/rate`` (the loop's ticks at 100 Hz), so
+    frame 0 is ready at t = 0.  An exposure before t = 0 sees the twin's initial state."""
+    period = 1.0 / rate_hz
+    r = latency_s % period
+    if math.isclose(r, period, abs_tol=1e-12) or math.isclose(r, 0.0, abs_tol=1e-12):
+        return 0.0
+    return -r
+
+
 def delay_budget(
     delay_s: float, loop_period_s: float, amplifier_delay_s: float, substep_s: float,
-    camera_latency_s: float | None = None, command_latency_s: float | None = None,
+    camera_latency_s: float, command_latency_s: float | None = None,
 ) -> DelayBudget:
     """Split a preset's total delay over the chain (see the module docstring); floors at 0."""
+    if camera_latency_s < 0:
+        raise ValueError(f"camera latency must be >= 0, got {camera_latency_s}")
     hold = 0.5 * loop_period_s
     lead = -0.5 * substep_s
-    rem = max(delay_s - hold - amplifier_delay_s - lead, 0.0)
-    if camera_latency_s is None:
-        age = math.floor(rem / loop_period_s + 1e-9) * loop_period_s
-        cam = max(age - _FRAME_MARGIN_S, 0.0)
-    else:
-        cam = camera_latency_s
-        age = math.ceil(cam / loop_period_s - 1e-9) * loop_period_s
-    cmd = command_latency_s if command_latency_s is not None else max(rem - age, 0.0)
+    cam = float(camera_latency_s)
+    rem = delay_s - hold - amplifier_delay_s - lead - cam
+    cmd = command_latency_s if command_latency_s is not None else max(rem, 0.0)
     cmd = round(cmd / substep_s) * substep_s
-    return DelayBudget(delay_s, hold, amplifier_delay_s, cmd, age, cam, lead)
+    return DelayBudget(delay_s, hold, amplifier_delay_s, cmd, cam, cam, lead)

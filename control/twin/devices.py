@@ -210,14 +210,20 @@ def _one_per_twin(kind: str, build: Callable[[TwinSystem], Device]) -> Callable[
     return factory
 
 
+def camera_render_config(twin: TwinSystem) -> Any:
+    """The twin's render settings, refraction resolved: the wire is in water (refraction at the
+    phantom's wall) in every preset except air."""
+    from control.twin.cameras import resolve_render
+
+    return resolve_render(twin.cfg.cameras.render, in_water=twin.preset_name != "air")
+
+
 def _build_cameras(twin: TwinSystem) -> Device:
-    from control.twin.cameras import TwinStereoCamera, resolve_render
+    from control.twin.cameras import TwinStereoCamera
 
     cfg = twin.cfg.cameras
-    # the wire is in water (refraction at the phantom's wall) in every preset except air
-    render = resolve_render(cfg.render, in_water=twin.preset_name != "air")
-    inner = TwinStereoCamera(cfg, render, twin.true_tip_pose_holder, twin.faults, twin.camera_seed,
-                             twin.camera_rate_hz, twin.delays.camera_latency_s)
+    inner = TwinStereoCamera(cfg, camera_render_config(twin), twin.true_tip_pose_holder, twin.faults, twin.camera_seed,
+                             twin.camera_rate_hz, twin.delays.camera_latency_s, twin.camera_phase_s)
     return TwinCameraDevice(twin, inner)
 
 

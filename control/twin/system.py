@@ -42,7 +42,7 @@ from control.magnetics import load_mpem
 from control.magnetics.wrench import effective_torque
 from control.twin.amplifier import effective_current_a, loop_discretisation, loop_equivalent_delay_s
 from control.twin.clock import SimClock
-from control.twin.delays import DelayBudget, delay_budget
+from control.twin.delays import DelayBudget, delay_budget, trigger_phase_s
 from control.twin.history import PoseFrame, PoseHistory
 from control.twin.physics import (
     ContactState,
@@ -94,7 +94,7 @@ class TwinSystem:
 
         # Amplifiers.
         amp = tw.amplifier
-        phi, gamma = loop_discretisation(amp.bandwidth_hz, amp.damping_ratio, self.dt_s)
+        phi, gamma = loop_discretisation(amp.bandwidth_hz, amp.damping_ratio, self.dt_s, amp.order)
         self._amp = make_amp_params(
             phi, gamma, amp.inductance_h, cfg.coils.resistance_ohm, amp.bus_voltage_v, amp.output_limit_a,
             amp.watchdog_ramp_a_per_s, self.dt_s, CHUNK_STEPS,
@@ -151,12 +151,15 @@ class TwinSystem:
         # Delays.
         rate = getattr(getattr(cfg, "loop", None), "rate_hz", 100.0)
         self.loop_period_s = 1.0 / rate
-        self.delays = delay_budget(
-            p.delay_s, self.loop_period_s, loop_equivalent_delay_s(amp.bandwidth_hz, amp.damping_ratio), self.dt_s,
-            tw.cameras.latency_s, amp.command_latency_s,
-        )
         cams_cfg = getattr(cfg, "cameras", None)
+        cam_latency = tw.cameras.latency_s if tw.cameras.latency_s is not None else cams_cfg.latency_s
+        self.delays = delay_budget(
+            p.delay_s, self.loop_period_s, loop_equivalent_delay_s(amp.bandwidth_hz, amp.damping_ratio, amp.order),
+            self.dt_s, cam_latency, amp.command_latency_s,
+        )
         self.camera_rate_hz = tw.cameras.rate_hz or getattr(cams_cfg, "rate_hz", 100.0)
+        # frame k exposed at k / rate + phase: triggered its latency ahead of the tick it reaches
+        self.camera_phase_s = trigger_phase_s(self.delays.camera_latency_s, self.camera_rate_hz)
         self._pose_frame_last: PoseFrame | None = None
 
         # No devices here: the backend factory (control.backend) builds them through the driver
@@ -336,20 +339,20 @@ class TwinSystem:
     # --- pose path without images -----------------------------------------------------------------
 
     def pose_frame(self, t_s: float) -> PoseFrame | None:
-        """The newest capture delivered by ``t_s`` on the camera grid (k / rate, delivered after
-        the budget's camera latency): the true pose then, noise-free — the ``twin_pose`` path.
+        """The newest capture delivered by ``t_s`` on the camera grid (k / rate + phase, delivered
+        after the configured camera latency): the true pose then, noise-free — the ``twin_pose`` path.
         Honours camera_dropout (None), camera_freeze (the previous frame) and pose outliers."""
         self.sync(t_s)
         if self.faults.camera_dropout:
             return None
         if self.faults.camera_freeze and self._pose_frame_last is not None:
             return self._pose_frame_last
-        k = math.floor((t_s - self.delays.camera_latency_s) * self.camera_rate_hz + 1e-6)
+        k = math.floor((t_s - self.delays.camera_latency_s - self.camera_phase_s) * self.camera_rate_hz + 1e-6)
         if k < 0:
             return None
-        t_cap = k / self.camera_rate_hz
+        t_cap = k / self.camera_rate_hz + self.camera_phase_s
         try:
-            p, n = self.true_tip_pose_holder(t_cap)
+            p, n = self.true_tip_pose_holder(max(t_cap, 0.0))   # before t = 0: the initial state
         except ValueError:
             return None
         if self.faults.pose_outlier_prob > 0 and self._rng_pose.random() < self.faults.pose_outlier_prob:

@@ -84,7 +84,7 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
                "slow_client_frame_age_ms": pct([], (50, 100)), "operator_ack_rtt_ms": pct([], (50, 95, 100)),
                "operator_commands_refused": 0}
     run = {"pose_source": "twin_pose", "startup_s": 3.0, "loop_scheduling": "SCHED_FIFO 50",
-           "budget": {**stats, **clients}, "web_load": {**stats, **clients}}
+           "budget": {**stats, **clients}, "web_load": {**stats, **clients}, "camera_latency_ms": 4.0}
     lines = summary(run, {"period_error_ms": {"p50": 0.0, "p99": 0.05, "max": 0.1}})
     text = "\n".join(lines)
     compute = next(ln for ln in lines if "loop compute" in ln)
@@ -93,6 +93,7 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
     assert "floor p99 0.050 ms (target p99 ≤ 0.5 ms: FAIL)" in text             # p99 0.89 ms, floor allowed it
     assert "allocate p99" in text and "constrained solves 2" in text
     assert "read 104/109" in text                                                # section p50/p99 in µs
+    assert "configured camera latency 4 ms" in text
 
 
 def test_find_repo(tmp_path: Path) -> None:
@@ -102,3 +103,14 @@ def test_find_repo(tmp_path: Path) -> None:
     (tmp_path / "benchmarks").mkdir()
     (tmp_path / "benchmarks" / "__init__.py").write_text("SUITES = []\n")
     assert find_repo(tmp_path) == tmp_path.resolve()
+
+
+def test_pose_age_is_taken_at_the_first_period_with_a_new_capture() -> None:
+    # captures at 6, 16, 26 ms (4 ms latency): seen at ticks 10, 20, 30 ms; the one at 26 ms only at
+    # 40 ms (a late frame: 14 ms); the first capture seen is not counted (no previous one to change from)
+    caps = {10: (0.006, 4.0), 20: (0.016, 4.0), 30: (0.016, 14.0), 40: (0.026, 14.0), 50: (0.046, 4.0)}
+    frames = [(100.0 + ms * 1e-3, {"seq": i, "t": ms * 1e-3, "state": "idle", "timing": {},
+                                   "tip": {"meas_t": c, "age_ms": a}})
+              for i, (ms, (c, a)) in enumerate(caps.items())]
+    s = window_stats(frames, 100.0, 101.0)["pose_age_at_delivery_ms"]
+    assert s["n"] == 3 and s["max"] == pytest.approx(14.0) and s["p50"] == pytest.approx(4.0)

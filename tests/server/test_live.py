@@ -265,7 +265,8 @@ def test_batch_trial_to_metrics(server: Server) -> None:
     r = server.http.post("/api/trials", json=spec)
     assert r.status_code == 200, r.text
     tid = r.json()["id"]
-    t_end = time.monotonic() + 90
+    # a generous wait (the trial worker's start-up and 200 periods took > 90 s at load 33 on 2 cores)
+    t_end = time.monotonic() + 300
     rec = server.http.get(f"/api/trials/{tid}").json()
     while rec["status"] in ("queued", "running") and time.monotonic() < t_end:
         time.sleep(0.3)

@@ -93,3 +93,27 @@ def test_gain_saturation_curve() -> None:
     assert np.max(np.abs(np.diff(slope))) < 1e-3                    # no kink at the knee
     loss = 1.0 - effective_current_a(np.array([45.0]), 40.0, 4.5)[0] / 45.0
     assert 0.02 < loss < 0.05
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_small_step_follows_the_closed_loop(config: Config, order: int) -> None:
+    # 1 A step (far below the bus-voltage rate limit): the twin's current is the loop's closed-form
+    # step response, i(t) = 1 − exp(−ωc t) (order 1) or the Butterworth's (order 2).
+    from control.twin.amplifier import loop_equivalent_delay_s
+
+    amp = config.twin.amplifier.model_copy(update={"order": order})
+    cfg = config.model_copy(update={"twin": config.twin.model_copy(update={"amplifier": amp})})
+    s = TwinSystem(cfg, seed=0, cameras=False)
+    s.coils.write(np.array([1.0, 0.0, 0.0]), 0.0)
+    t0 = s.delays.command_s
+    wc = 2 * np.pi * 24.5
+    zeta = amp.damping_ratio
+    wd = wc * np.sqrt(1 - zeta**2)
+    for dt in (0.002, 0.005, 0.010, 0.030):
+        s.sync(t0 + dt)
+        if order == 1:
+            want = 1 - np.exp(-wc * dt)
+        else:
+            want = 1 - np.exp(-zeta * wc * dt) * (np.cos(wd * dt) + zeta / np.sqrt(1 - zeta**2) * np.sin(wd * dt))
+        assert s.true_currents_a()[0] == pytest.approx(want, abs=1e-6)
+    assert s.delays.amplifier_s == pytest.approx(loop_equivalent_delay_s(24.5, zeta, order))

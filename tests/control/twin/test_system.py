@@ -12,6 +12,7 @@ from control.config import Config, ConfigError, load_config
 from control.devices import make_device
 from control.twin.amplifier import loop_equivalent_delay_s
 from control.twin.clock import MonotonicClock, SimClock
+from control.twin.delays import trigger_phase_s
 from control.twin.system import TwinSystem, delay_budget
 
 
@@ -63,26 +64,49 @@ def test_delay_budget_realises_the_preset_delay(config: Config, preset: str) -> 
     s = TwinSystem(config, seed=0, preset=preset, cameras=False)
     d = s.delays
     assert d.realised_s == pytest.approx(s.preset.delay_s, abs=0.5 * config.twin.substep_s + 1e-9)
-    assert d.amplifier_s == pytest.approx(np.sqrt(2) / (2 * np.pi * 24.5))
-    assert d.camera_latency_s >= 0 and d.command_s >= 0
-    # Frames are ready at a loop tick: the frame age is a whole number of loop periods.
-    assert d.frame_age_s / s.loop_period_s == pytest.approx(round(d.frame_age_s / s.loop_period_s))
+    assert d.amplifier_s == pytest.approx(1 / (2 * np.pi * 24.5))        # first-order 24.5 Hz loop
+    # the configured camera latency holds; the frame reaches the loop at a tick, that old
+    assert d.camera_latency_s == d.frame_age_s == config.cameras.latency_s
+    assert d.command_s >= 0
 
 
 def test_delay_budget_values() -> None:
-    amp = loop_equivalent_delay_s(24.5, 1 / np.sqrt(2))
-    air = delay_budget(0.048, 0.01, amp, 0.001)
-    assert (air.frame_age_s, air.camera_latency_s, air.command_s) == pytest.approx((0.030, 0.0295, 0.004))
-    water = delay_budget(0.015, 0.01, amp, 0.001)
-    assert (water.frame_age_s, water.camera_latency_s, water.command_s) == pytest.approx((0.0, 0.0, 0.001))
-    tiny = delay_budget(0.001, 0.01, amp, 0.001)
-    assert tiny.command_s == 0.0 and tiny.camera_latency_s == 0.0     # floor at 0
+    amp = loop_equivalent_delay_s(24.5, 1 / np.sqrt(2), order=1)
+    air = delay_budget(0.048, 0.01, amp, 0.001, 0.004)
+    assert (air.frame_age_s, air.camera_latency_s, air.command_s) == pytest.approx((0.004, 0.004, 0.033))
+    water = delay_budget(0.015, 0.01, amp, 0.001, 0.004)
+    assert (water.frame_age_s, water.camera_latency_s, water.command_s) == pytest.approx((0.004, 0.004, 0.0))
+    assert water.realised_s == pytest.approx(0.015, abs=1e-5)
+    # A second-order (Butterworth) 24.5 Hz amplifier, 9.2 ms, leaves no room for a 4 ms camera in T_d.
+    amp2 = loop_equivalent_delay_s(24.5, 1 / np.sqrt(2), order=2)
+    assert amp2 == pytest.approx(0.0092, abs=1e-4)
+    water2 = delay_budget(0.015, 0.01, amp2, 0.001, 0.004)
+    assert water2.command_s == 0.0 and water2.realised_s == pytest.approx(0.0177, abs=1e-4)
+    tiny = delay_budget(0.001, 0.01, amp, 0.001, 0.0)
+    assert tiny.command_s == 0.0 and tiny.realised_s > tiny.total_s     # floor at 0
+    with pytest.raises(ValueError, match="latency"):
+        delay_budget(0.015, 0.01, amp, 0.001, -0.001)
 
 
-def test_pose_frame_delivers_with_the_camera_latency(config: Config) -> None:
-    s = TwinSystem(config, seed=0, preset="air", cameras=False)
-    f = s.pose_frame(0.5)
-    assert f.t_capture_s == pytest.approx(0.5 - s.delays.frame_age_s)
+def test_trigger_phase_delivers_on_the_tick_grid() -> None:
+    assert trigger_phase_s(0.004, 100.0) == pytest.approx(-0.004)
+    assert trigger_phase_s(0.030, 100.0) == 0.0
+    assert trigger_phase_s(0.0, 100.0) == 0.0
+    ph = trigger_phase_s(0.004, 15.0)
+    assert ph == pytest.approx(-0.004)
+    for k in range(5):   # capture + latency on k'/rate
+        x = (k / 15 + ph + 0.004) * 15
+        assert x == pytest.approx(round(x))
+
+
+@pytest.mark.parametrize("latency_s", [0.004, 0.013])
+def test_pose_frame_delivers_with_the_camera_latency(config: Config, latency_s: float) -> None:
+    cfg = config.model_copy(update={"cameras": config.cameras.model_copy(update={"latency_s": latency_s})})
+    s = TwinSystem(cfg, seed=0, preset="water", cameras=False)
+    assert s.delays.camera_latency_s == latency_s
+    for t in (0.5, 0.51, 0.52):                  # at every 100 Hz tick: the frame is exactly that old
+        f = s.pose_frame(t)
+        assert t - f.t_capture_s == pytest.approx(latency_s, abs=1e-9)
     p, n = s.true_tip_pose_holder(f.t_capture_s)
     assert np.allclose(f.p_h_m, p) and np.allclose(f.n_h, n)
 

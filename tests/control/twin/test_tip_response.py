@@ -5,7 +5,8 @@ held for each 10 ms loop period and realised by pinv allocation with the TRUE mo
 TRUE pose of the write, through the coil driver, amplifiers, true field and tip dynamics, to
 the angle of the pose the camera path delivers at each loop tick (``pose_frame``: newest capture
 delivered by then, noise-free).  A multisine on 0.5, 1, 2, 4, 8 Hz, steady state fitted by
-least squares, compared with G(s) = e^{−sT_d} K ω0² / (s² + 2Dω0 s + ω0²) of the preset.
+least squares, compared with G(s) = e^{−sT_d} K ω0² / (s² + 2Dω0 s + ω0²) of the preset times
+the amplifier loop's magnitude (its phase is in T_d).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pytest
 
 from control.config import Config
 from control.magnetics import MpemModel, load_mpem
+from control.twin.amplifier import loop_response
 from control.twin.system import TwinSystem
 
 from .conftest import fit_sines, pinv_currents_for_body_torque
@@ -58,7 +60,11 @@ def test_frequency_response_matches_identified_model(config: Config, ideal_confi
     # default twin's knobs have their own tests, tests/control/twin/test_realism.py).
     cfg = ideal_config
     h = _measure(cfg, load_mpem(cfg.resolve(cfg.twin.truth_model_file)), preset, axis)
-    g = _g(config.twin.guidewire.presets[preset], F_HZ)
+    # G(s) carries the amplifier as its equivalent delay; its magnitude roll-off (first order,
+    # −0.4 dB at 8 Hz) is the closed form of the amplifier loop
+    amp = cfg.twin.amplifier
+    g = _g(config.twin.guidewire.presets[preset], F_HZ) * np.abs(
+        loop_response(F_HZ, amp.bandwidth_hz, amp.damping_ratio, amp.order))
     gain_err = np.abs(np.abs(h) / np.abs(g) - 1.0)
     phase_err = np.degrees(np.abs(np.angle(h / g)))
     assert np.all(gain_err < 0.05), (preset, gain_err)
