@@ -547,7 +547,9 @@ function frameLoop(now) {
   if (!$("attitude-panel").hidden && now - lastPadDraw > 50) {
     lastPadDraw = now;
     const f = S.frame;
-    const sp = reachOf(S.setpoint[0], S.setpoint[1]);
+    // the rule is torque control's: field alignment prescribes |b| instead (no reach shown there)
+    const torqueMode = f?.mode === "attitude";
+    const sp = torqueMode ? reachOf(S.setpoint[0], S.setpoint[1]) : null;
     drawAttitudePad($("att-pad"), {
       rangeDeg: 30, setpoint: S.setpoint, setpointClass: sp?.reach,
       ref: f?.ref ? [f.ref.alpha_deg, f.ref.beta_deg] : null,
@@ -556,7 +558,8 @@ function frameLoop(now) {
     });
     const el = $("sp-reach");
     setText("sp-reach", sp ? `setpoint ${REACH_TEXT[sp.reach]}: needs ${(Math.hypot(...sp.torque) * 1e6).toFixed(2)} µN m,`
-      + ` ${Math.round(sp.fraction * 100)} % of the headroom` : "setpoint reach: — (no pose or headroom yet)");
+      + ` ${Math.round(sp.fraction * 100)} % of the headroom`
+      : torqueMode ? "setpoint reach: — (no pose or headroom yet)" : "setpoint reach: shown in attitude mode");
     el.dataset.reach = sp?.reach ?? "";
   }
   requestAnimationFrame(frameLoop);

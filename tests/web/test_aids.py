@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from control.frames import body_rotation
-from control.reachability import body_polar_angles_rad, headroom_fraction, setpoint_reach
+from control.reachability import body_polar_angles_rad, headroom_fraction, polygon_radius_nm, setpoint_reach
 from tests.harness import ROOT, Server, wait_for
 from tests.web.conftest import INIT_SCRIPT, Console, _cleanup
 
@@ -195,22 +195,35 @@ def test_headroom_outline_in_the_body_frame(console: Console, vessel: Server) ->
     tmax = float(vessel.get("/api/config")["controllers"]["manual"]["max_torque_nm"])
     enter(console, "manual", "Manual")
     page.evaluate("__padConnect()")
-    want = 0.7 * float(rc[0])               # along +τx (body angle 0), 70 % of the headroom there
+    want = 0.7 * polygon_radius_nm(ang, rc, 0.0)     # along +τx (body angle 0), 70 % of the headroom there
     page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
     vessel.wait_state(lambda f: f["state"] == "running" and abs(f["torque"]["cmd_body_nm"][0] - want) < 1e-9,
                       what="torque at 70 % of the headroom")
-    page.wait_for_function("__emns.headroomFrame.torque.cmd_body_nm[0] > 0")
-    page.wait_for_timeout(300)   # a drawn frame: the readout and the outline follow the newest headroom
-    res = page.evaluate("(() => ({ f: __emns.headroomFrame, shown: document.getElementById('t-headroom').textContent,"
-                        " hb: __emns.headroom }))()")
+    # a frame with the command and a readout drawn from one (taken together: the next may differ)
+    res = page.wait_for_function(f"""(() => {{ const f = __emns.headroomFrame;
+        const shown = document.getElementById('t-headroom').textContent;
+        return f && f.torque.cmd_body_nm[0] > {0.99 * want} && parseFloat(shown) > 0 ? {{ f, shown }} : null; }})()""",
+                                 timeout=30_000).json_value()
     ang, rc, _ = python_body(res["f"], rot)
     frac = headroom_fraction(np.array(res["f"]["torque"]["cmd_body_nm"]), ang, rc)
     assert 0.4 < frac < 1.0, frac
     assert abs(float(res["shown"].rstrip(" %")) - 100 * frac) <= 1.0 + 100 * 0.05, (res["shown"], frac)
     SHOTS.mkdir(parents=True, exist_ok=True)
+    # the picture while the command is applied (on a loaded machine a late command can let the
+    # server's deadman zero it for a moment)
+    page.wait_for_function("__emns.headroomFrame.torque.cmd_body_nm[0] > 0"
+                           " && parseFloat(document.getElementById('t-headroom').textContent) > 0", timeout=30_000)
     page.locator("#teleop").screenshot(path=str(SHOTS / "console_headroom_teleop.png"))
     page.screenshot(path=str(SHOTS / "console_headroom_1920x1080.png"), timeout=120_000)
     page.evaluate("__pad.buttons[5] = 0")
+
+
+def frame_with_torque(page, above_nm: float) -> dict:
+    """The page's newest headroom frame once it carries τx > ``above_nm`` (taken in one go: the
+    next frame may already differ)."""
+    h = page.wait_for_function(f"(() => {{ const f = __emns.headroomFrame;"
+                               f" return f && f.torque.cmd_body_nm[0] > {above_nm} ? f : null; }})()", timeout=30_000)
+    return h.json_value()
 
 
 def rumble_since(con: Console, t0: float) -> list[dict]:
@@ -227,26 +240,33 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
     page.evaluate("__padConnect()")
     page.wait_for_function("document.getElementById('haptics-status').textContent.startsWith('dual-rumble')")
     seen = []
-    for level in (0.3, 0.75, 2.0):      # the tip turns as the torque grows: its headroom changes too
-        hb = page_headroom(console)
-        ang, rc, _ = python_body(hb["frame"], rot)
-        want = min(level * float(rc[0]), tmax)
-        page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
-        vessel.wait_state(lambda f, w=want: abs(f["torque"]["cmd_body_nm"][0] - w) < 1e-9, what=f"torque {level}")
-        page.wait_for_function(f"__emns.headroomFrame.torque.cmd_body_nm[0] > {0.99 * want}")
+    for level in (0.3, 0.75, 2.0):
+        # the tip turns as the torque grows and its headroom changes with it: set the torque from
+        # the headroom at the pose it holds, twice (the second step corrects by a few per cent)
+        hb = page_headroom(console)["frame"]
+        for _ in range(2):
+            ang, rc, _ = python_body(hb, rot)
+            want = min(level * polygon_radius_nm(ang, rc, 0.0), tmax)
+            page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
+            t_on = vessel.wait_state(lambda f, w=want: abs(f["torque"]["cmd_body_nm"][0] - w) < 1e-9,
+                                     what=f"torque {level}")["t"]
+            vessel.wait_state(lambda f, t=t_on: f["t"] > t + 0.3, what="the tip settled")   # 13 Hz, D 0.5
+            hb = frame_with_torque(page, 0.99 * want)
         t0, u0 = console.now_ms(), page.evaluate("__emns.hapticUpdates")
         page.wait_for_function(f"__emns.hapticUpdates >= {u0 + 6}")   # the haptic update runs at 10 Hz
         plays = rumble_since(console, t0)
-        f = page.evaluate("__emns.headroomFrame")
+        # the fraction on a frame that carries the command (a stalled page can let the server's
+        # deadman zero it for a moment on a loaded machine)
+        f = frame_with_torque(page, 0.99 * want)
         ang, rc, _ = python_body(f, rot)
         frac = headroom_fraction(np.array(f["torque"]["cmd_body_nm"]), ang, rc)
         seen.append((level, frac, plays))
     (_, f0, p0), (_, f1, p1), (_, f2, p2) = seen
     print(f"\n[web] rumble: fraction {f0:.2f} -> {len(p0)} effects; {f1:.2f} -> weak"
-          f" {np.mean([p['weakMagnitude'] for p in p1]):.2f}; {f2:.2f} -> {p2[-1] if p2 else None}")
+          f" {np.median([p['weakMagnitude'] for p in p1]):.2f} (median); {f2:.2f} -> {p2[-1] if p2 else None}")
     assert f0 < 0.5 and p0 == []
     assert 0.5 < f1 < 1.0 and len(p1) >= 2 and all(p["type"] == "dual-rumble" for p in p1)
-    weak = np.mean([p["weakMagnitude"] for p in p1])
+    weak = np.median([p["weakMagnitude"] for p in p1])
     assert weak == pytest.approx((f1 - 0.5) / 0.5, abs=0.1)
     assert f2 > 1.0 and len(p2) >= 2 and all(p["weakMagnitude"] == 1 and p["strongMagnitude"] == 1 for p in p2)
 

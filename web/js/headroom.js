@@ -104,6 +104,15 @@ export function drawHeadroom(ctx, cx, cy, R, fullNm, hb, cmd) {
   };
   outline(hb.rc, HEADROOM_COLORS.constrained, []);
   outline(hb.rp, HEADROOM_COLORS.pinv, [4, 3]);   // on top: where the two coincide, pinv shows dashed
+  // the least headroom of each, in µN m (the outline's scale is the stick's: circle = fullNm)
+  const least = (r) => (Math.min(...r) * 1e6).toFixed(2);
+  ctx.font = "9px system-ui, sans-serif";
+  const y = 2 * cy - 3;           // the canvas's bottom edge (the stick is centred vertically)
+  const t1 = `min ${least(hb.rc)}`;
+  ctx.fillStyle = HEADROOM_COLORS.constrained;
+  ctx.fillText(t1, 2, y);
+  ctx.fillStyle = HEADROOM_COLORS.pinv;
+  ctx.fillText(`/ ${least(hb.rp)} µN m`, 5 + ctx.measureText(t1).width, y);
   if (cmd && (cmd[0] !== 0 || cmd[1] !== 0)) {
     const f = headroomFraction(cmd, hb.angles, hb.rc);
     ctx.fillStyle = f > 1 ? "#ff5252" : f > 0.8 ? "#ffab40" : "#ffffff";
