@@ -7,4 +7,4 @@ machine.  Targets are printed beside the figures, never asserted in tests (no fl
 """
 
 # Suites run by `emns bench`, in order (`--only NAME ...` picks by these names).
-SUITES = ["magnetics", "allocation", "runtime", "tracking", "twin", "server", "console"]
+SUITES = ["magnetics", "allocation", "runtime", "tracking", "twin", "server", "console", "fluoro"]

@@ -328,8 +328,7 @@ def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
     if (data.get("loop") or {}).get("pose_source") == "fluoroscopy":
         from control.fluoroscopy.config import FluoroscopyConfig
 
-        fl = FluoroscopyConfig(**(data.get("fluoroscopy") or {}))
-        floor_ms = math.ceil(fl.max_pose_age_ms() + 1e3 / fl.frame_rate_hz)
+        floor_ms = FluoroscopyConfig(**(data.get("fluoroscopy") or {})).pose_loss_floor_ms()
         safety = data.setdefault("safety", {})
         safety["pose_loss_ms"] = max(float(safety.get("pose_loss_ms", 0.0)), floor_ms)
     return config_from_dict(data)

@@ -31,7 +31,7 @@ from server.config import AppConfig, app_config
 from server.errors import install_error_handlers
 from server.middleware import BodyGuard, redact_secrets_in_logs
 from server.models import ERROR_RESPONSES
-from server.routes import control, debug, events, health, operator, trials, tune
+from server.routes import control, debug, events, fluoro, health, operator, trials, tune
 from server.state import ServerState
 from server.ws import operator as ws_operator
 from server.ws import telemetry as ws_telemetry
@@ -118,7 +118,7 @@ def create_app(cfg: Config | AppConfig, start_loop: bool = True, web_dir: Path |
     app.state.st = st
     app.add_middleware(BodyGuard, max_bytes=st.cfg.server.max_body_bytes)
     install_error_handlers(app)
-    for module in (health, operator, control, debug, trials, tune, events, ws_telemetry, ws_operator):
+    for module in (health, operator, control, debug, trials, tune, events, fluoro, ws_telemetry, ws_operator):
         app.include_router(module.router)
     # the static web console last: /api and /ws take precedence
     wd = web_dir or WEB_DIR

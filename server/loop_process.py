@@ -184,6 +184,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     scfg = cfg_dict.get("server") or {}
     scheduling = realtime_setup(scfg.get("loop_priority", "realtime"), int(scfg.get("loop_rt_priority", 10)))
     from control.config import config_from_dict
+    from control.fluoroscopy.display import display_frame
     from control.runners import RealTimeRunner
     from control.runtime import build_runtime
     from control.telemetry import encode_frame
@@ -283,6 +284,14 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                 # here, not in the loop thread: packing thousands of rows is Python work that yields
                 # the GIL to the loop (1 ms switch interval); one big pickle of dicts would not
                 replies.put((req_id, trial_result(driver_box[0])))
+            elif op == "fluoro_frame":
+                # here, not in the loop thread: the newest exposure's two ROI images, copied as bytes
+                # (the server encodes them; server/routes/fluoro.py)
+                try:
+                    res = display_frame(rt.backend.pose, int((payload or {}).get("after", 0)))
+                except Exception as exc:
+                    res = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+                replies.put((req_id, res))
             elif op == "stop":
                 replies.put((req_id, {"ok": True, "error": None}))
                 stop.set()

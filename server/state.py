@@ -22,6 +22,7 @@ from control.recording import McapRecorder
 from server.auth import ClaimManager, load_api_key
 from server.config import AppConfig
 from server.events import EventKind, EventLog, SessionEvent, TelemetryEvents, event_json_schema, event_to_wire
+from server.fluoro import FluoroFrames
 from server.loop_process import LoopDiedError, LoopProcess
 from server.models import Ack
 from server.registry import TrialRegistry
@@ -52,6 +53,8 @@ class ServerState:
         self.scene = SceneStatic.from_config(self.cfg) if s.record_foxglove else None
         self.trials = TrialManager(self.registry, self.cfg_dict, self.record_dir / "trials",
                                    workers=s.batch_trial_workers, on_event=self.event, scene=self.scene)
+        self.fluoro = FluoroFrames()
+        self.configured_pose_loss_ms = cfg.safety.pose_loss_ms   # what a pose-source switch restores
         self.timeline = EventLog(s.events_max)
         self.timeline.add_listener(self._record_event)
         self.telemetry_events = TelemetryEvents(self.timeline, s.constraint_min_on_s, s.constraint_min_off_s)
@@ -188,7 +191,7 @@ class ServerState:
                                                 f"({self.claims.claim_timeout_s} s without a message)")
                 elif expired is not None:
                     self.event("release", f"claim of {expired.name!r} timed out")
-                if self.loop_was_alive and not self.loop.alive:
+                if self.loop_was_alive and not self.loop.alive and not self.restarting:   # not a restart's stop
                     self.loop_was_alive = False
                     self.event("loop_died", self.loop.death_reason or "loop process died")
                     self.trials.realtime_lost("the loop process died during the trial")

@@ -14,6 +14,7 @@ import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVER
 import { Haptics } from "./js/haptics.js";
 import { PadSteer, setpointReach, shadeReach, REACH_TEXT } from "./js/steer.js";
 import { Timeline } from "./js/timeline.js";
+import { FluoroPanel } from "./js/fluoro.js";
 
 const $ = (id) => document.getElementById(id);
 const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
@@ -736,6 +737,7 @@ async function main() {
   requestAnimationFrame(frameLoop);
   new Trials(api, { say, fail, isOperator: () => S.isOperator }).start();
   timeline.start();
+  new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode }).start();
 }
 
 main();

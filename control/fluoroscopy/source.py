@@ -15,15 +15,30 @@ every 66 ms at 15 frames/s, in the live loop).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
-from control.fluoroscopy.reconstruct import Registration, reconstruct, register_from_exposure
+from control.fluoroscopy.reconstruct import FluoroPose, Registration, reconstruct, register_from_exposure
 from control.fluoroscopy.render import Roi, Scene, render, roi_around
 from control.frames import RigidTransform
 from control.pose_source import PoseMeasurement, PoseSource
+
+
+@dataclass(frozen=True)
+class Exposure:
+    """The newest biplane exposure, kept for a display (``control/fluoroscopy/display.py``): both
+    views' log-attenuation images of their ROIs and what the reconstruction found in them."""
+
+    index: int
+    """Exposures since the source started (1, 2, …)."""
+    t_capture_s: float
+    """Backend-clock time the exposure shows (s)."""
+    images: tuple[np.ndarray, np.ndarray]
+    rois: tuple[Roi, Roi]
+    fit: FluoroPose
 
 
 class FluoroscopyPoseSource(PoseSource):
@@ -42,8 +57,8 @@ class FluoroscopyPoseSource(PoseSource):
         self.registration: Registration = register_from_exposure(cfg, self.cams, self.true_world_from_carm, self._rng)
         self._last_index: int | None = None
         self._last_p_c: np.ndarray | None = None
-        self.last_images: tuple[np.ndarray, np.ndarray] | None = None
-        self.last_rois: tuple[Roi, Roi] | None = None
+        self.last_exposure: Exposure | None = None
+        """Replaced whole once per exposure (a reader in another thread sees one exposure or the next)."""
 
     def world_from_holder(self) -> RigidTransform:
         return self.twin.world_from_holder
@@ -72,9 +87,10 @@ class FluoroscopyPoseSource(PoseSource):
         ss = 2 if self._last_p_c is not None else 1   # the whole-detector search is coarser
         images = tuple(render(self.cfg, cam, self.true_world_from_carm, scene, roi, self._rng, ss)
                        for cam, roi in zip(self.cams, rois, strict=True))
-        self.last_images, self.last_rois = images, rois          # for a display
         forward_w = self.twin.world_from_holder.rotation[:, 2]
         fp = reconstruct(self.cams, images, rois, reg, self.cfg.magnet_threshold, self.magnet_length_m, forward_w)
+        n = self.last_exposure.index + 1 if self.last_exposure is not None else 1
+        self.last_exposure = Exposure(n, t_capture_s, images, rois, fp)       # for a display
         t_wh = self.twin.world_from_holder
         if not fp.valid:
             self._last_p_c = None                                   # search the whole detector next time
@@ -98,4 +114,4 @@ class FluoroscopyPoseSource(PoseSource):
             return None
 
 
-__all__ = ["FluoroscopyPoseSource"]
+__all__ = ["Exposure", "FluoroscopyPoseSource"]

@@ -136,6 +136,12 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
             stats["trials_accepted"] += 1
         elif path == "/api/operator/release":
             oper.ensure_claim()
+        elif path == "/api/pose_source" and method == "POST" and resp.json()["changed"]:
+            # an accepted switch restarted the loop (docs/architecture.md §7.7): switch back, the
+            # same way, so the rest runs on the harness's pose source
+            stats["pose_source_switches"] += 1
+            back = s.http.post(path, json={"pose_source": "twin_pose"}, headers=oper.headers())
+            assert back.status_code == 200 and back.json()["changed"], back.text
         if s.state()["state"] in ("estop", "fault"):
             oper.reset()
 
@@ -165,7 +171,8 @@ def test_fuzz_every_operation(fuzz_server: Server) -> None:
     finally:
         elapsed = time.monotonic() - t0
     h = s.health()
-    assert s.alive() and h["loop"]["alive"] and h["loop"]["starts"] == 1, h
+    # the loop started once, and twice more per accepted pose-source switch (there and back)
+    assert s.alive() and h["loop"]["alive"] and h["loop"]["starts"] == 1 + 2 * stats["pose_source_switches"], h
     unsat = [k for k in stats if k.startswith("unsatisfiable")]
     # an operation the fuzzer cannot generate for at all would be an untested operation
     assert not [k for k in unsat if "POSITIVE" in k.upper()], unsat
@@ -174,5 +181,6 @@ def test_fuzz_every_operation(fuzz_server: Server) -> None:
                   requests=sum(v for k, v in stats.items() if k.isdigit()),
                   status_counts={k: v for k, v in sorted(stats.items()) if k.isdigit()},
                   estop_accepted_and_safe=stats["estop_safe"], trials_accepted_and_cancelled=stats["trials_accepted"],
+                  pose_source_switches=stats["pose_source_switches"],
                   unsatisfiable=unsat, elapsed_s=round(elapsed, 1), loop_stats=h["loop"]["stats"],
                   server_rss_kb=(h0["server_rss_kb"], h1["server_rss_kb"]))
