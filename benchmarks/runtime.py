@@ -1,19 +1,40 @@
-"""Runtime benchmark: compute time per control period (with and without image tracking) on the
-batch twin, and the real-time runner's period error on the monotonic clock.
+"""Runtime benchmark (``emns bench --only runtime``), each figure printed beside its target and the
+machine's floor (issue 13):
 
-Targets (issue: runtime): compute p99 ≤ 1 ms without image tracking, ≤ 4 ms with it; real-time
-period error p99 ≤ 0.5 ms.  The compute figure includes the twin's own physics (and rendering
-with images), which a hardware backend would not spend in the loop; both are reported.
+- **compute** per control period on the batch twin, without and with image tracking (the in-loop
+  camera path: render + track the area of interest at the tick), per section;
+- **real time** on the monotonic clock in this process (normal scheduling; ``emns bench --only
+  server`` measures the SCHED_FIFO loop process of ``emns serve``), with ``twin_pose`` and with
+  images (the live path: the cameras and the tracker in the camera worker process,
+  ``control/camera_worker.py``): compute, period error beside the empty loop's floor
+  (``benchmarks.floor``), per section, and for images the pose age when the loop first takes a
+  frame beside the configured camera latency;
+- **batch speed**: ``run_trial`` as ``emns trial run`` does it (fresh twin, MCAP recording and
+  outputs), wall time including start-up, as a multiple of real time.
+
+The compute figures include the twin's own physics (and rendering, in batch) inside the device
+calls, which a hardware backend would not spend in the loop; ``sections_without_device_io_ms``
+leaves them out.  Figures depend on the machine's load (reported).
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
+from benchmarks.floor import timer_floor
 from control.config import config_from_dict, deep_merge, load_config_dict
+
+TARGETS = {
+    "compute_p99_ms": {"twin_pose": 1.0, "images": 2.0},
+    "period_error_p99_ms": 0.5,
+    "trial_speed_x_realtime": {"twin_pose": 100.0, "images": 5.0},
+}
 
 
 def _runtime(overlays: list | None, pose_source: str, realtime: bool):
@@ -31,6 +52,8 @@ def _runtime(overlays: list | None, pose_source: str, realtime: bool):
 
 def _pct(a: list[float]) -> dict:
     x = np.asarray(a, dtype=float)
+    if not x.size:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
     return {"p50": round(float(np.percentile(x, 50)), 4), "p99": round(float(np.percentile(x, 99)), 4),
             "max": round(float(x.max()), 4), "n": int(x.size)}
 
@@ -50,26 +73,105 @@ def _compute(overlays, pose_source: str, n: int) -> dict:
             "sections_us": rt.timer.summary()}
 
 
-def _realtime(overlays, seconds: float) -> dict:
+def _realtime(overlays, pose_source: str, seconds: float) -> dict:
+    """The real-time runner for ``seconds`` (images: the camera worker, as in ``emns serve``)."""
     from control.runners import RealTimeRunner
 
-    rt = _runtime(overlays, "twin_pose", realtime=True)
-    runner = RealTimeRunner(rt)
+    rt = _runtime(overlays, pose_source, realtime=True)
+    ages_ms: list[float] = []
+    last = [None]
+
+    def on_frame(frame) -> None:
+        m = rt.pose.last_valid
+        if m is not None and m.t_capture_s != last[0]:
+            if last[0] is not None:
+                ages_ms.append((frame.t_s - m.t_capture_s) * 1e3)   # age when the loop first takes it
+            last[0] = m.t_capture_s
+
+    runner = RealTimeRunner(rt, on_frame=on_frame)
     stop = threading.Event()
     timer = threading.Timer(seconds, stop.set)
     timer.start()
-    runner.run(stop)
-    rt.close()
-    return runner.stats()
+    try:
+        runner.run(stop)
+    finally:
+        timer.cancel()
+        src = rt.backend.pose
+        worker = getattr(src, "worker", None)
+        latency_ms = rt.backend.twin.delays.camera_latency_s * 1e3
+        rt.close()
+    out = runner.stats()
+    out["pose_age_when_first_used_ms"] = _pct(ages_ms)
+    out["camera_latency_ms"] = latency_ms
+    if worker is not None:
+        out["camera_worker"] = {"delivered": src.delivered, "late": src.late, "dropped": worker.dropped}
+    return out
+
+
+def _trial_speed(overlays, pose_source: str, duration_s: float) -> dict:
+    """``emns trial run`` of a ``duration_s`` trial: wall time incl. start-up, x real time."""
+    from control.trials import TrialSpec, run_trial
+
+    spec = TrialSpec(name=f"speed_{pose_source}", controller="attitude", duration_s=duration_s,
+                     pose_source=pose_source, tip_distance_m=0.437,
+                     reference={"axis": "alpha", "amplitude_deg": 5.0, "frequency_hz": 0.75})
+    with tempfile.TemporaryDirectory(prefix="emns-bench-trial-") as tmp:
+        t0 = time.perf_counter()
+        res = run_trial(spec, overlays, tmp)
+        wall = time.perf_counter() - t0
+    step = res["metrics"]["loop"]["compute_ms"]
+    return {"duration_s": duration_s, "wall_s": round(wall, 3), "x_realtime": round(duration_s / wall, 2),
+            "step_ms": step}
+
+
+def _verdict(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def summary(out: dict[str, Any]) -> list[str]:
+    """Printable lines: each figure beside its target (and the floor for period errors)."""
+    t, fl = out["targets"], out["machine_floor"]["period_error_ms"]
+    lines = [f"load average {out['load_average_before']} -> {out['load_average_after']} on {out['cpu_count']} CPUs;"
+             f" machine floor (empty 100 Hz loop, {out['machine_floor']['scheduling']}) period error"
+             f" p50/p99/max {fl['p50']:.3f}/{fl['p99']:.3f}/{fl['max']:.3f} ms"]
+    for ps in ("twin_pose", "images"):
+        c = out[f"compute_{ps}"]
+        sec = ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}" for k, v in c["sections_us"].items())
+        lines.append(f"[{ps}] batch step p50/p99 {c['step_ms']['p50']:.3f}/{c['step_ms']['p99']:.3f} ms;"
+                     f" sections p50/p99 µs: {sec}")
+        r = out[f"realtime_{ps}"]
+        tc, tp = t["compute_p99_ms"][ps], t["period_error_p99_ms"]
+        pe = r["period_error_ms"]["p99"]
+        pv = "PASS" if pe <= tp else ("FLOOR" if fl["p99"] > tp else "FAIL")
+        sec = ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}" for k, v in r["sections_us"].items())
+        lines.append(f"[{ps}] real time {r['periods']} periods: compute p50/p99/max {r['compute_ms']['p50']:.3f}/"
+                     f"{r['compute_ms']['p99']:.3f}/{r['compute_ms']['max']:.3f} ms (target p99 ≤ {tc} ms:"
+                     f" {_verdict(r['compute_ms']['p99'] <= tc)}), overruns {r['overruns']} (target 0:"
+                     f" {_verdict(r['overruns'] == 0)}), period error p99 {pe:.3f} ms, floor p99 {fl['p99']:.3f}"
+                     f" (target ≤ {tp} ms: {pv}); sections p50/p99 µs: {sec}")
+        if ps == "images":
+            a = r["pose_age_when_first_used_ms"]
+            lines.append(f"[images] pose age when first used p50/p99/max {a['p50']:.3f}/{a['p99']:.3f}/{a['max']:.3f}"
+                         f" ms (configured camera latency {r['camera_latency_ms']:g} ms); camera worker"
+                         f" {r.get('camera_worker')}")
+        s = out[f"trial_speed_{ps}"]
+        tx = t["trial_speed_x_realtime"][ps]
+        lines.append(f"[{ps}] emns trial run {s['duration_s']:g} s: {s['wall_s']:.2f} s wall incl. start-up ="
+                     f" {s['x_realtime']:.1f}x real time (target ≥ {tx:g}x: {_verdict(s['x_realtime'] >= tx)})")
+    return lines
 
 
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     n = 300 if quick else 3000
-    out = {
-        "compute_without_images": _compute(config_overlays, "twin_pose", n),
-        "compute_with_images": _compute(config_overlays, "images", n // 3 if quick else n),
-        "realtime_period_error": _realtime(config_overlays, 5.0 if quick else 60.0),
-        "targets": {"compute_p99_without_images_ms": 1.0, "compute_p99_with_images_ms": 4.0,
-                    "period_error_p99_ms": 0.5},
-    }
+    rt_s = 5.0 if quick else 30.0
+    trial_s = 5.0 if quick else 20.0
+    out: dict[str, Any] = {"load_average_before": [round(x, 2) for x in os.getloadavg()], "cpu_count": os.cpu_count(),
+                           "machine_floor": timer_floor(2.0 if quick else 10.0), "targets": TARGETS}
+    for ps in ("twin_pose", "images"):
+        out[f"compute_{ps}"] = _compute(config_overlays, ps, n if ps == "twin_pose" else n // 3)
+        out[f"realtime_{ps}"] = _realtime(config_overlays, ps, rt_s)
+        out[f"trial_speed_{ps}"] = _trial_speed(config_overlays, ps, trial_s)
+    out["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
+    for line in summary(out):
+        print("[runtime] " + line, flush=True)
     return out
