@@ -27,6 +27,7 @@ pytestmark = pytest.mark.browser
 
 SHOTS = ROOT / "docs" / "screenshots"
 DEADZONE = 0.12
+WAIT_S = 30.0
 # A pad whose vibration actuator records every playEffect call (window.__rumble); with
 # window.__padHasActuator = false the same pad has none.
 ACTUATOR_SCRIPT = """
@@ -82,6 +83,12 @@ def console(browser, vessel: Server) -> Iterator[Console]:
     assert not con.errors, "\n".join(con.errors)
 
 
+def settle(server: Server, pred, what: str) -> dict:
+    """``server.wait_state`` with a loaded machine's patience (what these tests check is the state
+    reached, not how fast: a page stalled at load ~30 has held the setpoint PUT for seconds)."""
+    return server.wait_state(pred, timeout_s=WAIT_S, what=what)
+
+
 def r_wh(server: Server) -> np.ndarray:
     return np.array(server.get("/api/config")["holder"]["world_from_holder"]["rotation"], dtype=float)
 
@@ -109,7 +116,7 @@ def python_body(frame: dict, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
 def enter(con: Console, mode: str, label: str) -> None:
     con.claim()
     con.page.get_by_role("radio", name=label).check()
-    con.server.wait_state(lambda f: f["mode"] == mode, what=f"mode {mode}")
+    settle(con.server, lambda f: f["mode"] == mode, what=f"mode {mode}")
 
 
 def stick_for(torque_nm: float, tmax: float) -> float:
@@ -197,7 +204,7 @@ def test_headroom_outline_in_the_body_frame(console: Console, vessel: Server) ->
     page.evaluate("__padConnect()")
     want = 0.7 * polygon_radius_nm(ang, rc, 0.0)     # along +τx (body angle 0), 70 % of the headroom there
     page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
-    vessel.wait_state(lambda f: f["state"] == "running" and abs(f["torque"]["cmd_body_nm"][0] - want) < 1e-9,
+    settle(vessel, lambda f: f["state"] == "running" and abs(f["torque"]["cmd_body_nm"][0] - want) < 1e-9,
                       what="torque at 70 % of the headroom")
     # a frame with the command and a readout drawn from one (taken together: the next may differ)
     res = page.wait_for_function(f"""(() => {{ const f = __emns.headroomFrame;
@@ -248,9 +255,9 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
             ang, rc, _ = python_body(hb, rot)
             want = min(level * polygon_radius_nm(ang, rc, 0.0), tmax)
             page.evaluate(f"__pad.axes = [{stick_for(want, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
-            t_on = vessel.wait_state(lambda f, w=want: abs(f["torque"]["cmd_body_nm"][0] - w) < 1e-9,
+            t_on = settle(vessel, lambda f, w=want: abs(f["torque"]["cmd_body_nm"][0] - w) < 1e-9,
                                      what=f"torque {level}")["t"]
-            vessel.wait_state(lambda f, t=t_on: f["t"] > t + 0.3, what="the tip settled")   # 13 Hz, D 0.5
+            settle(vessel, lambda f, t=t_on: f["t"] > t + 0.3, what="the tip settled")   # 13 Hz, D 0.5
             hb = frame_with_torque(page, 0.99 * want)
         t0, u0 = console.now_ms(), page.evaluate("__emns.hapticUpdates")
         page.wait_for_function(f"__emns.hapticUpdates >= {u0 + 6}")   # the haptic update runs at 10 Hz
@@ -272,7 +279,7 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
 
     t_stop = console.now_ms()
     page.get_by_role("button", name="E-STOP").click()
-    vessel.wait_state(lambda f: f["state"] == "estop", timeout_s=3.0, what="estop")
+    settle(vessel, lambda f: f["state"] == "estop", what="estop")
     page.wait_for_function(f"window.__rumble.filter((e) => e.t >= {t_stop} && e.weakMagnitude === 0).length >= 3",
                            timeout=10_000)
     page.wait_for_function(f"performance.now() > {console.now_ms() + 500}")
@@ -285,15 +292,18 @@ def test_rumble_grows_with_the_command_and_pulses_on_estop(console: Console, ves
     # the same pattern on a fault (an amplifier fault injected on the twin while driving)
     page.evaluate("__pad.buttons[5] = 0")
     page.get_by_role("button", name="Reset").click()
-    vessel.wait_state(lambda f: f["state"] in ("idle", "hold") and not f["faults"], timeout_s=5.0, what="reset")
-    page.get_by_role("radio", name="Manual").check()      # a reset returns to idle
-    vessel.wait_state(lambda f: f["mode"] == "manual", what="mode manual")
+    settle(vessel, lambda f: f["state"] in ("idle", "hold") and not f["faults"], what="reset")
+    # a reset returns to idle: once the page shows it, Manual again (checking a radio the page
+    # still shows checked would change nothing)
+    page.wait_for_function("document.querySelector('input[name=mode][value=idle]').checked")
+    page.get_by_role("radio", name="Manual").check()
+    settle(vessel, lambda f: f["mode"] == "manual", what="mode manual")
     page.evaluate("__pad.buttons[5] = 1")
-    vessel.wait_state(lambda f: f["state"] == "running", what="running again")
+    settle(vessel, lambda f: f["state"] == "running", what="running again")
     t_fault = console.now_ms()
     vessel.post("/api/debug/fault_knobs", {"set": {"amplifier_fault_coil": 1}})
     try:
-        vessel.wait_state(lambda f: f["state"] == "fault", timeout_s=5.0, what="fault")
+        settle(vessel, lambda f: f["state"] == "fault", what="fault")
         page.wait_for_function(f"window.__rumble.filter((e) => e.t >= {t_fault} && e.weakMagnitude === 0"
                                " && e.strongMagnitude === 1).length >= 3", timeout=10_000)
     finally:
@@ -310,9 +320,9 @@ def test_no_rumble_without_an_actuator(console: Console, vessel: Server) -> None
     page.evaluate("window.__padHasActuator = false; __padConnect()")
     page.wait_for_function("document.getElementById('haptics-status').textContent.includes('no vibration actuator')")
     page.evaluate(f"__pad.axes = [{stick_for(0.9 * tmax, tmax)}, 0, 0, 0]; __pad.buttons[5] = 1")
-    vessel.wait_state(lambda f: f["torque"]["cmd_body_nm"][0] > 0.8 * tmax, what="torque beyond the headroom")
+    settle(vessel, lambda f: f["torque"]["cmd_body_nm"][0] > 0.8 * tmax, what="torque beyond the headroom")
     page.get_by_role("button", name="E-STOP").click()
-    vessel.wait_state(lambda f: f["state"] == "estop", timeout_s=3.0, what="estop")
+    settle(vessel, lambda f: f["state"] == "estop", what="estop")
     page.wait_for_function(f"performance.now() > {console.now_ms() + 1000}")
     assert page.evaluate("__emns.rumblePlays") == 0 and page.evaluate("window.__rumble.length") == 0
     page.evaluate("__pad.buttons[5] = 0")
@@ -350,7 +360,7 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
     enter(console, "attitude", "Attitude")
     page.get_by_label("alpha setpoint (degrees)").fill("0")
     page.get_by_label("beta setpoint (degrees)").fill("0")
-    vessel.wait_state(lambda f: f["ref"]["alpha_deg"] == 0 and f["ref"]["beta_deg"] == 0, what="setpoint 0")
+    settle(vessel, lambda f: f["ref"]["alpha_deg"] == 0 and f["ref"]["beta_deg"] == 0, what="setpoint 0")
     g = pad_geometry(console)
     page.evaluate("document.activeElement?.blur()")   # the keyboard deadman goes to the page, not a control
 
@@ -359,12 +369,12 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
     page.wait_for_function(f"__emns.steer.refused > {refused}")
     page.wait_for_function("document.getElementById('msg').textContent.includes('deadman')")
     seq0 = vessel.state()["seq"]
-    f = vessel.wait_state(lambda f: f["seq"] > seq0 + 30, what="30 more periods")
+    f = settle(vessel, lambda f: f["seq"] > seq0 + 30, what="30 more periods")
     assert f["ref"] == {"alpha_deg": 0.0, "beta_deg": 0.0}, f["ref"]
 
     page.keyboard.down("Shift")
     try:
-        vessel.wait_state(lambda f: f["operator"]["enable"] is True, what="deadman held")
+        settle(vessel, lambda f: f["operator"]["enable"] is True, what="deadman held")
         refs: list[tuple[float, float]] = []
         x, y = pad_point(g, 0.5, 0.5)
         page.mouse.move(x, y)
@@ -373,7 +383,7 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
         for a, b in path:      # the button stays down: each point of the drag reaches the loop
             x, y = pad_point(g, a, b)
             page.mouse.move(x, y, steps=3)
-            r = vessel.wait_state(lambda f, a=a, b=b: abs(f["ref"]["alpha_deg"] - a) <= 0.15
+            r = settle(vessel, lambda f, a=a, b=b: abs(f["ref"]["alpha_deg"] - a) <= 0.15
                                   and abs(f["ref"]["beta_deg"] - b) <= 0.15, what=f"setpoint ({a}, {b}) mid-drag")
             refs.append((r["ref"]["alpha_deg"], r["ref"]["beta_deg"]))
         page.mouse.up()
@@ -383,7 +393,7 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
 
         # beyond the headroom: 20° needs ~8.7 µN m on this plant (K = 4.03e4 rad/N m)
         drag(page, g, [(2.5, -2.0), (10.0, 0.0), (20.0, 0.0)])
-        f = vessel.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 20.0) <= 0.15, what="setpoint α 20 unclipped")
+        f = settle(vessel, lambda f: abs(f["ref"]["alpha_deg"] - 20.0) <= 0.15, what="setpoint α 20 unclipped")
         page.wait_for_function("document.getElementById('sp-reach').dataset.reach === 'unreachable'")
         # the page's class and the Python rule's on the frame the page used (sp first: it takes the newest)
         res = page.evaluate("(() => ({ sp: __emns.setpointReach, f: __emns.headroomFrame, set: __emns.setpoint,"
@@ -404,7 +414,7 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
         page.wait_for_timeout(300)
         page.locator("#modes").screenshot(path=str(SHOTS / "console_steer_unreachable.png"))
         drag(page, g, [(20.0, 0.0), (0.0, 0.0)])
-        vessel.wait_state(lambda f: abs(f["ref"]["alpha_deg"]) <= 0.15, what="setpoint back to 0")
+        settle(vessel, lambda f: abs(f["ref"]["alpha_deg"]) <= 0.15, what="setpoint back to 0")
     finally:
         page.keyboard.up("Shift")
     wait_for(lambda: vessel.state()["operator"]["enable"] is False, 5.0, what="deadman released")
