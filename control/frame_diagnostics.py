@@ -13,8 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.magnetics.wrench import effective_torque
-
 
 @dataclass(frozen=True, slots=True)
 class CurrentDiagnostics:
@@ -31,9 +29,10 @@ class CurrentDiagnostics:
 
 
 def current_diagnostics(a_mat: np.ndarray, lam: np.ndarray | None, i_cmd_a: np.ndarray, i_pinv_a: np.ndarray,
-                        tau_m_nm: np.ndarray, n_m: np.ndarray, m_abs_am2: float, lever_m: float,
+                        tau_m_nm: np.ndarray, n_m: np.ndarray, m_abs_am2: float,
                         limit_a: float) -> CurrentDiagnostics:
-    """Diagnostics of currents ``i_cmd_a`` at a pose with actuation matrix ``a_mat`` (8, C) in M."""
+    """Diagnostics of currents ``i_cmd_a`` at a pose with actuation matrix ``a_mat`` (8, C) and
+    allocation matrix ``lam`` = Λ (3, C, the lever arm inside) in M."""
     bg = a_mat @ i_cmd_a
     b_m, g5 = bg[:3], bg[3:]
     clip_res = 0.0
@@ -42,13 +41,16 @@ def current_diagnostics(a_mat: np.ndarray, lam: np.ndarray | None, i_cmd_a: np.n
     if tn > 0.0 and lam is not None:
         r = lam @ np.minimum(np.maximum(i_pinv_a, -limit_a), limit_a) - tau_m_nm
         clip_res = math.sqrt(float(r @ r)) / tn
-        tau_c, _tau_mag, f = effective_torque(n_m, m_abs_am2, lever_m, b_m, g5)
-        tc = math.sqrt(float(tau_c @ tau_c))
+        # τ_c = Λ i (Λ = J M A, linear in the currents); its force part ℓ n × f = τ_c − |m| n × b
+        tx, ty, tz = (lam @ i_cmd_a).tolist()
+        tc = math.sqrt(tx * tx + ty * ty + tz * tz)
         if tc > 0.0:
             nx, ny, nz = n_m.tolist()
-            fx, fy, fz = f.tolist()
-            mx, my, mz = ny * fz - nz * fy, nz * fx - nx * fz, nx * fy - ny * fx
-            ratio = lever_m * math.sqrt(mx * mx + my * my + mz * mz) / tc
+            bx, by, bz = b_m.tolist()
+            fx = tx - m_abs_am2 * (ny * bz - nz * by)
+            fy = ty - m_abs_am2 * (nz * bx - nx * bz)
+            fz = tz - m_abs_am2 * (nx * by - ny * bx)
+            ratio = math.sqrt(fx * fx + fy * fy + fz * fz) / tc
     return CurrentDiagnostics(b_m, g5, clip_res, ratio)
 
 

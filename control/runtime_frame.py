@@ -102,7 +102,7 @@ def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate
     n_w = es.n_w.tolist()
     if al.a_mat is not None:
         d = current_diagnostics(al.a_mat, al.lam, i_cmd, i_pinv, al.tau_m_nm, al.n_m,
-                                cfg.tip.m_abs_am2, cfg.tip.lever_m, rt.cfg.coils.current_limit_a)
+                                cfg.tip.m_abs_am2, rt.cfg.coils.current_limit_a)
         b_w = tuple(cfg.mpem_to_world.apply_vector(d.b_m_t).tolist())
         g5 = tuple(d.g5_m_t_per_m.tolist())
         clip_res, ratio = d.clip_residual_rel, d.force_moment_ratio
