@@ -30,6 +30,26 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         s.stop()
 
 
+def log_lines(path: Path) -> list[bytes]:
+    """The raw ``/log`` messages of a recording still being written (up to its last whole chunk)."""
+    import io
+
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out, log_ids = [], set()
+    try:
+        for rec in StreamReader(io.BytesIO(path.read_bytes()), skip_magic=False).records:
+            if isinstance(rec, Channel) and rec.topic == "/log":
+                log_ids.add(rec.id)
+            elif isinstance(rec, Message) and rec.channel_id in log_ids:
+                out.append(rec.data)
+    except (McapError, EOFError, ValueError):
+        pass
+    return out
+
+
 def all_events(server: Server, since: int = 0, limit: int = 3) -> list[dict]:
     """Every event after ``since``, read in pages of ``limit``."""
     out = []
@@ -110,6 +130,9 @@ def test_real_actions_on_the_timeline_the_push_and_the_recording(server: Server)
              10.0, 0.2, "events in the recording")
     recorded = {m["id"]: m for _, _, m in read_messages(rec, {"/events"}) if m.get("id") in set(ids)}
     assert recorded[end["id"]] == end
+    # and the server's own events on Foxglove's /log (foxglove.Log, protobuf: its text is in the bytes)
+    wait_for(lambda: any(b"estop: timeline test" in d for d in log_lines(rec))
+             and any(b"constraint_end" in d for d in log_lines(rec)), 10.0, 0.2, "server events on /log")
 
     # the episode against the recorded periods: active at its first and last period, and inactive
     # for the debounce time before and after it (the loop's clock, frame by frame)
