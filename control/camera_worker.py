@@ -151,7 +151,8 @@ def serve(req: Connection, res: Connection) -> None:
 class CameraWorker:
     """The loop side of the worker process: ``expose`` and ``results`` never block."""
 
-    def __init__(self, setup: WorkerSetup, ready_timeout_s: float = 120.0) -> None:
+    def __init__(self, setup: WorkerSetup, ready_timeout_s: float = 45.0) -> None:
+        # (below the loop process's 60 s start timeout, server/loop_process.py: a clear error first)
         req_r, req_w = os.pipe()
         res_r, res_w = os.pipe()
         code = ("from multiprocessing.connection import Connection; from control.camera_worker import serve; "
@@ -290,6 +291,11 @@ class WorkerImagePoseSource(RegisteredPoseSource):
         self.delivered += 1
         return self._in_world(np.asarray(m.p_h_m), np.asarray(m.n_h), m.t_capture_s, m.valid, m.reason,
                               m.reprojection_px)
+
+    def stats(self) -> dict[str, Any]:
+        """Frames delivered to the loop, answers later than their tick, exposures dropped."""
+        return {"camera_worker": True, "delivered": self.delivered, "late": self.late, "dropped": self.worker.dropped,
+                "in_flight": self.worker.in_flight, "alive": self.worker.alive}
 
     def close(self) -> None:
         self.worker.close()

@@ -99,6 +99,9 @@ class RealTimeRunner:
         out = loop_stats(self.period_errors_ms, self.compute_ms, self.rt.overruns, self.periods, self.skipped)
         out["sections_us"] = self.rt.timer.summary()
         out["gc"] = {"managed": self.manage_gc, "collections": self.gc_runs, "max_ms": round(self.gc_max_ms, 3)}
+        pose_stats = getattr(self.rt.backend.pose, "stats", None)
+        if pose_stats is not None:
+            out["pose_source"] = pose_stats()
         return out
 
 

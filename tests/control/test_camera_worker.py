@@ -127,5 +127,7 @@ def test_real_time_loop_takes_worker_frames_never_early() -> None:
         src = rt.backend.pose
         assert src.delivered >= 20, (src.delivered, src.worker.dropped)
         assert min(ages) >= latency - 1e-9
+        st = runner.stats()["pose_source"]
+        assert st["camera_worker"] and st["delivered"] == src.delivered and st["alive"]
     finally:
         rt.close()
