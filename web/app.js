@@ -12,7 +12,7 @@ import { drawStick, drawAttitudePad, padToAngles } from "./js/canvases.js";
 import { Trials } from "./js/trials.js";
 import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVERAGE_S } from "./js/headroom.js";
 import { Haptics } from "./js/haptics.js";
-import { PadSteer, setpointReach, shadeReach, REACH_TEXT } from "./js/steer.js";
+import { PadSteer, setpointReach, reachClassifier, shadeReach, REACH_TEXT } from "./js/steer.js";
 import { Timeline } from "./js/timeline.js";
 import { FluoroPanel } from "./js/fluoro.js";
 
@@ -85,6 +85,7 @@ window.__emns = {
   get steer() { return { moves: steer.moves, refused: steer.refused, dragging: steer.dragging }; },
   get rumblePlays() { return haptics.plays; },
   get hapticUpdates() { return haptics.updates; },
+  get padDrawMs() { return [...padDrawMs]; },
 };
 
 function loadSettings() {
@@ -529,6 +530,7 @@ const plots = new LivePlots({
 });
 
 let lastPadDraw = 0;
+const padDrawMs = [];   // the α–β pad's last redraw times (ms), reach shading included
 let lastFrameKey = "";
 let lastStatusDraw = 0;
 function frameLoop(now) {
@@ -551,12 +553,18 @@ function frameLoop(now) {
     // the rule is torque control's: field alignment prescribes |b| instead (no reach shown there)
     const torqueMode = f?.mode === "attitude";
     const sp = torqueMode ? reachOf(S.setpoint[0], S.setpoint[1]) : null;
+    const t0 = performance.now();
     drawAttitudePad($("att-pad"), {
       rangeDeg: 30, setpoint: S.setpoint, setpointClass: sp?.reach,
       ref: f?.ref ? [f.ref.alpha_deg, f.ref.beta_deg] : null,
       tip: f?.tip ? [f.tip.alpha_deg, f.tip.beta_deg] : null,
-      underlay: sp ? (ctx, w, h) => shadeReach(ctx, w, h, 30, (a, b) => reachOf(a, b)?.reach) : null,
+      underlay: sp ? (ctx, w, h) => {
+        const classify = reachClassifier(S.frame, currentHeadroom(), S.rWH, S.plantK, S.tauHold);
+        shadeReach(ctx, w, h, 30, (a, b) => classify(a, b).reach);
+      } : null,
     });
+    padDrawMs.push(performance.now() - t0);
+    if (padDrawMs.length > 100) padDrawMs.shift();
     const el = $("sp-reach");
     setText("sp-reach", sp ? `setpoint ${REACH_TEXT[sp.reach]}: needs ${(Math.hypot(...sp.torque) * 1e6).toFixed(2)} µN m,`
       + ` ${Math.round(sp.fraction * 100)} % of the headroom`

@@ -410,6 +410,9 @@ def test_drag_to_steer_needs_the_deadman_and_shows_unreachable(console: Console,
         assert np.allclose(sp["torque"], py.torque_body_nm, rtol=1e-9, atol=0)
         assert sp["fraction"] == pytest.approx(py.fraction, rel=1e-9) and py.fraction > 1.0
         assert "UNREACHABLE" in page.locator("#sp-reach").text_content()
+        ms = page.evaluate("__emns.padDrawMs")
+        print(f"\n[web] α–β pad redraw with the reach shading: median {np.median(ms):.2f} ms, max {max(ms):.1f} ms"
+              f" over {len(ms)} redraws at ≤ 20 Hz (loaded machine)")
         SHOTS.mkdir(parents=True, exist_ok=True)
         page.wait_for_timeout(300)
         page.locator("#modes").screenshot(path=str(SHOTS / "console_steer_unreachable.png"))

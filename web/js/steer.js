@@ -8,36 +8,47 @@ import { bodyRotation, nFromAngles, headroomFraction } from "./headroom.js";
 
 const D2R = Math.PI / 180;
 
-/** τ_now + φ_B / K (N m, body x, y): the torque that holds (α_SP, β_SP) (angles in rad). */
-export function holdingTorqueBody(alpha, beta, alphaSp, betaSp, rWH, tauNow, kRadPerNm) {
-  const r = bodyRotation(alpha, beta, rWH);
-  const n = [r[0][2], r[1][2], r[2][2]];
-  const m = nFromAngles(alphaSp, betaSp, rWH);
-  const ax = [n[1] * m[2] - n[2] * m[1], n[2] * m[0] - n[0] * m[2], n[0] * m[1] - n[1] * m[0]];
-  const s = Math.hypot(ax[0], ax[1], ax[2]);
-  const theta = Math.atan2(s, n[0] * m[0] + n[1] * m[1] + n[2] * m[2]);
+/** τ_now + φ_B / K from the body rotation r (rows) to the setpoint direction m (both in W). */
+function holdFrom(r, m, tauNow, kRadPerNm) {
+  const n0 = r[0][2], n1 = r[1][2], n2 = r[2][2];
+  const ax0 = n1 * m[2] - n2 * m[1], ax1 = n2 * m[0] - n0 * m[2], ax2 = n0 * m[1] - n1 * m[0];
+  const s = Math.hypot(ax0, ax1, ax2);
+  const theta = Math.atan2(s, n0 * m[0] + n1 * m[1] + n2 * m[2]);
   const g = s === 0 ? 0 : theta / s / kRadPerNm;
   // φ_B = R_WBᵀ (θ axis / s): body x and y components
-  const bx = ax[0] * r[0][0] + ax[1] * r[1][0] + ax[2] * r[2][0];
-  const by = ax[0] * r[0][1] + ax[1] * r[1][1] + ax[2] * r[2][1];
+  const bx = ax0 * r[0][0] + ax1 * r[1][0] + ax2 * r[2][0];
+  const by = ax0 * r[0][1] + ax1 * r[1][1] + ax2 * r[2][1];
   return [tauNow[0] + g * bx, tauNow[1] + g * by];
 }
 
+/** τ_now + φ_B / K (N m, body x, y): the torque that holds (α_SP, β_SP) (angles in rad). */
+export function holdingTorqueBody(alpha, beta, alphaSp, betaSp, rWH, tauNow, kRadPerNm) {
+  return holdFrom(bodyRotation(alpha, beta, rWH), nFromAngles(alphaSp, betaSp, rWH), tauNow, kRadPerNm);
+}
+
 /**
- * Classify a setpoint (degrees) at the frame's estimated angles with its headroom `hb`
- * (headroomBody) and the torque that holds the present pose `tauNow` (N m, body; the console's
- * average of the realised torque): {torque (N m), fraction, fractionPinv, reach} with reach
+ * The rule at the frame's estimated angles with its headroom `hb` (headroomBody) and the torque
+ * that holds the present pose `tauNow` (N m, body; the console's average of the realised torque):
+ * a function (α_SP, β_SP in degrees) → {torque (N m), fraction, fractionPinv, reach}, reach
  * "pinv" | "constrained" | "unreachable"; null without a pose, a headroom or a plant gain.
+ * The body rotation is computed once (the pad's shading classifies a grid with it).
  */
-export function setpointReach(frame, hb, rWH, kRadPerNm, alphaSpDeg, betaSpDeg, tauNow) {
+export function reachClassifier(frame, hb, rWH, kRadPerNm, tauNow) {
   const tip = frame?.tip;
   if (!hb || !tip || !(kRadPerNm > 0) || !Number.isFinite(tip.alpha_deg) || !Number.isFinite(tip.beta_deg)) return null;
-  const torque = holdingTorqueBody(tip.alpha_deg * D2R, tip.beta_deg * D2R, alphaSpDeg * D2R, betaSpDeg * D2R,
-    rWH, tauNow, kRadPerNm);
-  const fraction = headroomFraction(torque, hb.angles, hb.rc);
-  const fractionPinv = headroomFraction(torque, hb.angles, hb.rp);
-  const reach = fractionPinv <= 1 ? "pinv" : fraction <= 1 ? "constrained" : "unreachable";
-  return { torque, fraction, fractionPinv, reach };
+  const r = bodyRotation(tip.alpha_deg * D2R, tip.beta_deg * D2R, rWH);
+  return (alphaSpDeg, betaSpDeg) => {
+    const torque = holdFrom(r, nFromAngles(alphaSpDeg * D2R, betaSpDeg * D2R, rWH), tauNow, kRadPerNm);
+    const fraction = headroomFraction(torque, hb.angles, hb.rc);
+    const fractionPinv = headroomFraction(torque, hb.angles, hb.rp);
+    const reach = fractionPinv <= 1 ? "pinv" : fraction <= 1 ? "constrained" : "unreachable";
+    return { torque, fraction, fractionPinv, reach };
+  };
+}
+
+/** One setpoint (degrees) by reachClassifier; null when the rule has no inputs yet. */
+export function setpointReach(frame, hb, rWH, kRadPerNm, alphaSpDeg, betaSpDeg, tauNow) {
+  return reachClassifier(frame, hb, rWH, kRadPerNm, tauNow)?.(alphaSpDeg, betaSpDeg) ?? null;
 }
 
 export const REACH_TEXT = Object.freeze({
@@ -52,14 +63,15 @@ export const REACH_TEXT = Object.freeze({
  */
 export function shadeReach(ctx, w, h, rangeDeg, classify, cell = 8) {
   const fill = { constrained: "rgba(255,171,64,0.16)", unreachable: "rgba(255,82,82,0.22)" };
+  const paths = { constrained: new Path2D(), unreachable: new Path2D() };
   for (let y = 0; y < h; y += cell) {
+    const alpha = (-(y + cell / 2 - h / 2) / (h / 2 - 8)) * rangeDeg;
     for (let x = 0; x < w; x += cell) {
-      const beta = ((x + cell / 2 - w / 2) / (w / 2 - 8)) * rangeDeg;
-      const alpha = (-(y + cell / 2 - h / 2) / (h / 2 - 8)) * rangeDeg;
-      const c = classify(alpha, beta);
-      if (c && fill[c]) { ctx.fillStyle = fill[c]; ctx.fillRect(x, y, cell, cell); }
+      const c = classify(alpha, ((x + cell / 2 - w / 2) / (w / 2 - 8)) * rangeDeg);
+      if (paths[c]) paths[c].rect(x, y, cell, cell);
     }
   }
+  for (const c of Object.keys(paths)) { ctx.fillStyle = fill[c]; ctx.fill(paths[c]); }
 }
 
 /**
