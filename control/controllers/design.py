@@ -11,60 +11,63 @@ hold's half sample ``T_s/2`` and the pose latency ``T_lat`` (capture → arrival
 delay-aware Kalman filter predicts across.  The actuation delay left in the loop is therefore
 ``T_act = T_d − T_s/2 − T_lat``.
 
-Loop (one axis, negative feedback, small angles), evaluated in frequency as the fundamental
-harmonic of the sampled-data loop (aliasing neglected: |G| at ``f_s − f`` is ≤ 2 % of |G(f)|
-for the presets at 100 Hz)::
+Loop model: ``control.controllers.multirate`` -- the 100 Hz ticks, the pose frames at their own
+rate (15 Hz: a frame every 6⅔ ticks, held and predicted by the filter in between), the
+estimator model's steady-state Kalman filter fused at capture time, the actuation delay and the
+hold, lifted over the hyperperiod.  Margins are exact for that sampled-data loop (aliasing
+included): gain margin from the smallest destabilising real loop-gain factor, phase margin from
+the smallest destabilising phase factor ``e^{−jφ}``, both from the spectral radius of the
+monodromy matrix.  Frequency responses (crossover, bandwidth, the learning loop) are the
+fundamental of the harmonic transfer function.
 
-    L(jω) = k(ω) · G(jω) e^{−jω T_act}
-    k(ω)  = c ᵀ Π(ω) X(e^{jω T_p}),   c = [k_p, k_d, 0]
-
-- ``X`` the steady-state Kalman filter at the pose period ``T_p`` (kinematic model
-  ``constant_velocity`` or ``constant_acceleration``, process noise q, measurement noise r):
-  posterior state per unit measured angle, ``X = (I − A_f e^{−jωT_p})⁻¹ K``, ``A_f = (I − K H) F``;
-- ``Π`` the predictive hold: each control tick uses ``F(t − t_capture) x̂`` and holds the torque
-  for ``T_s``.  Synchronous pose (``T_p = T_s``): ``Π = e^{−jωT_lat} F(T_lat) · ZOH_Ts``.  Slower
-  pose: the prediction ramps across the frame interval, ``Π = e^{−jωT_lat} (1/T_p) ∫_0^{T_p}
-  F(T_lat + s) e^{−jωs} ds · ZOH_Ts`` (the ticks' own hold as the ZOH factor);
-- ``ZOH_Ts = (1 − e^{−jωT_s}) / (jωT_s)``.
-
-The rule (``design_attitude``): over the estimator models and a grid of ``k_d / k_p`` (0 to 40 ms,
-i.e. derivative action through the filter's rate estimate), the largest ``k_p`` whose loop has
-phase margin ≥ ``pm_deg`` and gain margin ≥ ``gm_db`` (defaults 45°, 6 dB); the pair with the
+The rule (``design_attitude``): over the estimator models (``constant_velocity``,
+``constant_acceleration``, ``second_order`` -- the last with the filter's plant model, by default
+the identified plant itself) and a grid of ``k_d`` (the damping ratio it adds, 0 to 0.6, through
+the filter's rate estimate), the largest ``k_p`` whose loop is stable for every loop-gain factor
+up to ``gm_db`` and every phase factor up to ``pm_deg`` (defaults 6 dB, 45°); the pair with the
 largest low-frequency loop gain ``k_p K`` wins (ties: the larger closed-loop bandwidth).  When
-no gain meets the targets (e.g. a slow pose on a stiff, delayed plant) the gain that maximises
-``min(PM/pm_deg, GM/gm_db)`` is returned with ``targets_met = False`` and the margins it has.
+no gain meets the targets the gain that maximises ``min(PM/pm_deg, GM/gm_db)`` is returned with
+``targets_met = False`` and the margins it has.  At a slow pose the targets are the same; what
+they allow is lower (stated in the design: ``loop_gain``, bandwidth).
 
-Repetitive control (``design_repetitive``): the learned torque ``u_rc`` reaches the error through
-``T_rc(jω) = G e^{−jωT_act} ZOH_Ts · M(ω) / (1 + L)`` (``M``: the filter's estimate per unit true
-angle).  Per cycle a harmonic's error shrinks by ``ρ(ω) = |Q(ω)| · |1 − g k_p T_rc(jω) e^{jωdT_s}|``
-(update ``u[(i − d) mod M] += g k_p e[i]``, zero-phase moving-average Q of odd length N_q).  The lead
-``d`` is the group delay of ``T_rc`` over 0.1–2 Hz; ``(N_q, g)`` (N_q odd, |Q| ≥ 0.9 up to 1 Hz,
-``max ρ ≤ 0.95`` at every frequency) minimise the worst error left after 10 cycles over the
-learning band 0.25–2 Hz, ``ρ¹⁰ + |1 − Q| / |1 − Q (1 − g k_p T_rc e^{jωdT_s})|`` (the second
-term is the fixed point the Q-filter leaves), all for the plant gain scaled by 0.5, 1 and 1.5
-(robustness to torque lost at an active current limit and to model mismatch), with monotone
-learning at low frequency (``1.5 g k_p T_rc(0) ≤ 1``: no per-cycle overshoot to wind up).
+Repetitive control (``design_repetitive``): the learned torque ``u_rc`` reaches the estimate
+the learner sees through ``T_rc(jω)`` (fundamental of the closed loop, torque added at the tick
+→ the estimate the tick uses).  Per cycle a harmonic's error shrinks by
+``ρ(ω) = |Q(ω)| · |1 − g k_p T_rc(jω) e^{jωdT_s}|`` (update ``u[(i − d) mod M] += g k_p e[i]``,
+zero-phase moving-average Q of odd length N_q).  The lead ``d`` is the group delay of ``T_rc``
+over 0.1–2 Hz; ``(N_q, g)`` (N_q odd, |Q| ≥ 0.9 up to 1 Hz, ``max ρ ≤ 0.95`` at every
+frequency) minimise the worst error left after 10 cycles over the learning band 0.25–2 Hz,
+``ρ¹⁰ + |1 − Q| / |1 − Q (1 − g k_p T_rc e^{jωdT_s})|`` (the second term is the fixed point the
+Q-filter leaves), all for the plant gain scaled by 0.5, 1 and 1.5 (robustness to torque lost at
+an active current limit and to model mismatch), with monotone learning at low frequency
+(``1.5 g k_p T_rc(0) ≤ 1``: no per-cycle overshoot to wind up).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
-from control.controllers.margins import Margins, closed_loop_bandwidth_hz, stability_margins
+from control.controllers import multirate as mr
+from control.controllers.margins import Margins
 
 KinematicModel = Literal["constant_velocity", "constant_acceleration"]
+EstimatorModel = Literal["constant_velocity", "constant_acceleration", "second_order"]
 KINEMATIC_MODELS: tuple[KinematicModel, ...] = ("constant_velocity", "constant_acceleration")
+ESTIMATOR_MODELS: tuple[EstimatorModel, ...] = ("constant_velocity", "constant_acceleration", "second_order")
 ADDED_DAMPING = (0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6)
 # The learner must contract for a plant gain anywhere in 0.5–1.5× the identified one (torque lost
 # to an active current constraint, field-model and lever-arm mismatch).
 GAIN_SCALES = (0.5, 1.0, 1.5)
-_GAUSS_NODES = 24
+# The model-based filter must also predict the true angle: |φ̂/φ − 1| ≤ 2 % over the references'
+# band (0.1–0.75 Hz) on every scaled plant (a 5° reference: ≤ 0.07° RMS left on the true angle).
+REFERENCE_BAND_HZ = np.array([0.1, 0.25, 0.5, 0.75])
+SECOND_ORDER_MAX_BIAS = 0.02
 
 
 @dataclass(frozen=True)
@@ -105,13 +108,18 @@ class Plant:
 
 @dataclass(frozen=True)
 class Loop:
-    """Loop timing and the estimator's noise model (units in the names)."""
+    """Loop timing and the estimator's noise model (units in the names).
+
+    ``second_order_plant``: (K rad/(N m), f0 Hz, D) the ``second_order`` filter model runs with;
+    ``None``: the identified plant's own (what the design then writes into ``estimator.plant_*``).
+    """
 
     pose_rate_hz: float = 100.0
     loop_rate_hz: float = 100.0
     accel_noise_psd_rad2_per_s3: float = 20.0
     jerk_noise_psd_rad2_per_s5: float = 3.0
     measurement_noise_rad: float = 0.002
+    second_order_plant: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (self.loop_rate_hz > 0 and 0 < self.pose_rate_hz <= self.loop_rate_hz * (1 + 1e-9)):
@@ -129,105 +137,35 @@ class Loop:
     def synchronous(self) -> bool:
         return abs(self.t_pose_s - self.t_s) < 1e-9
 
-    def process_noise(self, model: KinematicModel) -> float:
-        return self.accel_noise_psd_rad2_per_s3 if model == "constant_velocity" else self.jerk_noise_psd_rad2_per_s5
+    def process_noise(self, model: EstimatorModel) -> float:
+        return self.jerk_noise_psd_rad2_per_s5 if model == "constant_acceleration" else self.accel_noise_psd_rad2_per_s3
 
 
-# ------------------------------------------------------------------------------- estimator
-
-
-def kinematic_transition(model: KinematicModel, tau_s: float) -> np.ndarray:
-    """F(τ) of the integrator chain (φ, φ̇[, φ̈])."""
-    n = 2 if model == "constant_velocity" else 3
-    f = np.eye(n)
-    for k in range(1, n):
-        f += np.diag(np.full(n - k, tau_s**k / math.factorial(k)), k)
-    return f
-
-
-def steady_state_kalman(model: KinematicModel, q: float, r_rad: float, t_pose_s: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """(F, K): transition over one pose period and the steady-state Kalman gain (posterior form).
-
-    Process noise as ``control.estimation`` discretises it (white noise of PSD q on the highest
-    derivative), measurement noise variance ``r_rad²``.
-    """
-    from control.estimation import discretise_kinematic
-
-    n = 2 if model == "constant_velocity" else 3
-    f, _g, qd = discretise_kinematic(n, q, t_pose_s)
-    h = np.zeros((1, n))
-    h[0, 0] = 1.0
-    r = np.array([[r_rad**2]])
-    p_prior = solve_discrete_are(f.T, h.T, qd, r)
-    k = p_prior @ h.T / float((h @ p_prior @ h.T + r)[0, 0])
-    return f, k[:, 0]
-
-
-def _zoh(w: np.ndarray, t_s: float) -> np.ndarray:
-    wt = w * t_s
-    out = np.ones_like(wt, dtype=complex)
-    nz = np.abs(wt) > 1e-12
-    out[nz] = (1.0 - np.exp(-1j * wt[nz])) / (1j * wt[nz])
-    return out
-
-
-def estimator_frf(freq_hz: np.ndarray, model: KinematicModel, loop: Loop, pose_latency_s: float
-                  ) -> np.ndarray:
-    """(F, n) response of the *applied* state estimate (incl. the predictive hold and the ticks'
-    ZOH) per unit true angle: row f holds (φ̂, φ̂'[, φ̂'']) / φ at frequency f."""
-    w = 2.0 * np.pi * np.asarray(freq_hz, dtype=float)
-    tp = loop.t_pose_s
-    f, k = steady_state_kalman(model, loop.process_noise(model), loop.measurement_noise_rad, tp)
-    n = f.shape[0]
-    h = np.zeros(n)
-    h[0] = 1.0
-    a_f = (np.eye(n) - np.outer(k, h)) @ f
-    zinv = np.exp(-1j * w * tp)
-    x = np.empty((w.size, n), dtype=complex)
-    for i, zi in enumerate(zinv):
-        x[i] = np.linalg.solve(np.eye(n) - a_f * zi, k)
-    if loop.synchronous:
-        hold = np.einsum("ij,fj->fi", kinematic_transition(model, pose_latency_s), x)
-    else:
-        nodes, weights = np.polynomial.legendre.leggauss(_GAUSS_NODES)
-        s = 0.5 * tp * (nodes + 1.0)
-        wts = 0.5 * weights                                            # (1/T_p) ∫_0^{T_p} ds
-        fs = np.stack([kinematic_transition(model, pose_latency_s + si) for si in s])   # (G, n, n)
-        ph = np.exp(-1j * np.outer(w, s)) * wts                       # (F, G)
-        hold = np.einsum("fg,gij,fj->fi", ph, fs, x)
-    return hold * (np.exp(-1j * w * pose_latency_s) * _zoh(w, loop.t_s))[:, None]
-
-
-def _loop_parts(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                model: KinematicModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(estimate rows, actuation G e^{−jωT_act}, L) on ``freq_hz``."""
-    f = np.asarray(freq_hz, dtype=float)
-    est = estimator_frf(f, model, loop, plant.pose_latency_s)
-    c = np.zeros(est.shape[1])
-    c[0], c[1] = kp_nm_per_rad, kd_nms_per_rad
-    act = actuation_frf(f, plant, loop)
-    return est, act, (est @ c) * act
-
-
-def loop_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-             model: KinematicModel) -> np.ndarray:
-    """Open-loop L(j2πf) (dimensionless, negative feedback) of the module docstring."""
-    return _loop_parts(freq_hz, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model)[2]
-
-
-def actuation_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop) -> np.ndarray:
-    """Held torque → true angle: G(jω) e^{−jωT_act} (the hold sits in ``estimator_frf``)."""
-    w = 2.0 * np.pi * np.asarray(freq_hz, dtype=float)
-    return plant.frf(freq_hz) * np.exp(-1j * w * plant.actuation_delay_s(loop.t_s))
-
-
-# ------------------------------------------------------------------------------- margins
+@functools.lru_cache(maxsize=256)
+def lifted(plant: Plant, loop: Loop, model: EstimatorModel) -> mr.LiftedLoop:
+    """The multirate loop of ``plant`` at ``loop``'s rates with the filter ``model``."""
+    so = loop.second_order_plant or (plant.K_rad_per_nm, plant.f0_hz, plant.damping)
+    return mr.lifted_loop(plant.K_rad_per_nm, plant.f0_hz, plant.damping, plant.actuation_delay_s(loop.t_s),
+                          plant.pose_latency_s, loop.t_s, loop.t_pose_s, model, loop.process_noise(model),
+                          loop.measurement_noise_rad, so)
 
 
 def default_grid(loop: Loop, n: int = 2000) -> np.ndarray:
     """Log frequency grid 0.01 Hz … just below the loop's Nyquist frequency."""
     return np.geomspace(0.01, 0.499 * loop.loop_rate_hz, n)
+
+
+def loop_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
+             model: EstimatorModel) -> np.ndarray:
+    """Open-loop L(j2πf) (negative feedback): fundamental of the loop broken at the tick torque."""
+    ll = lifted(plant, loop, model)
+    return -mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, 0.0, "torque", "feedback")
+
+
+def tracking_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
+                 model: EstimatorModel) -> np.ndarray:
+    """Closed loop, reference → true angle (rad/rad): fundamental at the ticks."""
+    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad)
 
 
 # ------------------------------------------------------------------------------- the rule
@@ -239,7 +177,7 @@ class AttitudeDesign:
 
     kp_nm_per_rad: float
     kd_nms_per_rad: float
-    estimator_model: KinematicModel
+    estimator_model: EstimatorModel
     loop_gain: float                 # k_p K
     gain_margin_db: float
     phase_margin_deg: float
@@ -250,36 +188,77 @@ class AttitudeDesign:
     gm_target_db: float
 
 
-def _meets(m: Margins, pm_deg: float, gm_db: float) -> bool:
-    return m.phase_margin_deg >= pm_deg and m.gain_margin_db >= gm_db
+def loop_margins(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float, model: EstimatorModel
+                 ) -> Margins:
+    """Exact margins of the lifted loop; crossover: where |L| of the fundamental falls through 1."""
+    ll = lifted(plant, loop, model)
+    gm = mr.gain_margin_db(ll, kp_nm_per_rad, kd_nms_per_rad)
+    pm = mr.phase_margin_deg(ll, kp_nm_per_rad, kd_nms_per_rad)
+    f = default_grid(loop, 600)
+    mag = np.abs(loop_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model))
+    idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    fc = None if idx.size == 0 else float(f[idx[-1]])
+    return Margins(gm, pm, fc, None)
+
+
+def closed_loop_bandwidth_hz(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
+                             model: EstimatorModel) -> float:
+    """−3 dB bandwidth of reference → true angle relative to its low-frequency value."""
+    f = default_grid(loop, 600)
+    t = np.abs(tracking_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model))
+    below = np.nonzero(t < t[0] / math.sqrt(2.0))[0]
+    return float(f[-1]) if below.size == 0 else float(f[below[0]])
 
 
 def _score(m: Margins, pm_deg: float, gm_db: float) -> float:
     return min(m.phase_margin_deg / pm_deg, m.gain_margin_db / gm_db)
 
 
-def _max_kp(a_frf: np.ndarray, b_frf: np.ndarray, kd: float, k_static: float, f: np.ndarray,
-            pm_deg: float, gm_db: float) -> tuple[float, Margins] | None:
-    """Largest k_p with ``L = k_p A + k_d B`` meeting the targets: log scan of k_p K, then bisection."""
+def estimate_bias(ll: mr.LiftedLoop, kp_nm_per_rad: float, kd_nms_per_rad: float,
+                  freq_hz: np.ndarray = REFERENCE_BAND_HZ) -> float:
+    """max |φ̂/φ − 1| over ``freq_hz`` in closed loop: the share of the true angle the estimate
+    the learner drives to the reference gets wrong (the true error repetitive control leaves)."""
+    est = mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, output="estimate")
+    true = mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, output="true")
+    return float(np.max(np.abs(est / true - 1.0)))
 
-    def margins(kp: float) -> Margins:
-        return stability_margins(f, kp * a_frf + kd * b_frf)
 
-    grid = np.geomspace(1e-3, 1e2, 51) / k_static
-    ok = [_meets(margins(kp), pm_deg, gm_db) for kp in grid]
-    if not any(ok):
+def _max_kp(lls: tuple[mr.LiftedLoop, ...], kd: float, k_static: float, pm_deg: float, gm_db: float,
+            max_bias: float | None = None) -> float | None:
+    """Largest k_p (same k_d) meeting the targets on every loop of ``lls`` (and, if given, an
+    estimate bias ≤ ``max_bias``): log bisection of k_p K."""
+
+    def meets(kp: float) -> bool:
+        return (all(mr.meets_margins(ll, kp, kd, pm_deg, gm_db) for ll in lls)
+                and (max_bias is None or all(estimate_bias(ll, kp, kd) <= max_bias for ll in lls)))
+
+    # k_p K from 1e-3 (always admissible for a stable plant, else no design) up to 100: log
+    # bisection to 0.5 % on the boundary between admissible and not
+    lo, hi = 1e-3 / k_static, 1e2 / k_static
+    if not meets(lo):
         return None
-    i = int(np.nonzero(ok)[0][-1])
-    lo = grid[i]
-    if i + 1 < len(grid):
-        hi = grid[i + 1]
-        for _ in range(20):
-            mid = math.sqrt(lo * hi)
-            if _meets(margins(mid), pm_deg, gm_db):
-                lo = mid
-            else:
-                hi = mid
-    return float(lo), margins(lo)
+    if meets(hi):
+        return hi
+    while hi / lo > 1.005:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if meets(mid) else (lo, mid)
+    return lo
+
+
+def robustness_loops(plant: Plant, loop: Loop, model: EstimatorModel) -> tuple[mr.LiftedLoop, ...]:
+    """The loops a candidate must hold its targets on: the plant as identified; with the
+    ``second_order`` filter (whose model stays the identified plant) also the plant gain scaled
+    by ``GAIN_SCALES`` -- the model-based filter, unlike a kinematic one, is not covered by the
+    gain margin when the real gain differs from its model (torque lost at a current limit,
+    field-model and lever-arm error), and it must keep its estimate unbiased there
+    (``SECOND_ORDER_MAX_BIAS``: it does not model the actuation delay, which a kinematic filter
+    never needs to know)."""
+    if model != "second_order":
+        return (lifted(plant, loop, model),)
+    so = loop.second_order_plant or (plant.K_rad_per_nm, plant.f0_hz, plant.damping)
+    fixed = dataclasses.replace(loop, second_order_plant=so)
+    return tuple(lifted(dataclasses.replace(plant, K_rad_per_nm=plant.K_rad_per_nm * sc), fixed, model)
+                 for sc in GAIN_SCALES)
 
 
 def kd_for_added_damping(plant: Plant, added_damping: float) -> float:
@@ -289,7 +268,7 @@ def kd_for_added_damping(plant: Plant, added_damping: float) -> float:
 
 
 def design_attitude(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: float = 6.0,
-                    models: tuple[KinematicModel, ...] = KINEMATIC_MODELS,
+                    models: tuple[EstimatorModel, ...] = ESTIMATOR_MODELS,
                     added_damping: tuple[float, ...] = ADDED_DAMPING,
                     kd_nms_per_rad: float | None = None) -> AttitudeDesign:
     """The rule of the module docstring: the largest admissible ``k_p K`` over models × k_d (a
@@ -301,38 +280,45 @@ def design_attitude(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: float
 
 @functools.lru_cache(maxsize=64)
 def _design_attitude_cached(plant: Plant, loop: Loop, pm_deg: float, gm_db: float,
-                            models: tuple[KinematicModel, ...], kds: tuple[float, ...]) -> AttitudeDesign:
-    f = default_grid(loop)
-    act = actuation_frf(f, plant, loop)
-    best = None            # (key, kp, kd, model, margins, bw)
+                            models: tuple[EstimatorModel, ...], kds: tuple[float, ...]) -> AttitudeDesign:
+    best = None            # (key, kp, kd, model, bandwidth or None)
     fallback = None        # (score, kp, kd, model, margins)
+    k_static = plant.K_rad_per_nm
     for model in models:
-        est = estimator_frf(f, model, loop, plant.pose_latency_s)
-        a_frf, b_frf = est[:, 0] * act, est[:, 1] * act
+        lls = robustness_loops(plant, loop, model)
+        ll = lifted(plant, loop, model)
         for kd in kds:
-            res = _max_kp(a_frf, b_frf, kd, plant.K_rad_per_nm, f, pm_deg, gm_db)
-            if res is None:
-                for kp in np.geomspace(1e-3, 1.0, 16) / plant.K_rad_per_nm:
-                    m = stability_margins(f, kp * a_frf + kd * b_frf)
+            kp = _max_kp(lls, kd, k_static, pm_deg, gm_db,
+                         SECOND_ORDER_MAX_BIAS if model == "second_order" else None)
+            if kp is None:
+                for kp_try in np.geomspace(1e-3, 1.0, 8) / k_static:
+                    m = Margins(mr.gain_margin_db(ll, float(kp_try), kd), mr.phase_margin_deg(ll, float(kp_try), kd),
+                                None, None)
                     sc = _score(m, pm_deg, gm_db)
                     if fallback is None or sc > fallback[0]:
-                        fallback = (sc, float(kp), kd, model, m)
+                        fallback = (sc, float(kp_try), kd, model)
                 continue
-            kp, m = res
-            bw = closed_loop_bandwidth_hz(f, kp * a_frf + kd * b_frf)
-            key = (round(kp * plant.K_rad_per_nm, 2), bw)
+            # the larger k_p K wins (to 1 %); ties: the larger closed-loop bandwidth
+            key = round(kp * k_static, 2)
             if best is None or key > best[0]:
-                best = (key, kp, kd, model, m, bw)
+                best = (key, kp, kd, model, None)
+            elif key == best[0]:
+                bw_best = best[4] if best[4] is not None else closed_loop_bandwidth_hz(plant, loop, *best[1:4])
+                bw = closed_loop_bandwidth_hz(plant, loop, kp, kd, model)
+                best = (key, kp, kd, model, bw) if bw > bw_best else (*best[:4], bw_best)
     if best is not None:
-        _key, kp, kd, model, m, bw = best
-        return AttitudeDesign(kp, kd, model, kp * plant.K_rad_per_nm, m.gain_margin_db, m.phase_margin_deg,
-                              m.crossover_hz, bw, True, pm_deg, gm_db)
-    # No gain meets the targets: the best compromise, stated as such.
-    assert fallback is not None
-    _s, kp, kd, model, m = fallback
-    bw = closed_loop_bandwidth_hz(f, loop_frf(f, plant, loop, kp, kd, model))
-    return AttitudeDesign(kp, kd, model, kp * plant.K_rad_per_nm, m.gain_margin_db, m.phase_margin_deg,
-                          m.crossover_hz, bw, False, pm_deg, gm_db)
+        _key, kp, kd, model, bw = best
+        bw = bw if bw is not None else closed_loop_bandwidth_hz(plant, loop, kp, kd, model)
+        met = True
+    else:
+        # No gain meets the targets: the best compromise, stated as such.
+        assert fallback is not None
+        _s, kp, kd, model = fallback
+        bw = closed_loop_bandwidth_hz(plant, loop, kp, kd, model)
+        met = False
+    m = loop_margins(plant, loop, kp, kd, model)
+    return AttitudeDesign(kp, kd, model, kp * k_static, m.gain_margin_db, m.phase_margin_deg, m.crossover_hz, bw,
+                          met, pm_deg, gm_db)
 
 
 # ------------------------------------------------------------------------------- repetitive
@@ -359,16 +345,14 @@ def q_response(freq_hz: np.ndarray, window: int, t_s: float) -> np.ndarray:
 
 
 def learning_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                 model: KinematicModel) -> np.ndarray:
-    """T_rc: added torque → estimated angle (rad/(N m)) of the closed loop."""
-    est, act, lf = _loop_parts(freq_hz, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model)
-    # the learned torque is held like the feedback torque (the ZOH inside est[:, 0]); the error
-    # is formed from the estimate φ̂
-    return act * est[:, 0] / (1.0 + lf)
+                 model: EstimatorModel) -> np.ndarray:
+    """T_rc: torque added at the tick → the estimate the tick uses (rad/(N m)), closed loop."""
+    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0,
+                                "torque", "estimate")
 
 
 def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                      model: KinematicModel, rho_limit: float = 0.95, lead_ms: float | None = None,
+                      model: EstimatorModel, rho_limit: float = 0.95, lead_ms: float | None = None,
                       window: int | None = None) -> RepetitiveDesign:
     """Lead, Q-filter window and learning gain of the module docstring; a given ``lead_ms`` or
     ``window`` is kept and the rest designed around it."""
@@ -440,7 +424,9 @@ class ControllerDesign:
                              "kd_nms_per_rad": float(f"{a.kd_nms_per_rad:.4g}")},
                 "repetitive": {"gain": round(r.gain, 3), "lead_ms": round(r.lead_ms, 1), "window": r.window},
             },
-            "estimator": {"model": a.estimator_model},
+            "estimator": {"model": a.estimator_model, **({
+                "plant_static_gain_rad_per_nm": self.plant.K_rad_per_nm, "plant_natural_frequency_hz": self.plant.f0_hz,
+                "plant_damping_ratio": self.plant.damping} if a.estimator_model == "second_order" else {})},
         }
 
 

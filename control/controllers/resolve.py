@@ -2,10 +2,11 @@
 
 ``resolve_design(cfg, preset)`` returns ``cfg`` with every gain the config leaves ``None``
 (``controllers.attitude.kp/kd``, ``controllers.repetitive.gain/lead_ms/window``,
-``estimator.model``) set by ``control.controllers.design`` for the plant of the run
-(``controllers.plant``, else the twin preset in use) at the pose rate of the run.  A number in
-the config (or a trial spec's overlay) is kept: the rule never overrides an explicit gain, and the
-repetitive parameters are designed for whichever feedback gains are in force.
+``estimator.model``; a designed ``second_order`` model gets the plant as ``estimator.plant_*``)
+set by ``control.controllers.design`` for the plant of the run (``controllers.plant``, else the
+twin preset in use) at the pose rate of the run.  A number in the config (or a trial spec's
+overlay) is kept: the rule never overrides an explicit gain, and the repetitive parameters are
+designed for whichever feedback gains are in force.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from control.controllers.design import (
-    KINEMATIC_MODELS,
+    ESTIMATOR_MODELS,
     ControllerDesign,
     Loop,
     Plant,
@@ -56,10 +57,14 @@ def plant_of(cfg: Config, preset: str | None = None) -> Plant:
 
 
 def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
+    """Loop timing and filter noise of the run.  A configured ``second_order`` model runs with
+    the configured ``estimator.plant_*``; a designed one with the identified plant's own."""
     e = cfg.estimator
     rate = pose_rate_hz(cfg) if pose_rate is None else pose_rate
+    so = ((e.plant_static_gain_rad_per_nm, e.plant_natural_frequency_hz, e.plant_damping_ratio)
+          if e.model == "second_order" else None)
     return Loop(min(rate, cfg.loop.rate_hz), cfg.loop.rate_hz, e.accel_noise_psd_rad2_per_s3,
-                e.jerk_noise_psd_rad2_per_s5, e.measurement_noise_rad)
+                e.jerk_noise_psd_rad2_per_s5, e.measurement_noise_rad, so)
 
 
 def needs_design(cfg: Config) -> bool:
@@ -73,16 +78,14 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
     dc = cfg.controllers.design
     a = cfg.controllers.attitude
     fixed_model = cfg.estimator.model
-    models = (fixed_model,) if fixed_model in KINEMATIC_MODELS else KINEMATIC_MODELS
+    models = (fixed_model,) if fixed_model is not None else ESTIMATOR_MODELS
     att = design_attitude(plant, loop, dc.phase_margin_deg, dc.gain_margin_db, models,
                           kd_nms_per_rad=a.kd_nms_per_rad)
     kp = a.kp_nm_per_rad if a.kp_nm_per_rad is not None else att.kp_nm_per_rad
     kd = a.kd_nms_per_rad if a.kd_nms_per_rad is not None else att.kd_nms_per_rad
-    model = cfg.estimator.model or att.estimator_model
-    # second_order is not modelled: the learner is designed on the rule's kinematic model
-    model_rc = model if model in KINEMATIC_MODELS else att.estimator_model
+    model = att.estimator_model
     r = cfg.controllers.repetitive
-    rc = design_repetitive(plant, loop, kp, kd, model_rc, lead_ms=r.lead_ms, window=r.window)
+    rc = design_repetitive(plant, loop, kp, kd, model, lead_ms=r.lead_ms, window=r.window)
     return ControllerDesign(plant, loop, att, rc)
 
 
@@ -108,4 +111,7 @@ def resolve_design(cfg: Config, preset: str | None = None) -> Config:
         cr["window"] = d.repetitive.window
     if cfg.estimator.model is None:
         data["estimator"]["model"] = d.attitude.estimator_model
+        if d.attitude.estimator_model == "second_order":     # the filter's model is the identified plant
+            data["estimator"].update(plant_static_gain_rad_per_nm=d.plant.K_rad_per_nm,
+                                     plant_natural_frequency_hz=d.plant.f0_hz, plant_damping_ratio=d.plant.damping)
     return config_from_dict(data)

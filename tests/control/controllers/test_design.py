@@ -20,7 +20,6 @@ from control.controllers.design import (
     Plant,
     design_attitude,
     design_controller,
-    kinematic_transition,
     loop_frf,
     q_response,
 )
@@ -33,6 +32,15 @@ PLANTS = {
     "vessel": Plant(4.03e4, 12.27, 0.517, 0.0134, 0.0),
 }
 T_S = 0.01
+
+
+def kinematic_transition(model: str, tau_s: float) -> np.ndarray:
+    """F(τ) of the integrator chain (φ, φ̇[, φ̈]): the filter's prediction across the latency."""
+    n = 2 if model == "constant_velocity" else 3
+    f = np.eye(n)
+    for k in range(1, n):
+        f += np.diag(np.full(n - k, tau_s**k / math.factorial(k)), k)
+    return f
 
 
 def _riccati_gain(model: str, q: float, r: float, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -64,15 +64,18 @@ def test_closed_loop_step_on_the_twin_matches_the_predicted_loop(env: str) -> No
 
 
 # Held-out cases: (environment, axis, amplitude °, distance m, pose rate Hz).  The specs use
-# 437/549 mm (vessel) and 300 mm (water) at 0.75 Hz; these use other distances and 0.5 Hz.
+# 437/549 mm (vessel) and 300 mm (water) at 0.75 Hz, and no spec runs in air; these use other
+# distances and 0.5 Hz, at both pose rates (15 Hz: the multirate loop design).
 HELD_OUT = [
     ("vessel", "alpha", 4.0, 0.41, 100),
     ("vessel", "beta", 4.5, 0.50, 100),
     ("water", "alpha", 4.5, 0.38, 100),
+    ("air", "alpha", 4.5, 0.33, 100),
+    ("vessel", "alpha", 4.0, 0.41, 15),
+    ("vessel", "beta", 4.5, 0.50, 15),
+    ("water", "beta", 4.0, 0.34, 15),
+    ("air", "alpha", 4.5, 0.33, 15),
 ]
-# Not held here: 15 Hz pose.  The 15 Hz loop model (fundamental harmonic, aliasing neglected) is
-# not validated on the twin: vessel at 410 mm, 4°, 15 Hz tracks to 1.39° (true) on the designed
-# gains, 460 mm 4.5° to 0.63°.
 
 
 @pytest.mark.parametrize("env,axis,amp,dist,rate", HELD_OUT)
