@@ -9,8 +9,11 @@ allocation: constrained
 current_limit_a: 45
 pose_rate_hz: 15
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
-repetitive: {enabled: true, gain: 2.0, lead_ms: 100, window: 17}   # lead grows by ~half a frame at 15 Hz
-gains: {kp_nm_per_rad: 1.1e-5}   # half the 100 Hz gain: the 15 Hz pose cannot support k_p K ≈ 1
-estimator_model: constant_acceleration   # predicts the sinusoid through the delay (stiff wire)
+# k_p, k_d, the estimator model and the learning gain are the rule's for the 15 Hz loop
+# (control/controllers/multirate.py: k_p 8.4e-6, k_p K = 0.34, GM 6 dB, constant acceleration).
+# Kept: the paper's N_q = 17, and its 65 ms lead plus about half a 15 Hz frame (100 ms): on the
+# twin (twin pose, 40 s, true angle) 0.211 deg with it, 0.219 with the rule's 20 ms lead, 0.205 with
+# the former hand-set k_p 1.1e-5 / gain 2.0.
+repetitive: {enabled: true, lead_ms: 100, window: 17}
 duration_s: 40
 seed: 1

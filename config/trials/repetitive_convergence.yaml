@@ -8,7 +8,9 @@ allocation: constrained
 current_limit_a: 45
 pose_rate_hz: 100
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
-repetitive: {enabled: true, gain: 0.5, lead_ms: 65, window: 17}
-estimator_model: second_order   # the identified water plant driven by the commanded torque
+# Gains, learning gain and estimator model are the rule's (water, 100 Hz: k_p 1.98e-6, k_d
+# 7.9e-8, constant velocity); the paper's lead (d T_s ~ 65 ms) and N_q = 17 are kept.  On the twin
+# (twin pose, 20 s, true angle) 0.070 deg against 0.152 with the former gain 0.5 / second_order.
+repetitive: {enabled: true, lead_ms: 65, window: 17}
 duration_s: 20
 seed: 4
