@@ -100,8 +100,7 @@ def plant_k(server: Server) -> float:
 
 def page_headroom(con: Console) -> dict:
     """The frame the page's headroom was computed from, with that headroom (body frame)."""
-    return con.page.evaluate("(() => { const f = __emns.headroomFrame; const hb = __emns.headroom;"
-                             " return { frame: f, hb, fraction: null }; })()")
+    return con.page.evaluate("(() => ({ frame: __emns.headroomFrame, hb: __emns.headroom }))()")
 
 
 def python_body(frame: dict, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
