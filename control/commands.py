@@ -11,12 +11,44 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field, field_validator
 
-from control.messages import ClaimCommand, EstopCommand, ModeCommand
+from control.messages import ClaimCommand, EstopCommand, Message, ModeCommand, SFloat
 
 CLAIM_SOURCES = ("server", "trial", "cli")
+# Who may change the gains in effect: the server, after the operator confirmed a proposal
+# (``POST /api/tune/proposals/{id}/apply``).  These commands are not in ``messages.LoopCommand``,
+# so neither ``/ws/operator`` nor ``PUT /api/command`` can send them.
+GAIN_SOURCES = ("server",)
+
+
+class GainsCommand(Message):
+    """Swap the controller gains in effect at the start of the next period (atomically: every
+    value of one proposal, or none).  ``proposal_id`` names the confirmed proposal they come from."""
+
+    type: Literal["gains"] = "gains"
+    proposal_id: str = Field(min_length=1, max_length=80)
+    kp_nm_per_rad: SFloat = Field(gt=0.0, le=1.0)
+    kd_nms_per_rad: SFloat = Field(ge=0.0, le=1.0)
+    repetitive_gain: SFloat = Field(ge=0.0, le=100.0)
+    repetitive_lead_ms: SFloat = Field(ge=0.0, le=1000.0)
+    repetitive_window: int = Field(ge=1, le=101)
+    estimator_model: Literal["constant_velocity", "constant_acceleration", "second_order"]
+
+    @field_validator("repetitive_window")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError("the Q-filter window must be odd (a centred moving average)")
+        return v
+
+
+class RevertGainsCommand(Message):
+    """Put back the gains that were in effect before the last :class:`GainsCommand`."""
+
+    type: Literal["revert_gains"] = "revert_gains"
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +94,14 @@ class CommandInbox:
         if isinstance(msg, ClaimCommand):
             return None if source in CLAIM_SOURCES else "only the server assigns the owner"
         owner = self._owner
+        if isinstance(msg, GainsCommand | RevertGainsCommand):
+            if source not in GAIN_SOURCES:
+                return "only the server changes the gains (a confirmed proposal)"
+            if owner == "trial":
+                return "a trial is running (it sets its own gains): wait for it to end"
+            if latched:
+                return f"cannot change the gains while in {state()}: reset first"
+            return None
         if owner is None:
             return "no command source owns the currents: claim the operator role first"
         if source != owner:

@@ -4,9 +4,17 @@ Modes: ``idle`` (no output), ``manual`` (body torque from the operator or a tria
 ``attitude`` (reduced attitude, with repetitive control when enabled), ``field_alignment``.
 Settings come from the configuration; a trial's :class:`~control.trial_hooks.TrialOverrides`
 replace some for its duration and :meth:`ControllerBank.configure` with None restores them.
+The gains in effect (:class:`Gains`) start as the configuration's and change only through
+:meth:`ControllerBank.set_gains` / :meth:`ControllerBank.revert_gains` (a confirmed tune
+proposal, docs/architecture.md §7.3), which the runtime calls between two periods.
+
+In attitude mode a trial's open-loop torque, when it gives one, is added to the feedback
+torque (the excitation of an identification at the present pose, ``control.sysid.live``).
 """
 
 from __future__ import annotations
+
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -23,6 +31,30 @@ from control.trial_hooks import TrialOverrides
 MODES = ("idle", "manual", "attitude", "field_alignment")
 
 
+@dataclass(frozen=True, slots=True)
+class Gains:
+    """The attitude and repetitive gains in effect (units in the names); ``source``: ``config``
+    or the id of the tune proposal they were applied from."""
+
+    kp_nm_per_rad: float
+    kd_nms_per_rad: float
+    repetitive_gain: float
+    repetitive_lead_ms: float
+    repetitive_window: int
+    estimator_model: str
+    source: str = "config"
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> Gains:
+        """The (resolved: no ``None`` left) configuration's gains."""
+        a, r = cfg.controllers.attitude, cfg.controllers.repetitive
+        return cls(float(a.kp_nm_per_rad), float(a.kd_nms_per_rad), float(r.gain), float(r.lead_ms), int(r.window),
+                   str(cfg.estimator.model))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
 class ControllerBank:
     """Every controller, the mode and the repetitive switch; one ``step`` per period."""
 
@@ -30,33 +62,58 @@ class ControllerBank:
         c = cfg.controllers
         self._cfg = cfg
         self.period_s = period_s
+        self.gains = Gains.from_config(cfg)
+        self.previous_gains: Gains | None = None
+        g = self.gains
         self.manual = ManualTorqueController(c.manual.max_torque_nm)
-        self.attitude = ReducedAttitudeController(c.attitude.kp_nm_per_rad, c.attitude.kd_nms_per_rad)
+        self.attitude = ReducedAttitudeController(g.kp_nm_per_rad, g.kd_nms_per_rad)
         ref_s = cfg.loop.reference_period_s
-        rc = c.repetitive
-        if rc.period_source == "estimated":
-            p = plant_of(cfg, preset)
-            self.repetitive: RepetitiveController | AdaptiveRepetitiveController = AdaptiveRepetitiveController(
-                self.attitude, period_s, rc.gain, rc.lead_ms * 1e-3, rc.window,
-                (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m)
-        else:
-            self.repetitive = RepetitiveController(self.attitude, ref_s, period_s, rc.gain, rc.lead_ms * 1e-3,
-                                                   rc.window)
+        self._preset = preset
+        self.repetitive: RepetitiveController | AdaptiveRepetitiveController = self._make_repetitive(g, ref_s)
         self.field_alignment = FieldAlignmentController(
             c.field_alignment.field_mt * 1e-3, cfg.tip.m_abs_am2, ref_s, period_s,
-            c.repetitive.gain if c.repetitive.enabled else 0.0, c.repetitive.lead_ms * 1e-3, c.repetitive.window)
+            g.repetitive_gain if c.repetitive.enabled else 0.0, g.repetitive_lead_ms * 1e-3, g.repetitive_window)
         self.repetitive_enabled = c.repetitive.enabled
         self.mode = "idle"
 
+    def _make_repetitive(self, g: Gains, ref_s: float) -> RepetitiveController | AdaptiveRepetitiveController:
+        """The attitude mode's repetitive law with the gains ``g`` (the paper's on the reference
+        period ``ref_s``, or the one on an estimated disturbance period)."""
+        cfg, rc = self._cfg, self._cfg.controllers.repetitive
+        if rc.period_source == "estimated":
+            p = plant_of(cfg, self._preset)
+            return AdaptiveRepetitiveController(
+                self.attitude, self.period_s, g.repetitive_gain, g.repetitive_lead_ms * 1e-3, g.repetitive_window,
+                (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m)
+        return RepetitiveController(self.attitude, ref_s, self.period_s, g.repetitive_gain,
+                                    g.repetitive_lead_ms * 1e-3, g.repetitive_window)
+
+    def set_gains(self, gains: Gains) -> None:
+        """Make ``gains`` the gains in effect (the ones before become :attr:`previous_gains`).
+        The repetitive learner is rebuilt with the new lead and Q-filter (its memory is reset);
+        the field-alignment learner keeps its lead and window."""
+        self.previous_gains, self.gains = self.gains, gains
+        ref_s = self.repetitive.period_s if isinstance(self.repetitive, RepetitiveController) else None
+        self.repetitive = self._make_repetitive(gains, ref_s or self._cfg.loop.reference_period_s)
+        self.configure(None)
+
+    def revert_gains(self) -> Gains:
+        """Put the previous gains back (they and the current swap places); ValueError when none."""
+        if self.previous_gains is None:
+            raise ValueError("no earlier gains to revert to")
+        self.set_gains(self.previous_gains)
+        return self.gains
+
     def configure(self, ov: TrialOverrides | None) -> None:
-        """Apply a trial's overrides (None: the configured settings) to the controllers."""
+        """Apply a trial's overrides (None: the gains in effect and the configured settings)."""
         c = self._cfg.controllers
+        g = self.gains
         ov = ov or TrialOverrides(mode="attitude")
-        self.attitude.kp_nm_per_rad = ov.kp_nm_per_rad if ov.kp_nm_per_rad is not None else c.attitude.kp_nm_per_rad
-        kd = ov.kd_nms_per_rad if ov.kd_nms_per_rad is not None else c.attitude.kd_nms_per_rad
+        self.attitude.kp_nm_per_rad = ov.kp_nm_per_rad if ov.kp_nm_per_rad is not None else g.kp_nm_per_rad
+        kd = ov.kd_nms_per_rad if ov.kd_nms_per_rad is not None else g.kd_nms_per_rad
         self.attitude.kd = damping_matrix(kd)
         self.repetitive_enabled = c.repetitive.enabled if ov.repetitive_enabled is None else ov.repetitive_enabled
-        gain = c.repetitive.gain if ov.repetitive_gain is None else ov.repetitive_gain
+        gain = g.repetitive_gain if ov.repetitive_gain is None else ov.repetitive_gain
         self.repetitive.gain = gain
         self.field_alignment.field_t = c.field_alignment.field_mt * 1e-3 if ov.field_t is None else ov.field_t
         self.field_alignment.gain = gain if self.repetitive_enabled else 0.0
@@ -102,7 +159,11 @@ class ControllerBank:
             return self.manual.step(cs, self.period_s)
         if self.mode == "attitude":
             ctl = self.repetitive if self.repetitive_enabled else self.attitude
-            return ctl.step(cs, self.period_s)
+            out = ctl.step(cs, self.period_s)
+            if profile_tau_nm is None:
+                return out
+            info = {**out.info, "tau_excitation_nm": np.asarray(profile_tau_nm, dtype=float)}
+            return ControlOutput(out.tau_body_nm + profile_tau_nm, None, info)
         if self.mode == "field_alignment":
             return self.field_alignment.step(cs, self.period_s)
         raise ValueError(f"no controller for mode {self.mode!r}")

@@ -24,9 +24,9 @@ from pydantic import BaseModel, ValidationError
 
 from control.allocation import QpAllocator, allocate, allocate_field
 from control.backend import Backend, build_backend
-from control.commands import CommandInbox
+from control.commands import CommandInbox, GainsCommand, RevertGainsCommand
 from control.config import Config
-from control.controller_bank import ControllerBank
+from control.controller_bank import ControllerBank, Gains
 from control.controllers.base import ControlState
 from control.controllers.manual import limit_radial
 from control.controllers.resolve import resolve_design
@@ -128,6 +128,8 @@ class Runtime:
             return {"ok": False, "error": f"invalid command: {format_validation_error(exc)}", "seq": None}
         seq = getattr(msg, "seq", None)
         err = self.commands.refusal(msg, source, self.supervisor.latched, self.state)
+        if not err and isinstance(msg, GainsCommand | RevertGainsCommand):
+            err = self._gains_refusal(msg)
         if err:
             return {"ok": False, "error": err, "seq": seq}
         self.commands.offer(msg, source, self.clock.now())
@@ -158,6 +160,8 @@ class Runtime:
             self.set_mode(msg.mode)
         elif isinstance(msg, SetpointCommand):
             self.set_reference(math.radians(msg.alpha_deg), math.radians(msg.beta_deg))
+        elif isinstance(msg, GainsCommand | RevertGainsCommand):
+            self._apply_gains(msg)
         elif isinstance(msg, RepetitiveCommand):
             self.controllers.set_repetitive(msg.enabled)
             self._event("repetitive", "on" if msg.enabled else "off")
@@ -175,6 +179,38 @@ class Runtime:
             if msg.field_mt is not None:
                 op.field_t = msg.field_mt * 1e-3
                 self.controllers.field_alignment.field_t = op.field_t
+
+    def _gains_refusal(self, msg: GainsCommand | RevertGainsCommand) -> str | None:
+        """An estimator model changes only while nothing is driven (a new filter starts empty)."""
+        bank = self.controllers
+        if isinstance(msg, RevertGainsCommand):
+            if bank.previous_gains is None:
+                return "no earlier gains to revert to"
+            model = bank.previous_gains.estimator_model
+        else:
+            model = msg.estimator_model
+        if model != self.estimator.model and self.state() in ("running", "hold"):
+            return (f"the estimator model would change ({self.estimator.model} -> {model}): go idle first "
+                    "(a new filter starts from the next pose)")
+        return None
+
+    def _apply_gains(self, msg: GainsCommand | RevertGainsCommand) -> None:
+        """Between two periods: the new gains (and estimator model) in one step."""
+        bank = self.controllers
+        if isinstance(msg, RevertGainsCommand):
+            if bank.previous_gains is None:
+                return
+            g = bank.revert_gains()
+        else:
+            g = Gains(msg.kp_nm_per_rad, msg.kd_nms_per_rad, msg.repetitive_gain, msg.repetitive_lead_ms,
+                      msg.repetitive_window, msg.estimator_model, msg.proposal_id)
+            bank.set_gains(g)
+        if g.estimator_model != self.estimator.model:
+            self.estimator = DelayAwareKalman.from_config(self.cfg.estimator.model_copy(
+                update={"model": g.estimator_model}))
+        self._event("gains", f"{g.source}: k_p {g.kp_nm_per_rad:.4g} N m/rad, k_d {g.kd_nms_per_rad:.4g} N m s/rad, "
+                             f"repetitive {g.repetitive_gain:.3g}/{g.repetitive_lead_ms:g} ms/{g.repetitive_window}, "
+                             f"{g.estimator_model}")
 
     def set_mode(self, mode: str) -> None:
         if mode != self.controllers.mode:

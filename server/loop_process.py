@@ -183,13 +183,15 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     """Entry point of the loop process (spawned)."""
     scfg = cfg_dict.get("server") or {}
     scheduling = realtime_setup(scfg.get("loop_priority", "realtime"), int(scfg.get("loop_rt_priority", 10)))
+    # imported here, not on the first trial: an import inside the loop thread stalls the loop
+    from control.commands import GainsCommand, RevertGainsCommand
     from control.config import config_from_dict
     from control.fluoroscopy.display import display_frame
     from control.runners import RealTimeRunner
     from control.runtime import build_runtime
+    from control.sysid.live import start_identification
+    from control.sysid.multisine import SysidConfig
     from control.telemetry import encode_frame
-
-    # imported here, not on the first trial: an import inside the loop thread stalls the loop
     from control.trials import TrialDriver, TrialSpec
 
     replies: queue.SimpleQueue = queue.SimpleQueue()
@@ -219,8 +221,15 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     pending: queue.SimpleQueue = queue.SimpleQueue()
 
     driver_box: list[Any] = [None]
+    ident_box: list[Any] = [None]
 
     def loop_op(op: str, payload: Any) -> dict:
+        if op in ("start_trial", "start_identify") and rt.trial is not None:
+            return {"ok": False, "error": "a trial or identification is running in the loop: wait for it to end"}
+        if op == "start_identify":
+            # the server checked the seat token of an operator who owns the loop (docs/architecture.md §7.3)
+            ident_box[0] = start_identification(rt, SysidConfig.model_validate(payload["sysid"]))
+            return {"ok": True, "error": None, "hold_deg": ident_box[0].snapshot()["hold_deg"]}
         if op == "start_trial":
             # No out_dir: the outputs (CSV, figure) are written by the server from the rows
             # (``trial_result``), never in the loop thread (a figure takes ~1 s to render).
@@ -246,8 +255,8 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
 
     def on_frame(frame: TelemetryFrame) -> None:
-        d = driver_box[0]
-        if d is not None and rt.trial is d and frame.state in ("fault", "estop"):
+        d = rt.trial
+        if d is not None and frame.state in ("fault", "estop"):
             # a fault or e-stop zeroes the currents: the trial's data would be meaningless
             faults = "; ".join(f"{f.code}: {f.message}" for f in frame.faults)
             d.fail(f"the system went to {frame.state} during the trial ({faults or 'e-stop'})")
@@ -280,6 +289,23 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                 replies.put((req_id, res))
             elif op == "ping":
                 replies.put((req_id, {"ok": True, "error": None, "pid": os.getpid()}))
+            elif op == "identify_result":
+                d = ident_box[0]
+                replies.put((req_id, {"ok": False, "error": "no identification has run in this loop"} if d is None
+                             else {"ok": True, "error": None, **d.snapshot()}))
+            elif op in ("gains", "revert_gains"):
+                # a confirmed proposal only (server/tune_jobs.py); queued, applied between two periods
+                try:
+                    cmd = GainsCommand.model_validate(payload) if op == "gains" else RevertGainsCommand()
+                    res = rt.submit(cmd, source="server")
+                except Exception as exc:
+                    res = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "seq": None}
+                replies.put((req_id, res))
+            elif op == "gains_state":
+                bank = rt.controllers
+                prev = bank.previous_gains
+                replies.put((req_id, {"ok": True, "error": None, "in_effect": bank.gains.as_dict(),
+                                      "previous": None if prev is None else prev.as_dict()}))
             elif op == "trial_result":
                 # here, not in the loop thread: packing thousands of rows is Python work that yields
                 # the GIL to the loop (1 ms switch interval); one big pickle of dicts would not

@@ -28,6 +28,7 @@ from server.models import Ack
 from server.registry import TrialRegistry
 from server.telemetry_hub import TelemetryHub
 from server.trial_worker import TrialManager
+from server.tune_jobs import TuneJobs
 
 log = logging.getLogger("emns.server")
 
@@ -58,6 +59,7 @@ class ServerState:
         self.timeline = EventLog(s.events_max)
         self.timeline.add_listener(self._record_event)
         self.telemetry_events = TelemetryEvents(self.timeline, s.constraint_min_on_s, s.constraint_min_off_s)
+        self.tune = TuneJobs(self)
         self.t_start = time.time()
         self.n_operator_ws = 0
         self.loop_was_alive = False

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from control.config import load_config
     from control.controllers.design import Plant, design_controller
     from control.controllers.resolve import loop_of
-    from control.sysid.results import fit_problems
+    from server.tune_jobs import design_problems
 
     cfg = load_config(args.config)
     try:
@@ -56,10 +56,7 @@ def run(args: argparse.Namespace) -> int:
     dc = cfg.controllers.design
     d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db)
     a, r = d.attitude, d.repetitive
-    problems = fit_problems(params)
-    if not a.targets_met:
-        problems.append(f"no gain meets PM >= {a.pm_target_deg:g} deg and GM >= {a.gm_target_db:g} dB at "
-                        f"{loop.pose_rate_hz:g} Hz pose; the best compromise is shown")
+    problems = design_problems(params, a, loop.pose_rate_hz)
     print(f"plant {name}: K = {plant.K_rad_per_nm:.4g} rad/(N m), f0 = {plant.f0_hz:.3g} Hz, D = {plant.damping:.3g}, "
           f"T_d = {1e3 * plant.delay_s:.1f} ms (pose latency {1e3 * plant.pose_latency_s:.1f} ms)")
     print(f"pose {loop.pose_rate_hz:g} Hz, loop {loop.loop_rate_hz:g} Hz")

@@ -1,24 +1,30 @@
-"""``POST /api/tune/design``: gains proposed for an identified plant (``emns sysid``'s params),
-with their predicted margins and closed-loop bandwidth (``control/controllers/design.py``).
+"""``/api/tune``: gains designed from an identified plant, and identify & tune on the live loop
+(docs/architecture.md §7.3; the jobs and proposals live in ``server/tune_jobs.py``).
 
-Nothing is applied: the answer is a proposal.  ``acceptable`` is false, with the reasons in
-``problems``, when the fit is poor (standard errors, σ_nl/σ_n) or no gain meets the margin
-targets at the requested pose rate; the proposal's overlay then must not be used.
+- ``POST /api/tune/design``: a proposal for given plant params (``emns sysid``'s), never applied.
+- ``POST /api/tune/identify`` (seat token): a multisine identification at the present pose on the
+  live loop; ``GET /api/tune/identify/{id}``: its progress, then the fit (BLA, σ_n, σ_nl, K, f0, D,
+  T_d with standard errors) and the id of the proposal made from it.
+- ``GET /api/tune/proposals/{id}``; ``POST /api/tune/proposals/{id}/apply`` (seat token): the
+  operator's confirmation, the only way gains reach the loop; ``POST /api/tune/revert`` (seat
+  token); ``GET /api/tune/gains``: the gains in effect and the previous ones.
+
+``acceptable`` is false, with the reasons in ``problems``, when the fit is poor (standard errors,
+σ_nl/σ_n) or no gain meets the margin targets at the pose rate; such a proposal is refused (422).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import asyncio
+from typing import Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, HTTPException
 from pydantic import Field
 
-from control.controllers.design import Plant, design_controller
-from control.controllers.resolve import loop_of
 from control.schema import StrictModel
-from control.sysid.results import fit_problems
-from server.deps import ApiKey, State
+from server.deps import ApiKey, OperatorClaim, State
+from server.tune_jobs import design_proposal
 
 router = APIRouter(prefix="/api/tune", tags=["tune"])
 
@@ -65,26 +71,74 @@ class TuneProposal(StrictModel):
 async def design(st: State, body: TuneRequest, _: ApiKey) -> TuneProposal:
     """A proposal, never applied.  Like trial submission it needs the API key where one is configured
     (it costs a design's worth of CPU in the server process)."""
-    plant = Plant(body.K_rad_per_nm, body.f0_hz, body.damping, body.delay_s, body.pose_latency_s)
-    loop = loop_of(st.cfg, body.pose_rate_hz)
-    dc = st.cfg.controllers.design
     try:
-        d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db)
+        # a design is seconds of CPU: in a worker thread, so the event loop keeps serving
+        prop = await asyncio.to_thread(design_proposal, st.cfg, body.model_dump(), body.pose_latency_s,
+                                       body.pose_rate_hz)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise HTTPException(422, f"no design for this plant: {exc}") from None
-    a, r = d.attitude, d.repetitive
-    problems = fit_problems(body.model_dump())
-    if not a.targets_met:
-        problems.append(f"margins below target: no gain gives PM >= {a.pm_target_deg:g} deg and GM >= "
-                        f"{a.gm_target_db:g} dB at {loop.pose_rate_hz:g} Hz pose (best: GM {a.gain_margin_db:.1f} dB, "
-                        f"PM {a.phase_margin_deg:.0f} deg)")
-    pm = None if a.phase_margin_deg == float("inf") else a.phase_margin_deg
-    gm = None if a.gain_margin_db == float("inf") else a.gain_margin_db
-    return TuneProposal(
-        acceptable=not problems, problems=problems, pose_rate_hz=loop.pose_rate_hz,
-        kp_nm_per_rad=a.kp_nm_per_rad, kd_nms_per_rad=a.kd_nms_per_rad, estimator_model=a.estimator_model,
-        loop_gain=a.loop_gain, gain_margin_db=gm, phase_margin_deg=pm, crossover_hz=a.crossover_hz,
-        closed_loop_bandwidth_hz=a.closed_loop_bandwidth_hz,
-        repetitive={"gain": r.gain, "lead_ms": r.lead_ms, "window": r.window, "rho_max": r.rho_max},
-        overlay=d.config_overlay(),
-    )
+    return TuneProposal(**prop)
+
+
+class IdentifyRequest(StrictModel):
+    """A multisine identification at the present pose (``control.sysid.multisine.SysidConfig``;
+    ``None``: its default).  Duration = realisations × periods × period_s (at most 600 s).
+    ``amplitude_nm`` None: the RMS torque that moves the configured plant by ~0.5°."""
+
+    axis: Literal["alpha", "beta"] = "alpha"
+    period_s: float = Field(2.0, ge=0.2, le=60.0)
+    f_max_hz: float = Field(25.0, gt=0.0, le=49.0)
+    realisations: int = Field(4, ge=2, le=20)
+    periods: int = Field(4, ge=2, le=20)
+    transient_periods: int = Field(1, ge=0, le=10)
+    amplitude_nm: float | None = Field(None, gt=0.0, le=1e-5)
+    seed: int = Field(0, ge=0)
+
+
+class GainsState(StrictModel):
+    """The gains in effect in the loop (``source``: ``config`` or the proposal applied) and the ones before."""
+
+    in_effect: dict[str, Any]
+    previous: dict[str, Any] | None
+
+
+@router.post("/identify")
+async def identify(st: State, body: IdentifyRequest, _: OperatorClaim) -> dict[str, Any]:
+    """Start a run (the loop must not be driven by a trial); its id and planned duration."""
+    return await st.tune.start(body.model_dump())
+
+
+@router.get("/identify/{jid}")
+async def identify_status(st: State, jid: str) -> dict[str, Any]:
+    return st.tune.job(jid)
+
+
+@router.post("/identify/{jid}/cancel")
+async def identify_cancel(st: State, jid: str, _: OperatorClaim) -> dict[str, Any]:
+    """Stop a running identification (the loop goes idle); the job (``cancelled``, or how it ended)."""
+    return await st.tune.cancel(jid)
+
+
+@router.get("/proposals/{pid}")
+async def proposal(st: State, pid: str) -> dict[str, Any]:
+    return st.tune.proposal(pid)
+
+
+@router.post("/proposals/{pid}/apply", response_model=GainsState)
+async def apply(st: State, pid: str, _: OperatorClaim) -> dict[str, Any]:
+    """The operator's confirmation: the proposal's gains, in effect from the next period."""
+    return _gains(await st.tune.apply(pid))
+
+
+@router.post("/revert", response_model=GainsState)
+async def revert(st: State, _: OperatorClaim) -> dict[str, Any]:
+    return _gains(await st.tune.revert())
+
+
+@router.get("/gains", response_model=GainsState)
+async def gains(st: State) -> dict[str, Any]:
+    return _gains(await st.call("gains_state"))
+
+
+def _gains(state: dict[str, Any]) -> dict[str, Any]:
+    return {"in_effect": state["in_effect"], "previous": state.get("previous")}

@@ -134,6 +134,11 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
             tid = resp.json()["id"]
             s.http.post(f"/api/trials/{tid}/cancel", headers=s.headers())
             stats["trials_accepted"] += 1
+        elif path == "/api/tune/identify" and method == "POST":
+            jid = resp.json()["id"]
+            s.http.post(f"/api/tune/identify/{jid}/cancel", headers=oper.headers())
+            s.wait_state(lambda f: f["owner"] == "operator", timeout_s=20.0)
+            stats["identify_accepted"] += 1
         elif path == "/api/operator/release":
             oper.ensure_claim()
         elif path == "/api/pose_source" and method == "POST" and resp.json()["changed"]:

@@ -1,0 +1,278 @@
+"""Identify & tune on the live loop (docs/architecture.md §7.3): identification runs, the gain
+proposals made from their fits, and applying one only after the operator confirmed it.
+
+- ``start`` begins a multisine identification at the present pose in the loop
+  (``control.sysid.live``, loop op ``start_identify``); a task follows its progress in the
+  telemetry frames, fetches the samples when the loop reports the end, fits them in a worker
+  thread (never in the loop) and designs a proposal from the fit with the gain rule
+  (``control.controllers.design``).  When the run ends the loop is idle; an operator who holds the
+  seat gets the currents back.
+- A proposal is ``acceptable`` only when the fit is good (``control.sysid.results.fit_problems``:
+  relative SE of K and f0 ≤ 10 %, of D ≤ 30 %, SE of T_d ≤ 5 ms, median σ_nl/σ_n ≤ 10) and the
+  designed gains meet the margin targets at the pose rate of the run.
+- ``apply`` sends the proposal's gains to the loop (op ``gains``: a command only the server may
+  send, applied between two periods) and waits until the loop reports them in effect.  Unknown
+  id → 404; a proposal superseded by a newer identification, or already applied → 409; a poor
+  fit or margins below target → 422.  Nothing else ever sends gains.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import logging
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from fastapi import HTTPException
+
+from control.controllers.design import AttitudeDesign, Plant, design_controller
+from control.controllers.resolve import loop_of, plant_name
+from control.sysid.multisine import SysidConfig
+from control.sysid.results import fit_problems
+
+if TYPE_CHECKING:
+    from control.config import Config
+    from server.state import ServerState
+
+log = logging.getLogger("emns.tune")
+
+# Default excitation: RMS torque that moves the configured plant by about this much (rad).
+DEFAULT_RESPONSE_RAD = math.radians(0.5)
+TERMINAL = ("done", "failed", "cancelled")
+
+
+def design_problems(params: dict[str, Any], a: AttitudeDesign, pose_rate_hz: float) -> list[str]:
+    """Why a design must not be used: a poor fit (``fit_problems``) or margins below target."""
+    problems = fit_problems(params)
+    if not a.targets_met:
+        problems.append(f"margins below target: no gain gives PM >= {a.pm_target_deg:g} deg and GM >= "
+                        f"{a.gm_target_db:g} dB at {pose_rate_hz:g} Hz pose (best: GM {a.gain_margin_db:.1f} dB, "
+                        f"PM {a.phase_margin_deg:.0f} deg); the best compromise is shown")
+    return problems
+
+
+def design_proposal(cfg: Config, params: dict[str, Any], pose_latency_s: float, pose_rate_hz: float | None
+                    ) -> dict[str, Any]:
+    """The rule's gains for an identified plant (``params``: K, f0, D, T_d with ``*_se``), their
+    predicted margins and whether to use them (``acceptable``, else the reasons in ``problems``).
+    ValueError (or an arithmetic error) when nothing can be designed for the plant."""
+    plant = Plant(float(params["K_rad_per_nm"]), float(params["f0_hz"]), float(params["damping"]),
+                  float(params["delay_s"]), float(pose_latency_s))
+    loop = loop_of(cfg, pose_rate_hz)
+    dc = cfg.controllers.design
+    d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db)
+    a, r = d.attitude, d.repetitive
+    problems = design_problems(params, a, loop.pose_rate_hz)
+    pm = None if a.phase_margin_deg == float("inf") else a.phase_margin_deg
+    gm = None if a.gain_margin_db == float("inf") else a.gain_margin_db
+    return {
+        "acceptable": not problems, "problems": problems, "pose_rate_hz": loop.pose_rate_hz,
+        "kp_nm_per_rad": a.kp_nm_per_rad, "kd_nms_per_rad": a.kd_nms_per_rad, "estimator_model": a.estimator_model,
+        "loop_gain": a.loop_gain, "gain_margin_db": gm, "phase_margin_deg": pm, "crossover_hz": a.crossover_hz,
+        "closed_loop_bandwidth_hz": a.closed_loop_bandwidth_hz,
+        "repetitive": {"gain": r.gain, "lead_ms": r.lead_ms, "window": r.window, "rho_max": r.rho_max},
+        "overlay": d.config_overlay(),
+    }
+
+
+def sysid_config(cfg: Config, body: dict[str, Any]) -> SysidConfig:
+    """The experiment of an identify request (ValueError when it is not a valid one)."""
+    amp = body.get("amplitude_nm")
+    if amp is None:
+        amp = DEFAULT_RESPONSE_RAD / cfg.controllers.plants[plant_name(cfg)].K_rad_per_nm
+    keys = ("axis", "period_s", "f_max_hz", "realisations", "periods", "transient_periods", "seed")
+    return SysidConfig(dt_s=1.0 / cfg.loop.rate_hz, amplitude_nm=float(amp), line_spacing=1,
+                       **{k: body[k] for k in keys if body.get(k) is not None})
+
+
+class TuneJobs:
+    """The identification runs and proposals of one server (in memory; the newest run is the one
+    whose proposal may be applied)."""
+
+    def __init__(self, st: ServerState) -> None:
+        self.st = st
+        self.jobs: dict[str, dict[str, Any]] = {}
+        self.proposals: dict[str, dict[str, Any]] = {}
+        self._ids = itertools.count(1)
+        self.running: str | None = None
+        self.newest_proposal: str | None = None
+        self._tasks: set[asyncio.Task] = set()
+
+    def _new_id(self, prefix: str) -> str:
+        return f"{prefix}{next(self._ids):04d}-{int(time.time()) % 100000:05d}"
+
+    # -- identification ---------------------------------------------------------------------------
+    async def start(self, body: dict[str, Any]) -> dict[str, Any]:
+        st = self.st
+        try:
+            s = sysid_config(st.cfg, body)
+        except ValueError as exc:
+            raise HTTPException(422, f"invalid identification: {exc}") from None
+        duration = s.realisations * s.periods * s.period_s
+        if duration > 600.0:
+            raise HTTPException(422, f"the run would take {duration:g} s (at most 600 s): fewer realisations, "
+                                     "periods or a shorter period")
+        if self.running is not None:
+            raise HTTPException(409, f"identification {self.running} is still running")
+        if st.trials.realtime_id is not None:
+            raise HTTPException(409, f"realtime trial {st.trials.realtime_id} is running")
+        if not st.loop.alive:
+            raise HTTPException(409, "the loop process is not running; POST /api/reset restarts it")
+        after = st.newest_loop_seq()
+        res = await st.call("start_identify", {"sysid": s.model_dump()})
+        if not res.get("ok"):
+            raise HTTPException(409, res.get("error") or "the loop refused the identification")
+        jid = self._new_id("id")
+        job = {"id": jid, "state": "running", "progress": 0.0, "created": time.time(), "duration_s": duration,
+               "hold_deg": res.get("hold_deg"), "sysid": s.model_dump(), "error": None, "fit": None,
+               "period_error_ms": None, "pose_age_ms": None,
+               "proposal_id": None}
+        self.jobs[jid] = job
+        self.running = jid
+        st.event("trial_started", f"identification {jid}", {"duration_s": duration, "axis": s.axis, "identify": jid})
+        task = asyncio.get_running_loop().create_task(self._follow(job, s, after))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return job
+
+    async def _follow(self, job: dict[str, Any], s: SysidConfig, after_seq: int) -> None:
+        st = self.st
+        try:
+            while True:
+                await asyncio.sleep(0.2)
+                if not st.loop.alive:
+                    raise RuntimeError("the loop process died during the identification")
+                f = st.hub.latest_frame() or {}
+                tr = f.get("trial")
+                if tr is None and f.get("seq", -1) <= after_seq:
+                    continue
+                if tr is not None and tr.get("name") == "identify" and tr.get("status") not in TERMINAL:
+                    job["progress"] = float(tr.get("progress") or 0.0)
+                    continue
+                break
+            res = await st.call("identify_result")
+            if res.get("state") != "done":
+                job["state"] = "cancelled" if res.get("state") == "cancelled" else "failed"
+                job["error"] = res.get("error") or f"the run ended {res.get('state')}"
+                return
+            job["state"], job["progress"] = "analysing", 1.0
+            job["period_error_ms"], job["pose_age_ms"] = res.get("period_error_ms"), res.get("pose_age_ms")
+            job["fit"] = await asyncio.to_thread(_analyse, res["u_nm"], res["y_rad"], s)
+            job["proposal_id"] = await self._propose(job)
+            job["state"] = "done"
+        except Exception as exc:
+            log.exception("identification %s", job["id"])
+            job["state"], job["error"] = "failed", f"{type(exc).__name__}: {getattr(exc, 'detail', exc)}"
+        finally:
+            self.running = None
+            st.event("trial_finished", f"identification {job['id']}: {job['state']}", {"identify": job["id"]})
+            await self._give_back()
+
+    async def _give_back(self) -> None:
+        """The run leaves the loop idle and unowned: an operator holding the seat gets it back."""
+        st = self.st
+        if st.claims.current is not None and st.loop.alive:
+            try:
+                await st.submit({"type": "claim", "owner": "operator"}, "server")
+            except HTTPException:
+                log.warning("could not give the loop back to the operator")
+
+    async def _propose(self, job: dict[str, Any]) -> str:
+        """The design (seconds of CPU) runs in a worker thread: the event loop keeps serving the
+        operator's console meanwhile (a blocked loop let the operator's claim time out)."""
+        st = self.st
+        params = job["fit"]["params"]
+        # the pose latency in the identified delay: the newest pose's mean age at the tick in this run
+        age = job.get("pose_age_ms")
+        latency = 1e-3 * age["mean"] if age else st.cfg.controllers.plants[plant_name(st.cfg)].pose_latency_s
+        pid = self._new_id("p")
+        try:
+            prop = await asyncio.to_thread(design_proposal, st.cfg, params, latency, None)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            prop = {"acceptable": False, "problems": [*fit_problems(params), f"no design for this plant: {exc}"]}
+        prop.update({"id": pid, "job_id": job["id"], "created": time.time(), "applied": False,
+                     "plant": {k: params[k] for k in ("K_rad_per_nm", "f0_hz", "damping", "delay_s")}})
+        self.proposals[pid] = prop
+        self.newest_proposal = pid
+        return pid
+
+    async def cancel(self, jid: str) -> dict[str, Any]:
+        """Stop a running identification (the loop goes idle); the job once it has ended."""
+        job = self.job(jid)
+        if self.running != jid:
+            raise HTTPException(409, f"identification {jid} is not running ({job['state']})")
+        res = await self.st.call("cancel_trial")
+        if not res.get("ok"):
+            raise HTTPException(409, res.get("error") or "the loop refused the cancel")
+        t_end = time.monotonic() + 30.0
+        while job["state"] in ("running", "analysing") and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        return job
+
+    def job(self, jid: str) -> dict[str, Any]:
+        job = self.jobs.get(jid)
+        if job is None:
+            raise HTTPException(404, f"no identification with id {jid!r}")
+        return job
+
+    def proposal(self, pid: str) -> dict[str, Any]:
+        prop = self.proposals.get(pid)
+        if prop is None:
+            raise HTTPException(404, f"no proposal with id {pid!r}")
+        return prop
+
+    # -- gains ------------------------------------------------------------------------------------
+    async def apply(self, pid: str) -> dict[str, Any]:
+        """The confirmed proposal ``pid`` into the loop (the route checked the seat token)."""
+        prop = self.proposal(pid)
+        if pid != self.newest_proposal:
+            newer = self.proposals[str(self.newest_proposal)]
+            raise HTTPException(409, f"proposal {pid} is stale: identification {newer['job_id']} made a newer one "
+                                     f"({newer['id']})")
+        if prop["applied"]:
+            raise HTTPException(409, f"proposal {pid} was already applied")
+        if not prop["acceptable"]:
+            raise HTTPException(422, "proposal refused: " + "; ".join(prop["problems"]))
+        r = prop["repetitive"]
+        cmd = {"proposal_id": pid, "kp_nm_per_rad": prop["kp_nm_per_rad"], "kd_nms_per_rad": prop["kd_nms_per_rad"],
+               "repetitive_gain": r["gain"], "repetitive_lead_ms": r["lead_ms"], "repetitive_window": r["window"],
+               "estimator_model": prop["estimator_model"]}
+        ack = await self.st.call("gains", cmd)
+        if not ack.get("ok"):
+            raise HTTPException(409, ack.get("error") or "the loop refused the gains")
+        state = await self._wait_for(lambda g: g["in_effect"]["source"] == pid)
+        prop["applied"] = True
+        self.st.event("gains", f"applied proposal {pid}", state["in_effect"])
+        return state
+
+    async def revert(self) -> dict[str, Any]:
+        before = await self.st.call("gains_state")
+        prev = before.get("previous")
+        if prev is None:
+            raise HTTPException(409, "no earlier gains to revert to")
+        ack = await self.st.call("revert_gains")
+        if not ack.get("ok"):
+            raise HTTPException(409, ack.get("error") or "the loop refused the revert")
+        state = await self._wait_for(lambda g: g["in_effect"] == prev)
+        self.st.event("gains", f"reverted to {prev['source']}", state["in_effect"])
+        return state
+
+    async def _wait_for(self, done: Any, timeout_s: float = 10.0) -> dict[str, Any]:
+        """The loop's gains once ``done(state)`` (the command applies at the next period)."""
+        t_end = time.monotonic() + timeout_s
+        while True:
+            state = await self.st.call("gains_state")
+            if done(state):
+                return state
+            if time.monotonic() > t_end:
+                raise HTTPException(504, "the loop did not report the new gains in time")
+            await asyncio.sleep(0.02)
+
+
+def _analyse(u_nm: list[float], y_rad: list[float], s: SysidConfig) -> dict[str, Any]:
+    from control.sysid.live import analyse
+
+    return analyse(np.asarray(u_nm), np.asarray(y_rad), s)
