@@ -204,6 +204,58 @@ class EmnsClient:
         """``POST /api/trials/{id}/cancel``."""
         self._call("POST", f"/api/trials/{trial_id}/cancel")
 
+    # --- identify & tune (docs/architecture.md §7.3) ---------------------------------------------
+    def identify(self, **experiment: Any) -> dict[str, Any]:
+        """``POST /api/tune/identify`` (the seat): a multisine identification at the present pose;
+        ``experiment``: axis, period_s, realisations, periods, transient_periods, f_max_hz,
+        amplitude_nm, seed (omitted: the server's defaults).  The job (``id``, ``duration_s``)."""
+        return self._call("POST", "/api/tune/identify", experiment, auth=True)
+
+    def identification(self, job_id: str) -> dict[str, Any]:
+        """``GET /api/tune/identify/{id}``: state, progress, and once done the fit and ``proposal_id``."""
+        return self._call("GET", f"/api/tune/identify/{job_id}")
+
+    def wait_identification(self, job_id: str, *, timeout_s: float = 900.0, poll_s: float = 0.25,
+                            progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
+        """Poll until the run is done (the fit and proposal are there); :class:`EmnsError` when it
+        failed, was cancelled or the time ran out."""
+        t_end = time.monotonic() + timeout_s
+        last: tuple[float, str] | None = None
+        while True:
+            job = self.identification(job_id)
+            now = (float(job.get("progress") or 0.0), str(job["state"]))
+            if progress is not None and now != last:
+                progress(*now)
+            last = now
+            if job["state"] == "done":
+                return job
+            if job["state"] in ("failed", "cancelled"):
+                raise EmnsError(0, f"identification {job_id} {job['state']}: {job.get('error')}")
+            if time.monotonic() > t_end:
+                raise EmnsError(0, f"identification {job_id} still {job['state']} after {timeout_s} s")
+            time.sleep(poll_s)
+
+    def cancel_identification(self, job_id: str) -> dict[str, Any]:
+        """``POST /api/tune/identify/{id}/cancel`` (the seat)."""
+        return self._call("POST", f"/api/tune/identify/{job_id}/cancel", auth=True)
+
+    def proposal(self, proposal_id: str) -> dict[str, Any]:
+        """``GET /api/tune/proposals/{id}``: the designed gains, their margins, ``acceptable``, ``problems``."""
+        return self._call("GET", f"/api/tune/proposals/{proposal_id}")
+
+    def apply_proposal(self, proposal_id: str) -> dict[str, Any]:
+        """``POST /api/tune/proposals/{id}/apply`` (the seat): the operator's confirmation; the
+        gains are in effect when it returns (``in_effect``, ``previous``)."""
+        return self._call("POST", f"/api/tune/proposals/{proposal_id}/apply", auth=True)
+
+    def revert_gains(self) -> dict[str, Any]:
+        """``POST /api/tune/revert`` (the seat): the gains before the last apply."""
+        return self._call("POST", "/api/tune/revert", auth=True)
+
+    def gains(self) -> dict[str, Any]:
+        """``GET /api/tune/gains``: the gains in effect (``source``: config or a proposal id) and the previous."""
+        return self._call("GET", "/api/tune/gains")
+
     def download(self, trial_id: str, what: Literal["figure", "recording", "timeseries"], path: str | Path) -> Path:
         """Save a trial output (``figure.png``, ``recording.mcap`` or ``timeseries.csv``) to ``path``."""
         r = self._http.get(f"/api/trials/{trial_id}/{what}")

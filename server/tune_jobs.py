@@ -6,7 +6,7 @@ proposals made from their fits, and applying one only after the operator confirm
   telemetry frames, fetches the samples when the loop reports the end, fits them in a worker
   thread (never in the loop) and designs a proposal from the fit with the gain rule
   (``control.controllers.design``).  When the run ends the loop is idle; an operator who holds the
-  seat gets the currents back.
+  seat gets the currents back; the seat's claim does not lapse while the run lasts.
 - A proposal is ``acceptable`` only when the fit is good (``control.sysid.results.fit_problems``:
   relative SE of K and f0 ≤ 10 %, of D ≤ 30 %, SE of T_d ≤ 5 ms, median σ_nl/σ_n ≤ 10) and the
   designed gains meet the margin targets at the pose rate of the run.
@@ -145,6 +145,7 @@ class TuneJobs:
                 await asyncio.sleep(0.2)
                 if not st.loop.alive:
                     raise RuntimeError("the loop process died during the identification")
+                st.claims.refresh()     # the server is busy on the seat holder's behalf: no lapse mid-run
                 f = st.hub.latest_frame() or {}
                 tr = f.get("trial")
                 if tr is None and f.get("seq", -1) <= after_seq:

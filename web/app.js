@@ -10,6 +10,7 @@ import { Api, TelemetryClient, OperatorClient } from "./js/net.js";
 import { LivePlots } from "./js/plots.js";
 import { drawStick, drawAttitudePad, padToAngles } from "./js/canvases.js";
 import { Trials } from "./js/trials.js";
+import { Tune } from "./js/tune.js";
 import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVERAGE_S } from "./js/headroom.js";
 import { Haptics } from "./js/haptics.js";
 import { PadSteer, setpointReach, reachClassifier, shadeReach, REACH_TEXT } from "./js/steer.js";
@@ -744,6 +745,7 @@ async function main() {
   startCommands();
   requestAnimationFrame(frameLoop);
   new Trials(api, { say, fail, isOperator: () => S.isOperator }).start();
+  new Tune(api, { say, fail, isOperator: () => S.isOperator }).start();
   timeline.start();
   new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode }).start();
 }

@@ -44,6 +44,14 @@ def test_02_live_attitude_sequence(server: Server) -> None:
     assert server.state()["owner"] is None                       # the seat was given back
 
 
+def test_03_identify_and_tune(server: Server) -> None:
+    out = run("03_identify_and_tune.py", "--url", server.url, "--period-s", "1", "--realisations", "3",
+              "--periods", "3", "--apply", "--revert")
+    assert "K_rad_per_nm" in out and "proposal" in out, out
+    assert "applied: gains in effect from p" in out and "reverted: gains in effect from config" in out, out
+    assert server.state()["owner"] is None                       # the seat was given back
+
+
 def test_04_plot_recording(server: Server, tmp_path: Path) -> None:
     png = tmp_path / "angles.png"
     out = run("04_plot_recording.py", "--url", server.url, "--out", str(png))
@@ -51,6 +59,7 @@ def test_04_plot_recording(server: Server, tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("script", ["01_scripted_trial.py", "02_live_attitude_sequence.py", "04_plot_recording.py"])
+@pytest.mark.parametrize("script", ["01_scripted_trial.py", "02_live_attitude_sequence.py",
+                                    "03_identify_and_tune.py", "04_plot_recording.py"])
 def test_help_runs_without_a_server(script: str) -> None:
     assert "usage" in run(script, "--help", timeout_s=60)
