@@ -7,8 +7,9 @@ proposals made from their fits, and applying one only after the operator confirm
   thread (never in the loop) and designs a proposal from the fit with the gain rule
   (``control.controllers.design``).  When the run ends the loop is idle; an operator who holds the
   seat gets the currents back; the seat's claim does not lapse while the run lasts.
-- A proposal is ``acceptable`` only when the fit is good (``control.sysid.results.fit_problems``:
-  relative SE of K and f0 ≤ 10 %, of D ≤ 30 %, SE of T_d ≤ 5 ms, median σ_nl/σ_n ≤ 10) and the
+- A proposal is ``acceptable`` only when the fit is good (``response_problems``: K > 0, median
+  |Ĝ_BLA|/σ̂_nl ≥ 10; ``control.sysid.results.fit_problems``: relative SE of K and f0 ≤ 10 %, of
+  D ≤ 30 %, SE of T_d ≤ 5 ms, median σ_nl/σ_n ≤ 10) and the
   designed gains meet the margin targets at the pose rate of the run.
 - ``apply`` sends the proposal's gains to the loop (op ``gains``: a command only the server may
   send, applied between two periods) and waits until the loop reports them in effect.  Unknown
@@ -42,6 +43,26 @@ log = logging.getLogger("emns.tune")
 # Default excitation: RMS torque that moves the configured plant by about this much (rad).
 DEFAULT_RESPONSE_RAD = math.radians(0.5)
 TERMINAL = ("done", "failed", "cancelled")
+
+
+MIN_SNR = 10.0
+
+
+def response_problems(params: dict[str, Any], frf: dict[str, list[float]]) -> list[str]:
+    """Why a run's response cannot be designed from, besides the fit's standard errors: a static
+    gain that is not positive (the angle does not follow the torque) or a median over the lines of
+    |Ĝ_BLA| / σ̂_nl below ``MIN_SNR`` (a coherence-like ratio: the response is mostly noise or
+    distortion; raise the amplitude or the number of realisations)."""
+    out = []
+    if not params.get("K_rad_per_nm", 0.0) > 0.0:
+        out.append(f"poor fit: K = {params.get('K_rad_per_nm')} rad/(N m) is not positive (the angle does not "
+                   "follow the torque)")
+    g = np.hypot(np.asarray(frf["g_re"]), np.asarray(frf["g_im"]))
+    snr = float(np.median(g / np.maximum(np.asarray(frf["sigma_nl"]), 1e-300)))
+    if snr < MIN_SNR:
+        out.append(f"poor fit: median |G|/sigma_nl = {snr:.3g} over the lines (at least {MIN_SNR:g}): the response "
+                   "is mostly noise; raise the amplitude or the number of realisations")
+    return out
 
 
 def design_problems(params: dict[str, Any], a: AttitudeDesign, pose_rate_hz: float) -> list[str]:
@@ -138,14 +159,21 @@ class TuneJobs:
         task.add_done_callback(self._tasks.discard)
         return job
 
+    async def _keep_claim(self) -> None:
+        """While the run, its fit and its design last the server works on the seat holder's behalf:
+        their claim does not lapse meanwhile (it counts again from the end)."""
+        while True:
+            self.st.claims.refresh()
+            await asyncio.sleep(0.5)
+
     async def _follow(self, job: dict[str, Any], s: SysidConfig, after_seq: int) -> None:
         st = self.st
+        keep = asyncio.get_running_loop().create_task(self._keep_claim())
         try:
             while True:
                 await asyncio.sleep(0.2)
                 if not st.loop.alive:
                     raise RuntimeError("the loop process died during the identification")
-                st.claims.refresh()     # the server is busy on the seat holder's behalf: no lapse mid-run
                 f = st.hub.latest_frame() or {}
                 tr = f.get("trial")
                 if tr is None and f.get("seq", -1) <= after_seq:
@@ -168,6 +196,7 @@ class TuneJobs:
             log.exception("identification %s", job["id"])
             job["state"], job["error"] = "failed", f"{type(exc).__name__}: {getattr(exc, 'detail', exc)}"
         finally:
+            keep.cancel()
             self.running = None
             st.event("trial_finished", f"identification {job['id']}: {job['state']}", {"identify": job["id"]})
             await self._give_back()
@@ -190,10 +219,13 @@ class TuneJobs:
         age = job.get("pose_age_ms")
         latency = 1e-3 * age["mean"] if age else st.cfg.controllers.plants[plant_name(st.cfg)].pose_latency_s
         pid = self._new_id("p")
+        bad = response_problems(params, job["fit"]["frf"])
         try:
             prop = await asyncio.to_thread(design_proposal, st.cfg, params, latency, None)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             prop = {"acceptable": False, "problems": [*fit_problems(params), f"no design for this plant: {exc}"]}
+        prop["problems"] = bad + prop["problems"]
+        prop["acceptable"] = not prop["problems"]
         prop.update({"id": pid, "job_id": job["id"], "created": time.time(), "applied": False,
                      "plant": {k: params[k] for k in ("K_rad_per_nm", "f0_hz", "damping", "delay_s")}})
         self.proposals[pid] = prop

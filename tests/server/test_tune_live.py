@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 
-from tests.control.sysid.test_live import DELAY_TOL_S, REL_TOL, VESSEL
-from tests.harness import ROOT, Presence, Server, auth, wait_for
+from control.config import load_config
+from tests.control.sysid.test_live import IDEAL, assert_recovers, chain_oracle
+from tests.harness import Presence, Server, auth, wait_for
 
 SHORT = {"axis": "alpha", "period_s": 1.0, "realisations": 3, "periods": 3, "transient_periods": 1, "seed": 1}
 
@@ -19,7 +21,7 @@ SHORT = {"axis": "alpha", "period_s": 1.0, "realisations": 3, "periods": 3, "tra
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """The module's ``emns serve`` on the ideal twin (no friction, no wall, the controller's own field
     model): what is left between the preset and a second-order fit is the amplifier and the delays."""
-    s = Server(tmp_path_factory.mktemp("tune"), config_files=[ROOT / "config" / "overlays" / "ideal_twin.yaml"])
+    s = Server(tmp_path_factory.mktemp("tune"), config_files=[IDEAL])
     try:
         yield s
     finally:
@@ -53,12 +55,11 @@ def test_identify_propose_confirm_apply_revert(server: Server) -> None:
         job = _wait_job(server, job["id"])
         assert job["state"] == "done", job
         p = job["fit"]["params"]
-        for key, tol in REL_TOL.items():
-            assert abs(p[key] - VESSEL[key]) <= tol * VESSEL[key], (key, p[key], p[f"{key}_se"])
-        # the live loop's delay adds what the batch twin's tick-aligned camera does not have: the pose's
-        # age at the tick (camera and loop not synchronised, 0-10 ms) and the periods' lateness
-        extra_s = 1e-3 * (job["pose_age_ms"]["mean"] + job["period_error_ms"]["mean"])
-        assert abs(p["delay_s"] - (VESSEL["delay_s"] + extra_s)) <= DELAY_TOL_S, (p["delay_s"], job["pose_age_ms"])
+        # the live loop's delay adds what the batch twin's budget does not have: the pose's age at the
+        # tick beyond the cameras' configured latency, and the periods' lateness
+        cfg = load_config([IDEAL])
+        extra_s = 1e-3 * (job["pose_age_ms"]["mean"] + job["period_error_ms"]["mean"]) - cfg.cameras.latency_s
+        assert_recovers(p, chain_oracle(cfg, np.array(job["fit"]["frf"]["freq_hz"])), extra_s)
         frf = job["fit"]["frf"]
         assert len(frf["freq_hz"]) == len(frf["sigma_n"]) == len(frf["sigma_nl"]) == len(frf["fit_re"]) == 25
         prop = server.get(f"/api/tune/proposals/{job['proposal_id']}")

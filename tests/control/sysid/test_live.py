@@ -8,31 +8,53 @@ import math
 import numpy as np
 import pytest
 
-from control.config import config_from_dict, deep_merge, load_config_dict
+from control.config import Config, config_from_dict, deep_merge, load_config_dict
 from control.runtime import build_runtime
+from control.sysid.estimate import FrfEstimate
 from control.sysid.experiment import excitation
+from control.sysid.fit import fit_model, model_frf
 from control.sysid.live import analyse, start_identification
 from control.sysid.multisine import SysidConfig
 from control.sysid.results import fit_problems
 from tests.control.test_runtime import _steps
+from tests.harness import ROOT
 
-# The twin preset (the oracle) and how far a second-order fit may sit from it: the twin adds what
-# the model does not have (the 24.5 Hz amplifier, friction and the wall in the vessel), which pulls
-# K and f0 of the fit down by ~10-15 % (the configured 'vessel' plant, identified on the same twin:
-# K 4.03e4, f0 12.3 Hz, D 0.52, T_d 13.4 ms).
-VESSEL = {"K_rad_per_nm": 4.4e4, "f0_hz": 13.0, "damping": 0.5, "delay_s": 0.015}
-REL_TOL = {"K_rad_per_nm": 0.2, "f0_hz": 0.2, "damping": 0.3}
-DELAY_TOL_S = 0.003
+# The oracle: the ideal twin's linear chain -- its vessel preset (K, f0, D), its first-order current
+# loop (24.5 Hz) and the rest of the preset's delay budget as a pure delay -- fitted with the same
+# second-order-plus-delay model on the same lines (a second-order fit folds part of the amplifier's
+# lag into f0, D and T_d).  What the run adds, the tolerances allow: tracking and estimation noise,
+# the closed loop, the field's gain saturation and the sampled data.
+IDEAL = ROOT / "config" / "overlays" / "ideal_twin.yaml"
+REL_TOL = {"K_rad_per_nm": 0.10, "f0_hz": 0.05, "damping": 0.15}
+DELAY_TOL_S = 0.0015
+
+
+def chain_oracle(cfg: Config, freq_hz: np.ndarray, preset: str = "vessel") -> dict[str, float]:
+    """K, f0, D, T_d of the model fitted to the twin's noise-free linear chain at ``freq_hz``."""
+    p, a = cfg.twin.guidewire.presets[preset], cfg.twin.amplifier
+    assert a.order == 1, "the oracle models the first-order current loop"
+    w, wa = 2 * np.pi * freq_hz, 2 * np.pi * a.bandwidth_hz
+    g = model_frf(freq_hz, p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - 1 / wa) / (1 + 1j * w / wa)
+    one = np.ones(freq_hz.size)
+    est = FrfEstimate(freq_hz, np.arange(1, freq_hz.size + 1), g, 0.01 * np.abs(g), 0.01 * np.abs(g), 0 * one,
+                      g[None], g[None, None], one[None], 1, 1)
+    return {k: v for k, v in fit_model(est).as_dict().items() if k in ("K_rad_per_nm", "f0_hz", "damping", "delay_s")}
+
+
+def assert_recovers(params: dict, oracle: dict, extra_delay_s: float = 0.0) -> None:
+    for key, tol in REL_TOL.items():
+        assert abs(params[key] - oracle[key]) <= tol * oracle[key], (key, params[key], params[f"{key}_se"], oracle)
+    assert abs(params["delay_s"] - (oracle["delay_s"] + extra_delay_s)) <= DELAY_TOL_S, (params["delay_s"], oracle)
 
 
 def _sysid(**kw) -> SysidConfig:
-    base = {"dt_s": 0.01, "period_s": 1.0, "f_max_hz": 25.0, "amplitude_nm": math.radians(0.5) / VESSEL["K_rad_per_nm"],
+    base = {"dt_s": 0.01, "period_s": 1.0, "f_max_hz": 25.0, "amplitude_nm": math.radians(0.5) / 4.4e4,
             "realisations": 3, "periods": 3, "transient_periods": 1, "axis": "alpha", "seed": 1}
     return SysidConfig(**{**base, **kw})
 
 
-def test_identification_at_the_present_pose_recovers_the_preset() -> None:
-    cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "twin_pose"}}))
+def test_identification_at_the_present_pose_recovers_the_twin() -> None:
+    cfg = config_from_dict(deep_merge(load_config_dict([IDEAL]), {"loop": {"pose_source": "twin_pose"}}))
     rt = build_runtime(cfg, seed=3, realtime=False, preset="vessel")
     assert rt.submit({"type": "claim", "owner": "operator"}, source="server")["ok"]
     _steps(rt, 1)
@@ -58,9 +80,7 @@ def test_identification_at_the_present_pose_recovers_the_preset() -> None:
     res = analyse(d.u_nm, d.y_rad, s)
     p = res["params"]
     assert fit_problems(p) == []
-    for key, tol in REL_TOL.items():
-        assert abs(p[key] - VESSEL[key]) <= tol * VESSEL[key], (key, p[key], p[f"{key}_se"])
-    assert abs(p["delay_s"] - VESSEL["delay_s"]) <= DELAY_TOL_S
+    assert_recovers(p, chain_oracle(cfg, np.array(res["frf"]["freq_hz"])))
     assert len(res["frf"]["freq_hz"]) == 25 and len(res["frf"]["sigma_nl"]) == 25
 
 
