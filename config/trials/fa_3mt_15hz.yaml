@@ -9,6 +9,8 @@ allocation: constrained
 current_limit_a: 45
 pose_rate_hz: 15
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
+# Kept: the learner corrects the field direction here (rad/rad); the gain rule designs the
+# torque-mode learner only (control/controllers/design.py), so the gain stays set.
 repetitive: {enabled: true, gain: 0.3, lead_ms: 65, window: 17}
 field_alignment: {field_mt: 3.0}
 duration_s: 40

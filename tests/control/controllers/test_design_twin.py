@@ -72,6 +72,9 @@ HELD_OUT = [
     ("water", "alpha", 4.5, 0.38, 100),
     ("air", "alpha", 4.5, 0.33, 100),
     ("vessel", "alpha", 4.0, 0.41, 15),
+    ("vessel", "beta", 4.5, 0.50, 15),
+    ("water", "beta", 4.0, 0.34, 15),
+    ("air", "alpha", 4.5, 0.33, 15),      # 0.263 deg: the closest to the 0.3 deg target
 ]
 
 
