@@ -474,6 +474,9 @@ class Presence:
         self.close()
 
 
+ACK_TIMEOUT_S = 30.0   # a driver's wait for one ack before it gives up (and its claim lapses)
+
+
 class Driver:
     """An operator that keeps the deadman pressed at ~40 Hz from its own thread (every ack kept,
     with its round trip ``_rtt_ms``; a wrong ``seq`` is an error)."""
@@ -499,9 +502,9 @@ class Driver:
         while not self._stop.is_set():
             self.seq += 1
             t0 = time.perf_counter()
-            try:
+            try:   # the ack's latency is not under test here: a loaded machine may take seconds
                 a = ws_send(self.ws, {"type": "command", "seq": self.seq, "enable": True,
-                                      "torque_norm": self.torque_norm})
+                                      "torque_norm": self.torque_norm}, timeout_s=ACK_TIMEOUT_S)
             except Exception as exc:
                 self.errors.append(f"{type(exc).__name__}: {exc}")
                 return

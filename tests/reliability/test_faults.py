@@ -81,7 +81,7 @@ class Session:
     def reset(self) -> None:
         self.s.knobs(clear=True)
         r = self.s.http.post("/api/reset", headers=self.s.headers(self.token))
-        assert r.status_code == 200, r.text
+        assert r.status_code == 200, f"{r.text} (driver errors: {self.drv.errors})"
         self.s.wait_state(lambda f: f["state"] not in ("fault", "estop"))
 
     def close(self) -> None:

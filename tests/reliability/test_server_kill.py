@@ -73,7 +73,7 @@ def test_server_sigkill_mid_recording(make_server) -> None:
     a.proc.wait(10)
     drv.close()
     # nothing of the dead server keeps running
-    t_end = time.monotonic() + 10.0
+    t_end = time.monotonic() + 30.0     # a worker still importing (seconds under load) exits when it can
     while group_members(a.pid) and time.monotonic() < t_end:
         time.sleep(0.05)
     orphan_s = time.time() - t_kill

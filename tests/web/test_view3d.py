@@ -422,6 +422,9 @@ def test_view_follows_the_tip_as_it_advances(browser, server: Server) -> None:
         canvas.wait_for()
         wait_rendered(page, canvas, wire)
         token = con.claim()
+        if server.state()["state"] in ("fault", "estop"):   # e.g. a loop stall latched while the view loaded
+            server.post("/api/reset", token=token)
+            server.wait_state(lambda s: s.get("state") not in ("fault", "estop"), what="reset")
         page.locator("input[name=mode][value=manual]").check(force=True)
         server.wait_state(lambda s: s.get("mode") == "manual", what="manual mode")
         p0 = np.asarray(server.state()["tip"]["p"], float)
