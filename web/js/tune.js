@@ -122,7 +122,7 @@ export function drawBode(canvas, frf) {
     if (d >= f[0] * 0.999 && d <= f[f.length - 1] * 1.001) c.fillText(`${d}`, X(d), top2 + hPh + 12);
   }
   c.textAlign = "right";
-  c.fillText("Hz", left - 3, top2 + hPh + 12);
+  c.fillText("Hz", left - 12, top2 + hPh + 12);
   c.textAlign = "left";
   const legend = [["#5ac8fa", "BLA"], ["#e8eef5", "fit"], ["rgba(90,200,250,0.7)", "±σ_n"], ["rgba(255,170,60,0.7)", "±σ_nl"]];
   legend.forEach(([col, t], i) => { c.fillStyle = col; c.fillRect(left + 4 + i * 62, 3, 10, 8); c.fillStyle = "#c8d4e0"; c.fillText(t, left + 17 + i * 62, 11); });
