@@ -26,7 +26,8 @@ the identified plant itself) and a grid of ``k_d`` (the damping ratio it adds, 0
 the filter's rate estimate), the largest ``k_p`` whose loop is stable for every loop-gain factor
 up to ``gm_db`` and every phase factor up to ``pm_deg`` (defaults 6 dB, 45°); the pair with the
 largest low-frequency loop gain ``k_p K`` wins (ties: the larger closed-loop bandwidth).  When
-no gain meets the targets the gain that maximises ``min(PM/pm_deg, GM/gm_db)`` is returned with
+no gain meets the targets, the largest k_p (first k_d) that meets the margins but not the
+estimate bias, else the one that maximises ``min(PM/pm_deg, GM/gm_db)``, is returned with
 ``targets_met = False`` and the margins it has.  At a slow pose the targets are the same; what
 they allow is lower (stated in the design: ``loop_gain``, bandwidth).
 
@@ -282,7 +283,7 @@ def design_attitude(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: float
 def _design_attitude_cached(plant: Plant, loop: Loop, pm_deg: float, gm_db: float,
                             models: tuple[EstimatorModel, ...], kds: tuple[float, ...]) -> AttitudeDesign:
     best = None            # (key, kp, kd, model, bandwidth or None)
-    fallback = None        # (score, kp, kd, model, margins)
+    fallback = None        # ((score, kp), kp, kd, model)
     k_static = plant.K_rad_per_nm
     for model in models:
         lls = robustness_loops(plant, loop, model)
@@ -291,10 +292,13 @@ def _design_attitude_cached(plant: Plant, loop: Loop, pm_deg: float, gm_db: floa
             kp = _max_kp(lls, kd, k_static, pm_deg, gm_db,
                          SECOND_ORDER_MAX_BIAS if model == "second_order" else None)
             if kp is None:
+                if best is not None or kd != kds[0]:   # a compromise only matters if nothing meets; one k_d
+                    continue
                 for kp_try in np.geomspace(1e-3, 1.0, 8) / k_static:
                     m = Margins(mr.gain_margin_db(ll, float(kp_try), kd), mr.phase_margin_deg(ll, float(kp_try), kd),
                                 None, None)
-                    sc = _score(m, pm_deg, gm_db)
+                    # margins met first (then the larger k_p: what failed was the bias), else the best score
+                    sc = (min(_score(m, pm_deg, gm_db), 1.0), float(kp_try))
                     if fallback is None or sc > fallback[0]:
                         fallback = (sc, float(kp_try), kd, model)
                 continue

@@ -41,6 +41,10 @@ from control.estimation import discretise_kinematic
 
 EstimatorModel = Literal["constant_velocity", "constant_acceleration", "second_order"]
 _EPS = 1e-9
+# Size of the lifted model the design evaluates (thousands of times): the presets need ≤ 20 ticks
+# and ≤ 20 states; a 1 Hz pose or a 1 s delay would need hundreds.
+MAX_TICKS = 60
+MAX_STATES = 80
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,10 @@ def lifted_loop(k_rad_per_nm: float, f0_hz: float, damping: float, actuation_del
     nd = n_a + 1
     ip, idl, iu, ic = 0, 2, 2 + nd, 3 + nd
     n = ic + ne * (q + 1)
+    if tm.ticks > MAX_TICKS or n > MAX_STATES:
+        raise ValueError(f"the lifted loop would need {tm.ticks} ticks per hyperperiod and {n} states (at most "
+                         f"{MAX_TICKS} and {MAX_STATES}): pose period {pose_period_s:g} s, actuation delay "
+                         f"{actuation_delay_s:g} s, pose latency {pose_latency_s:g} s are outside the design")
 
     def chain(i: int) -> slice:
         return slice(ic + ne * i, ic + ne * (i + 1))
