@@ -31,7 +31,7 @@ from server.config import AppConfig, app_config
 from server.errors import install_error_handlers
 from server.middleware import BodyGuard, redact_secrets_in_logs
 from server.models import ERROR_RESPONSES
-from server.routes import control, debug, events, fluoro, health, operator, trials, tune
+from server.routes import control, debug, events, fluoro, health, operator, trials, tune, view3d
 from server.state import ServerState
 from server.ws import operator as ws_operator
 from server.ws import telemetry as ws_telemetry
@@ -58,7 +58,8 @@ async def _start(st: ServerState) -> None:
     def viser() -> Any:
         from server.view3d import ViserView
 
-        return ViserView(st.cfg, st.hub.latest_frame, host=s.viser_host, port=s.viser_port, max_hz=s.viser_max_hz)
+        return ViserView(st.cfg, st.hub.latest_frame, host=s.viser_host, port=s.viser_port, max_hz=s.viser_max_hz,
+                         steer=_steer_hooks(st, aloop))
 
     def foxglove() -> Any:
         from server.foxglove_bridge import FoxgloveBridge
@@ -70,6 +71,25 @@ async def _start(st: ServerState) -> None:
         st.viser = _start_view("viser view", viser)
     if st.start_loop and s.foxglove_port:
         st.foxglove = _start_view("Foxglove server", foxglove)
+
+
+def _steer_hooks(st: ServerState, aloop: asyncio.AbstractEventLoop) -> Any:
+    """The 3D view's click-to-steer hooks: the claim check and the loop submit of this server
+    (the view calls them from viser's worker threads; the submit runs on the server's loop)."""
+    from control.controllers.resolve import plant_of
+    from server.view3d.steer import SteerHooks
+
+    try:
+        k = float(plant_of(st.cfg).K_rad_per_nm)
+    except ValueError as exc:
+        log.warning("3D click-to-steer: %s; setpoints cannot be classified and are not sent", exc)
+        k = None
+
+    def submit(command: dict) -> dict:
+        return asyncio.run_coroutine_threadsafe(st.submit(command, "operator"), aloop).result(timeout=10.0)
+
+    return SteerHooks(verify=st.claims.verify, submit=submit, deadman_ms=float(st.cfg.safety.deadman_ms),
+                      k_rad_per_nm=k)
 
 
 def _start_view(what: str, make: Callable[[], Any]) -> Any:
@@ -118,7 +138,7 @@ def create_app(cfg: Config | AppConfig, start_loop: bool = True, web_dir: Path |
     app.state.st = st
     app.add_middleware(BodyGuard, max_bytes=st.cfg.server.max_body_bytes)
     install_error_handlers(app)
-    for module in (health, operator, control, debug, trials, tune, events, fluoro, ws_telemetry, ws_operator):
+    for module in (health, operator, control, debug, trials, tune, events, fluoro, view3d, ws_telemetry, ws_operator):
         app.include_router(module.router)
     # the static web console last: /api and /ws take precedence
     wd = web_dir or WEB_DIR

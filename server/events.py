@@ -34,7 +34,7 @@ EventKind = Literal[
     "claim", "release", "mode", "fault", "fault_cleared", "estop", "reset",
     "trial_started", "trial_finished", "trial_cancel", "trial_interrupted",
     "gains", "constraint_start", "constraint_end", "pose_source", "repetitive", "pose_reacquired",
-    "loop_started", "loop_died", "loop_restarted", "server_stopped", "fault_knobs",
+    "loop_started", "loop_died", "loop_restarted", "server_stopped", "fault_knobs", "view3d_paired",
 ]
 EventSource = Literal["server", "loop", "telemetry"]
 KINDS: frozenset[str] = frozenset(get_args(EventKind))

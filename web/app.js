@@ -16,6 +16,7 @@ import { Haptics } from "./js/haptics.js";
 import { PadSteer, setpointReach, reachClassifier, shadeReach, REACH_TEXT } from "./js/steer.js";
 import { Timeline } from "./js/timeline.js";
 import { FluoroPanel } from "./js/fluoro.js";
+import { Steer3d } from "./js/steer3d.js";
 
 const $ = (id) => document.getElementById(id);
 const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
@@ -748,6 +749,7 @@ async function main() {
   new Tune(api, { say, fail, isOperator: () => S.isOperator }).start();
   timeline.start();
   new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode }).start();
+  new Steer3d(api, $("steer3d"), { say, isOperator: () => S.isOperator && Boolean(viserUrl) }).start();
 }
 
 main();

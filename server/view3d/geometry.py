@@ -186,24 +186,30 @@ def ring_scale_m_per_nm(tau_ref_nm: float, radius_ref_m: float) -> float:
     return radius_ref_m / tau_ref_nm
 
 
-def ray_sphere_direction(origin_w: np.ndarray, ray_w: np.ndarray, centre_w: np.ndarray,
-                         radius_m: float) -> np.ndarray:
+def ray_sphere_direction(origin_w: np.ndarray, ray_w: np.ndarray, centre_w: np.ndarray, radius_m: float,
+                         prefer_w: np.ndarray | None = None) -> np.ndarray:
     """Unit direction from the sphere's centre to where a pointer ray meets the sphere.
 
-    The first intersection in front of the ray's origin (the side facing the viewer); a ray that
-    misses takes the sphere's point nearest to the ray (on its silhouette), so a drag that slides
-    off the sphere keeps steering along its rim."""
+    Of the ray's two intersections, the one whose direction is closer to ``prefer_w`` (the tip
+    direction: seen from behind the tip, the point under the pointer on the sphere's far side),
+    else the first in front of the origin.  A ray that misses takes the sphere's point nearest to
+    the ray (on its silhouette), so a drag that slides off the sphere steers along its rim."""
     o, c = np.asarray(origin_w, float), np.asarray(centre_w, float)
     d = np.asarray(ray_w, float)
     d = d / np.linalg.norm(d)
     oc = o - c
     t_mid = -float(d @ oc)                      # the ray's closest approach to the centre
     miss2 = float(oc @ oc) - t_mid * t_mid      # squared distance of that approach
-    if miss2 <= radius_m * radius_m:
-        t = t_mid - math.sqrt(radius_m * radius_m - miss2)
-        if t < 0.0:                             # the origin is inside the sphere: the far hit
-            t = t_mid + math.sqrt(radius_m * radius_m - miss2)
-        v = oc + t * d
+    if miss2 < radius_m * radius_m:
+        half = math.sqrt(radius_m * radius_m - miss2)
+        hits = [oc + t * d for t in (t_mid - half, t_mid + half) if t >= 0.0]
+        if not hits:                            # the sphere is behind the origin
+            hits = [oc + t_mid * d]
+        if prefer_w is not None:
+            pw = np.asarray(prefer_w, float)
+            v = max(hits, key=lambda h: float(h @ pw))
+        else:
+            v = hits[0]
     else:
         v = oc + t_mid * d
     return v / np.linalg.norm(v)

@@ -14,8 +14,9 @@ constrained and pinv allocation, whose radius along each direction is the larges
 torque at ``RING_RADIUS_REF_M`` per ``controllers.manual.max_torque_nm`` (the legend states
 the scale), redrawn at ``RING_HZ``.
 
-The panel's only controls move this viewer's own camera (presets, follow the tip): nothing on
-this port commands the system.
+The panel's controls move this viewer's own camera (presets, follow the tip).  Nothing on this
+port commands the system unless the operator pairs a viewer with the seat: then a click or drag
+on the direction sphere around the tip sets the attitude setpoint (``server/view3d/steer.py``).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from server.view3d.geometry import (
     torque_world,
 )
 from server.view3d.legend import legend_html, ring_legend_html
+from server.view3d.steer import SteerHooks, ViewSteering
 
 log = logging.getLogger("emns.viser")
 
@@ -75,7 +77,7 @@ class ViserView:
     """A view-only viser server fed by ``latest()`` (the newest telemetry frame dict or None)."""
 
     def __init__(self, cfg: Config, latest: Callable[[], dict | None], host: str = "127.0.0.1",
-                 port: int = 8080, max_hz: float = 30.0) -> None:
+                 port: int = 8080, max_hz: float = 30.0, steer: SteerHooks | None = None) -> None:
         import viser
 
         self.cfg = cfg
@@ -102,6 +104,8 @@ class ViserView:
         self._build_static()
         self._build_dynamic()
         self._build_gui()
+        self.steering = None if steer is None else ViewSteering(steer, self.r_wh, self._newest)
+        self._t_steer = -math.inf
         self._set_initial_camera()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -209,9 +213,18 @@ class ViserView:
 
     def _on_connect(self, client) -> None:
         self.cameras.connect(client, self._tip_now())
+        if self.steering is not None:
+            self.steering.connect(client)
 
     def _on_disconnect(self, client) -> None:
         self.cameras.disconnect(client)
+        if self.steering is not None:
+            self.steering.disconnect(client)
+
+    def _newest(self) -> ViewFrame | None:
+        """The newest telemetry frame (not the last one drawn), read for the view."""
+        frame = self.latest()
+        return None if frame is None else view_frame(frame, self.cfg.coils.current_limit_a)
 
     def _on_view_button(self, event) -> None:
         client = event.client
@@ -230,6 +243,9 @@ class ViserView:
         now = time.monotonic() if now_s is None else now_s
         if f.tip_p_w is not None:
             self._draw_tip(f, now)
+        if self.steering is not None and now - self._t_steer >= 1.0 / CAMERA_HZ:
+            self._t_steer = now
+            self.steering.tick(f)
         if now - self._t_ring >= 1.0 / RING_HZ:
             self._t_ring = now
             self._draw_ring(f)

@@ -225,27 +225,48 @@ def test_headroom_ring_is_a_closed_polyline_to_scale() -> None:
         ring_scale_m_per_nm(0.0, 0.04)
 
 
-def test_ray_sphere_direction_against_closed_forms() -> None:
+def _ray_hits_brute_force(o: np.ndarray, d: np.ndarray, c: np.ndarray, rad: float) -> list[np.ndarray]:
+    """Points of the ray at distance ``rad`` from c, by sign changes on a fine grid (then bisection)."""
+    d = d / np.linalg.norm(d)
+    ts = np.linspace(0.0, 3.0, 30001)
+    f = np.linalg.norm(o + ts[:, None] * d - c, axis=1) - rad
+    out = []
+    for k in np.nonzero(np.sign(f[:-1]) != np.sign(f[1:]))[0]:
+        lo, hi = ts[k], ts[k + 1]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if np.sign(np.linalg.norm(o + mid * d - c) - rad) == np.sign(f[k]):
+                lo = mid
+            else:
+                hi = mid
+        out.append((o + lo * d - c) / rad)
+    return out
+
+
+def test_ray_sphere_direction_against_brute_force() -> None:
     rng = np.random.default_rng(11)
-    c, rad = np.array([0.01, -0.02, 0.4]), 0.03
-    for _ in range(200):
-        u = rng.normal(size=3)
-        u /= np.linalg.norm(u)
-        w = rng.normal(size=3)
-        w = w - 2 * min(0.0, float(w @ u)) * u           # a viewpoint on the side that sees the point
-        w /= np.linalg.norm(w)
-        if w @ u < 0.2:
+    c, rad = np.array([0.01, -0.02, 0.4]), 0.05
+    for _ in range(60):
+        o = c + rng.normal(size=3) * 0.5
+        if np.linalg.norm(o - c) < 0.1:
             continue
-        o = c + rad * u + rng.uniform(0.2, 1.0) * w
-        d = (c + rad * u) - o
-        assert np.allclose(ray_sphere_direction(o, d * rng.uniform(0.5, 3.0), c, rad), u, atol=1e-9)
+        w = rng.normal(size=3)
+        target = c + rng.uniform(0.0, 0.045) * w / np.linalg.norm(w)     # rays through the sphere's inside
+        d = (target - o) * rng.uniform(0.5, 3.0)
+        hits = _ray_hits_brute_force(o, d, c, rad)
+        assert len(hits) == 2
+        prefer = rng.normal(size=3)
+        want = max(hits, key=lambda h: float(h @ prefer))
+        assert np.allclose(ray_sphere_direction(o, d, c, rad, prefer_w=prefer), want, atol=1e-7)
+        assert np.allclose(ray_sphere_direction(o, d, c, rad), hits[0], atol=1e-7)    # the nearer one
     # a ray that misses: the direction of its closest approach (brute force along the ray)
     o, d = np.array([0.2, 0.0, 0.4]), np.array([-1.0, 0.2, 0.5])
+    assert not _ray_hits_brute_force(o, d, c, rad)
     ts = np.linspace(0.0, 1.0, 200001)
     pts = o + ts[:, None] * (d / np.linalg.norm(d))
     near = pts[np.argmin(np.linalg.norm(pts - c, axis=1))]
-    assert np.linalg.norm(near - c) > rad
-    assert np.allclose(ray_sphere_direction(o, d, c, rad), (near - c) / np.linalg.norm(near - c), atol=1e-5)
+    assert np.allclose(ray_sphere_direction(o, d, c, rad, prefer_w=d), (near - c) / np.linalg.norm(near - c),
+                       atol=1e-5)
 
 
 def test_view_frame_reads_the_headroom_and_rejects_a_bad_one() -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import re
 import time
 from pathlib import Path
 
@@ -188,8 +189,6 @@ def check_ring(png: bytes, wire: ViserWire, cam: dict, scale_x: float, scale_y: 
     """Both rings are drawn where the wire's ring vertices project (the pixels of each colour
     lie within 6 px of its projected polygon), and the vertices are the telemetry's headroom at
     the scale the legend states (mm of radius per µN m, within the 3 digits it prints)."""
-    import re
-
     m = re.search(r"1 µN m = ([0-9.]+) mm", legend_text)
     assert m, f"no ring scale in the legend: {legend_text!r}"
     mm_per_un_m = float(m.group(1))
@@ -294,12 +293,18 @@ def check_view(page, frame, canvas, wire: ViserWire, server: Server, shot: Path 
     return out
 
 
-def wait_rendered(page, canvas, wire: ViserWire, timeout_s: float = 150.0) -> None:
-    """Until the software-rendered scene shows the tip marker (first frames are slow without a GPU)."""
+def wait_rendered(page, canvas, wire: ViserWire, timeout_s: float = 300.0) -> None:
+    """Until the software-rendered scene shows the tip marker (first frames are slow without a GPU;
+    on a heavily loaded machine a screenshot can itself time out: then try again)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     t_end = time.monotonic() + timeout_s
     png = b""
     while time.monotonic() < t_end:
-        png = shoot(page, canvas)
+        try:
+            png = shoot(page, canvas)
+        except PlaywrightTimeout:
+            continue
         if magenta_centroid(png)[2] >= 12:
             return
         time.sleep(3.0)
@@ -322,22 +327,28 @@ def viser_frame(page, server: Server):
     return next(f for f in page.frames if f":{server.viser_port}" in (f.url or ""))
 
 
+def open_view_page(ctx, server: Server) -> tuple[object, object, ViserWire]:
+    """The viser page in its own tab of ``ctx``, rendered: (page, canvas, wire)."""
+    page = ctx.new_page()
+    page.set_default_timeout(120_000)   # software GL on a shared machine: first frames take a minute
+    wire = ViserWire(server.viser_port)
+    wire.attach(page)
+    page.goto(f"http://127.0.0.1:{server.viser_port}/")
+    canvas = page.locator("canvas").first
+    canvas.wait_for()
+    wait_rendered(page, canvas, wire)
+    dismiss_notices(page)
+    return page, canvas, wire
+
+
 # ---------------------------------------------------------------- tests
 @pytest.mark.parametrize(("width", "height"), SIZES)
 def test_view_framing_presets_and_labels(browser, server: Server, width: int, height: int) -> None:
     """The viser page itself: initial framing and each camera preset keep the tip in the central
     third, no labels overlap; screenshots of every preset."""
     ctx = browser.new_context(viewport={"width": width, "height": height})
-    page = ctx.new_page()
-    page.set_default_timeout(120_000)   # software GL on a shared machine: first frames take a minute
-    wire = ViserWire(server.viser_port)
-    wire.attach(page)
     try:
-        page.goto(f"http://127.0.0.1:{server.viser_port}/")
-        canvas = page.locator("canvas").first
-        canvas.wait_for()
-        wait_rendered(page, canvas, wire)
-        dismiss_notices(page)
+        page, canvas, wire = open_view_page(ctx, server)
         time.sleep(1.0)
         figures = {}
         for preset, label in PRESET_BUTTONS.items():
@@ -429,24 +440,180 @@ def test_view_follows_the_tip_as_it_advances(browser, server: Server) -> None:
         server.wait_state(lambda s: s.get("mode") == "manual", what="manual mode")
         p0 = np.asarray(server.state()["tip"]["p"], float)
         look0 = np.asarray(wire.camera["look_at"], float)
+        # drive until the tip has advanced 15 mm (5 mm/s at full speed: 3 s on an idle machine; a
+        # loaded one delivers fewer of the page's commands, so the travel, not a time, ends it)
         page.keyboard.down("Shift")
         page.keyboard.down("KeyR")
-        time.sleep(3.0)
-        page.keyboard.up("KeyR")
-        page.keyboard.up("Shift")
-        time.sleep(2.0)
+        try:
+            server.wait_state(lambda s: np.linalg.norm(np.asarray(s["tip"]["p"], float) - p0) >= 0.0155,
+                              timeout_s=60.0, what="the tip advanced 15 mm")
+        finally:
+            page.keyboard.up("KeyR")
+            page.keyboard.up("Shift")
+        server.wait_state(lambda s: abs(s["advancer"]["speed_mm_s"]) < 0.05, timeout_s=30.0, what="advancer stopped")
         p1 = np.asarray(server.state()["tip"]["p"], float)
         moved_mm = float(np.linalg.norm(p1 - p0)) * 1e3
         assert moved_mm >= 15.0, f"the tip moved only {moved_mm:.1f} mm"
-        # the camera the browser reports moved with the tip (its reports lag the server's moves)
-        look = np.asarray(wire.camera["look_at"], float)
-        d_tip, d_look = p1 - p0, look - look0
-        assert float(np.dot(d_look, d_tip)) / float(np.dot(d_tip, d_tip)) >= 0.6, \
-            f"camera look-at moved {d_look * 1e3} mm, the tip {d_tip * 1e3} mm"
+        # the camera the browser reports moves with the tip (its reports lag the server's moves)
+        d_tip = p1 - p0
+
+        def followed() -> float:
+            d_look = np.asarray(wire.camera["look_at"], float) - look0
+            return float(np.dot(d_look, d_tip)) / float(np.dot(d_tip, d_tip))
+
+        t_end = time.monotonic() + 60.0
+        while followed() < 0.6 and time.monotonic() < t_end:
+            time.sleep(0.25)
+        assert followed() >= 0.6, f"camera look-at followed {followed():.0%} of the tip's {d_tip * 1e3} mm"
         check_view(page, viser_frame(page, server), canvas, wire, server, None)
-        print(f"\ntip advanced {moved_mm:.1f} mm; the reported camera look-at followed "
-              f"{float(np.dot(d_look, d_tip)) / float(np.dot(d_tip, d_tip)) * 100:.0f} % of it")
+        print(f"\ntip advanced {moved_mm:.1f} mm; the reported camera look-at followed {followed():.0%} of it")
     finally:
+        ctx.close()
+        if token:
+            with contextlib.suppress(Exception):
+                server.post("/api/operator/release", token=token)
+
+
+def _page_px(canvas, cam: dict, p_w: np.ndarray) -> tuple[float, float]:
+    """Page px where the browser's own camera ``cam`` draws a world point."""
+    box = canvas.bounding_box()
+    u, v, z = project(cam, p_w)
+    assert z > 0, "the point is behind the camera"
+    return (box["x"] + u * box["width"] / float(cam["image_width"]),
+            box["y"] + v * box["height"] / float(cam["image_height"]))
+
+
+def _click_world(page, canvas, wire: ViserWire, p_w: np.ndarray) -> tuple[float, float]:
+    """Click the canvas where the browser's camera projects a world point; the page px."""
+    x, y = _page_px(canvas, wire.camera, p_w)
+    page.mouse.click(x, y)
+    return x, y
+
+
+def _wait_status(locator, pattern: str, after: int = -1, timeout_s: float = 60.0) -> tuple[re.Match, int]:
+    """Until the view's steering status (a message after number ``after``) matches ``pattern``
+    (a regex); the match and the message's number."""
+    t_end = time.monotonic() + timeout_s
+    text = ""
+    while time.monotonic() < t_end:
+        text = locator.text_content() or ""
+        n = int(locator.get_attribute("data-n") or 0)
+        m = re.search(pattern, text)
+        if m and n > after:
+            return m, n
+        time.sleep(0.2)
+    raise AssertionError(f"{pattern!r} never shown; last: {text!r}")
+
+
+def _click_for_status(view, canvas, wire: ViserWire, p_w: np.ndarray, status, after: int,
+                      pattern: str = "sent|Not sent|Refused|unreachable|range") -> int:
+    """Click a world point on the steering sphere until the view answers with a new status (a
+    click before the software renderer drew the sphere hits nothing; a repeat is harmless);
+    the status's number."""
+    for _ in range(6):
+        _click_world(view, canvas, wire, p_w)
+        try:
+            return _wait_status(status, pattern, after, timeout_s=20.0)[1]
+        except AssertionError:
+            continue
+    raise AssertionError(f"no answer to 6 clicks on the sphere; last status {status.text_content()!r}")
+
+
+def test_click_to_steer_needs_the_seat_and_the_deadman(browser, server: Server) -> None:
+    """3D click-to-steer against the real server, the 3D view in its own window beside the
+    console (as "open full screen" gives it): the viewer is paired with the seat through the
+    console (code shown in the view, allowed in the console); a click on the direction sphere
+    without the deadman changes nothing; with the deadman (pad RB) the setpoint becomes the
+    clicked direction (its point on the sphere projects onto the clicked pixel); a click far
+    beyond the headroom is shown unreachable and not sent; releasing the seat ends the pairing."""
+    from control.frames import n_from_angles
+    from server.view3d.steer import SPHERE_RADIUS_M
+
+    r_wh = np.asarray(server.get("/api/config")["holder"]["world_from_holder"]["rotation"], float)
+    ctx, con = open_console(browser, server, 1280, 800)          # its own 3D tile off (the default here)
+    vctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = con.page
+    token = None
+    try:
+        view, canvas, wire = open_view_page(vctx, server)
+        token = con.claim()
+        if server.state()["state"] in ("fault", "estop"):      # e.g. a loop stall latched on a loaded machine
+            server.post("/api/reset", token=token)
+            server.wait_state(lambda s: s["state"] not in ("fault", "estop"), timeout_s=30.0, what="faults reset")
+        page.locator("input[name=mode][value=attitude]").check(force=True)
+        server.wait_state(lambda s: s.get("mode") == "attitude", timeout_s=30.0, what="attitude mode")
+        status = view.locator("[data-steer=status]")
+        view.get_by_role("button", name="Steer from this view").click()
+        m, n = _wait_status(status, r"Pairing code ([0-9]{4})")
+        code = m.group(1)
+        page.locator(f"#steer3d button[data-code='{code}']").click(timeout=60_000)
+        _, n = _wait_status(status, "Paired", n)
+        t_end = time.monotonic() + 60.0
+        while not (wire.nodes.get("/steer/sphere", {}).get("visible")) and time.monotonic() < t_end:
+            time.sleep(0.2)
+        assert wire.nodes.get("/steer/sphere", {}).get("visible"), "the direction sphere was never shown"
+
+        def near_point(s: dict) -> tuple[np.ndarray, np.ndarray]:
+            """The tip and the sphere point 3° in α, 1.5° in β from the present direction."""
+            tip = np.asarray(s["tip"]["p"], float)
+            a, b = math.radians(s["tip"]["alpha_deg"]), math.radians(s["tip"]["beta_deg"])
+            return tip, tip + SPHERE_RADIUS_M * n_from_angles(a + math.radians(3.0), b + math.radians(1.5), r_wh)
+
+        # 1) seat and pairing, no deadman: nothing changes
+        s0 = server.state()
+        ref0 = (s0["ref"]["alpha_deg"], s0["ref"]["beta_deg"])
+        n = _click_for_status(view, canvas, wire, near_point(s0)[1], status, n)
+        assert "hold the deadman" in status.text_content(), status.text_content()
+        s = server.state()
+        assert (s["ref"]["alpha_deg"], s["ref"]["beta_deg"]) == ref0
+
+        # 2) the deadman held on the pad: the setpoint is the clicked direction
+        page.evaluate("__padConnect(); __pad.buttons[5] = 1")
+        for _ in range(6):     # a loaded machine can delay the page's commands past the deadman: again
+            server.wait_state(lambda s: s["operator"]["enable"] and s["state"] == "running", timeout_s=30.0,
+                              what="deadman held, running")
+            tip, near = near_point(server.state())
+            cam = dict(wire.camera)
+            x, y = _page_px(canvas, cam, near)
+            n = _click_for_status(view, canvas, wire, near, status, n)
+            if "hold the deadman" not in status.text_content():
+                break
+        assert "Setpoint" in status.text_content(), status.text_content()
+        s2 = server.wait_state(lambda s: (s["ref"]["alpha_deg"], s["ref"]["beta_deg"]) != ref0, timeout_s=30.0,
+                               what="the clicked setpoint")
+        n_ref = n_from_angles(math.radians(s2["ref"]["alpha_deg"]), math.radians(s2["ref"]["beta_deg"]), r_wh)
+        px = _page_px(canvas, cam, tip + SPHERE_RADIUS_M * n_ref)
+        miss_px = math.hypot(px[0] - x, px[1] - y)
+        assert miss_px < 4.0, f"the setpoint's sphere point at {px}, clicked at ({x:.0f}, {y:.0f})"
+        time.sleep(1.0)
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        (SHOTS / "view3d_steer_1280x800.png").write_bytes(shoot(view, canvas))
+
+        # 3) far beyond the headroom: shown unreachable, not sent
+        ref2 = (s2["ref"]["alpha_deg"], s2["ref"]["beta_deg"])
+        a1, b1 = math.radians(s2["tip"]["alpha_deg"]), math.radians(s2["tip"]["beta_deg"])
+        far = tip + SPHERE_RADIUS_M * n_from_angles(a1 + math.radians(50.0), b1, r_wh)
+        n = _click_for_status(view, canvas, wire, far, status, n)
+        assert "unreachable" in status.text_content(), status.text_content()
+        assert wire.nodes.get("/steer/unreachable", {}).get("visible")
+        s3 = server.state()
+        assert (s3["ref"]["alpha_deg"], s3["ref"]["beta_deg"]) == ref2
+
+        # 4) the seat released: the pairing ends (the setpoint and mode put back for the next tests)
+        page.evaluate("__pad.buttons[5] = 0")
+        for path, body in (("/api/setpoint", {"alpha_deg": ref0[0], "beta_deg": ref0[1]}),
+                           ("/api/mode", {"mode": "idle"})):
+            server.http.put(path, json=body, headers=server.headers(token)).raise_for_status()
+        errors = [e for e in con.errors if "WebGL" not in e]    # before the release (a poll in flight then
+        assert not errors, errors                                # may meet the dead token: a 403)
+        page.locator("#btn-release").click()
+        server.wait_state(lambda s: s.get("owner") is None, timeout_s=30.0, what="seat released")
+        token = None
+        _wait_status(status, "pairing ended", n)
+        print(f"\nclick-to-steer: code {code}; setpoint ({ref0[0]:.2f}, {ref0[1]:.2f}) -> "
+              f"({ref2[0]:.2f}, {ref2[1]:.2f}) deg; its sphere point {miss_px:.1f} px from the click")
+    finally:
+        vctx.close()
         ctx.close()
         if token:
             with contextlib.suppress(Exception):
