@@ -7,7 +7,9 @@ realistic twin; field alignment against torque allocation in the vessel (Fig.
 fa_vs_torque_summary_075hz, whose camera artefacts the paper attributes to "optical refraction
 through the vascular model"); the vessel trials again on the ideal twin
 (``config/overlays/ideal_twin.yaml``) for the robustness table; multisine identification in air
-and water (Fig. sysid_beta) and a closed-loop sine sweep in water.  ``quick=True`` shortens every
+and water (Fig. sysid_beta) and a closed-loop sine sweep in water; and the section "Beyond
+the paper" (``control.report_beyond``: physiological disturbance rejection, fluoroscopy pose
+feedback).  ``quick=True`` shortens every
 run (a smoke test of the whole pipeline; its numbers are not the report's).
 """
 
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from control.config import CONFIG_DIR
+from control.report_beyond import beyond_lines, run_fluoroscopy, run_physio
 from control.report_claims import Claim, fa_claims, rc_claim, robustness_rows, sysid_claims, tracking_claims
 from control.trials import TrialSpec, load_spec, run_trial
 
@@ -53,6 +56,7 @@ class ReportRun:
     ideal: dict = field(default_factory=dict)
     sysid: dict = field(default_factory=dict)
     closed_loop: dict = field(default_factory=dict)
+    beyond: dict = field(default_factory=dict)   # "Beyond the paper" (control.report_beyond)
     timings_s: dict = field(default_factory=dict)
 
     def _tick(self, what: str, frac: float) -> None:
@@ -338,6 +342,7 @@ def write_report(run: ReportRun, rows: list[Claim]) -> Path:
         lines.append("| " + " | ".join(_cell(c) for c in (f"{r.claim} ({r.source})", f"“{r.quote}”", r.paper,
                                                              r.ours, f"*{r.verdict}*", r.rule, r.note)) + " |")
     lines += ["", "## Robustness: paper, ideal twin, realistic twin", "", *TWIN_NOTE, "", *robustness_lines(run), "",
+              *beyond_lines(run),
               "## What the twin cannot reproduce", "",
               "- The paper's vessel geometry and the wire's contact mechanics are unknown. The `vessel` preset "
               "(a 19× stiffer restoring torque and a 2.3° rest deflection) was chosen against the realistic twin's "
@@ -377,6 +382,8 @@ def run_report(out_dir: Path, quick: bool = False, overlays: list | None = None,
     closed_loop_bandwidth(run)
     _plot_fa_vs_torque(run)
     _plot_rc(run, rc_cycle_rmse(run.trials["repetitive_convergence"]["rows"], 1 / 0.75))
+    run_physio(run)
+    run_fluoroscopy(run)
     rows = claims(run)
     run._tick("report", 1.0)
     return write_report(run, rows), rows

@@ -272,6 +272,10 @@ class TruthTelemetry:
     """True α (deg)."""
     beta_deg: float
     """True β (deg)."""
+    cardiac_phase: float | None = None
+    """The twin's true cardiac phase (cycles since start, cumulative), null without physiological motion."""
+    heart_period_s: float | None = None
+    """The twin's true instantaneous heart period 60 / HR (s), null without physiological motion."""
 
 
 @with_config(_DOCS)

@@ -20,6 +20,7 @@ TIMESERIES_COLUMNS = [
     "b_x_t", "b_y_t", "b_z_t", "tau_x_nm", "tau_y_nm", "residual_rel", "clip_residual_rel",
     "constraint_active", "pinv_violation", "pose_valid", "state",
     "field_dipole_deg", "force_moment_ratio", "alpha_true_deg", "beta_true_deg", "compute_ms",
+    "disturbance_period_s", "compensation_engaged", "cardiac_phase_true", "heart_period_true_s",
 ]
 
 

@@ -309,6 +309,11 @@ def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
         "compute_ms": frame.timing.compute_ms,
         "tau_x_nm": tq.cmd_body_nm[0],
         "tau_y_nm": tq.cmd_body_nm[1],
+        "disturbance_period_s": nan if frame.controller.disturbance_period_s is None
+        else frame.controller.disturbance_period_s,
+        "compensation_engaged": int(frame.controller.compensation_engaged),
+        "cardiac_phase_true": nan if truth is None or truth.cardiac_phase is None else truth.cardiac_phase,
+        "heart_period_true_s": nan if truth is None or truth.heart_period_s is None else truth.heart_period_s,
     }
     for k in range(3):
         row[f"i{k}_a"] = cur.cmd_a[k]

@@ -1,4 +1,4 @@
-"""Repetitive control on an estimated disturbance period (docs/architecture.md §4,
+"""Repetitive control on an estimated disturbance period (docs/architecture.md §2,
 "Physiological disturbance rejection"; the paper's outlook: repetitive control as a basis for
 the automatic rejection of physiological disturbances).
 

@@ -1,5 +1,5 @@
 """The period of an approximately periodic disturbance, estimated from the measured motion
-(docs/architecture.md §4, "Physiological disturbance rejection").
+(docs/architecture.md §2, "Physiological disturbance rejection").
 
 ``estimate_period`` is the normalised autocorrelation of a band-limited window (Wiener–
 Khinchin: the power spectrum of the Hann-windowed, zero-padded window, kept in the band

@@ -52,8 +52,10 @@ def test_quick_report(tmp_path) -> None:
     # each figure once, the trial's own figure beside (not over) the per-cycle convergence plot
     figs = [ln for ln in lines if ln.startswith("![")]
     assert len(figs) == len(set(figs))
+    assert "## Beyond the paper" in lines and "### Physiological disturbance rejection" in lines
+    assert any(ln.startswith("| constant heart rate | cardiac ×1 |") for ln in lines)
     for fig in ("trial_alpha_437mm", "trial_beta_549mm", "trial_repetitive_convergence", "repetitive_cycles",
-                "fa_vs_torque", "sysid_beta", "closed_loop_water"):
+                "fa_vs_torque", "sysid_beta", "closed_loop_water", "physio_rejection", "trial_fluoro_alpha_437mm"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000, fig
         assert (pub / "figures" / f"{fig}.png").exists()
     assert (out / "figures" / "trial_repetitive_convergence.png").read_bytes() != \

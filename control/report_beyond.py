@@ -1,0 +1,227 @@
+"""``emns report``, section "Beyond the paper" (issue #19, the paper's outlook): physiological
+disturbance rejection and fluoroscopy pose feedback on the batch twin.
+
+- Physiological motion (``config/trials/physio_*.yaml``; ``control/twin/physiology.py``): each
+  spec with repetitive control off (feedback alone) and on (learning over the period it
+  estimates, ``control/controllers/adaptive_repetitive.py``), seed and disturbance identical.
+  The attenuation at each cardiac harmonic k is the amplitude of the TRUE tip-angle error's
+  line at k times the twin's TRUE cardiac phase (synchronous demodulation, so a drifting heart
+  rate is followed exactly), α and β combined, over the last ``ANALYSIS_S`` of the run;
+  respiration likewise at its (constant) rate.
+- Fluoroscopy: the dose–accuracy table (``control/fluoroscopy/accuracy.py``) and the α trial at
+  437 mm closed through the fluoroscopy pose (``config/trials/fluoro_alpha_437mm.yaml``).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from control.config import CONFIG_DIR
+from control.trials import TrialSpec, load_spec, run_trial
+
+if TYPE_CHECKING:
+    from control.report import ReportRun
+
+PHYSIO_CASES = {  # label: spec
+    "constant heart rate": "physio_cerebral",
+    "drifting heart rate (walk + HRV)": "physio_cerebral_drift",
+    "heart rate ramp 70 → 100 bpm": "physio_tachycardia_ramp",
+}
+ANALYSIS_S = 20.0
+HARMONICS = (1, 2, 3)
+FLUORO_SPEC = "fluoro_alpha_437mm"
+
+
+def _physio_spec(name: str, rc: bool, quick: bool) -> TrialSpec:
+    spec = load_spec(CONFIG_DIR / "trials" / f"{name}.yaml")
+    upd: dict = {"name": f"{name}_{'rc' if rc else 'fb'}",
+                 "repetitive": spec.repetitive.model_copy(update={"enabled": rc})}
+    if quick:
+        upd["duration_s"] = 8.0   # locks after ≈ 6.5 s: a smoke test of the pipeline
+    return spec.model_copy(update=upd)
+
+
+def _col(rows: list[dict], key: str) -> np.ndarray:
+    return np.array([r[key] for r in rows], dtype=float)
+
+
+def harmonic_lines(rows: list[dict], analysis_s: float, respiration_hz: float) -> dict[str, float]:
+    """Amplitudes (deg) of the true-angle error at the cardiac harmonics (``h1``, ``h2``, …, by the
+    twin's true cardiac phase) and at respiration (``resp``), α and β combined, over the last
+    ``analysis_s`` of the rows (module docstring)."""
+    t = _col(rows, "t_s")
+    keep = t >= t[-1] - analysis_s
+    ph = _col(rows, "cardiac_phase_true")[keep]
+    out: dict[str, float] = {}
+    errs = [(_col(rows, f"{ax}_true_deg") - _col(rows, f"{ax}_ref_deg"))[keep] for ax in ("alpha", "beta")]
+    errs = [e - e.mean() for e in errs]
+    for k in HARMONICS:
+        z = np.exp(-2j * math.pi * k * ph)
+        out[f"h{k}"] = float(math.hypot(*(abs(2.0 * np.mean(e * z)) for e in errs)))
+    zr = np.exp(-2j * math.pi * respiration_hz * t[keep])
+    out["resp"] = float(math.hypot(*(abs(2.0 * np.mean(e * zr)) for e in errs)))
+    out["rms"] = float(math.sqrt(sum(float(np.mean(e * e)) for e in errs)))
+    return out
+
+
+def lock_figures(rows: list[dict]) -> dict[str, float | None]:
+    """Lock time (s), fraction of the time after it with compensation engaged, and the median
+    and largest |T̂ / T_true − 1| while engaged (T_true the twin's heart period then)."""
+    t = _col(rows, "t_s")
+    eng = _col(rows, "compensation_engaged") > 0.5
+    if not eng.any():
+        return {"lock_s": None, "engaged_frac": 0.0, "period_err_median": None, "period_err_max": None}
+    i0 = int(np.argmax(eng))
+    rel = np.abs(_col(rows, "disturbance_period_s")[eng] / _col(rows, "heart_period_true_s")[eng] - 1.0)
+    return {"lock_s": float(t[i0]), "engaged_frac": float(eng[i0:].mean()),
+            "period_err_median": float(np.median(rel)), "period_err_max": float(np.max(rel))}
+
+
+def run_physio(run: ReportRun) -> None:
+    cases = dict(list(PHYSIO_CASES.items())[:1]) if run.quick else PHYSIO_CASES
+    res: dict = {}
+    for label, name in cases.items():
+        for rc in (False, True):
+            spec = _physio_spec(name, rc, run.quick)
+            run._tick(f"physiology {spec.name}", 0.0)
+            key = spec.name
+            t0 = time.perf_counter()
+            r = run_trial(spec, run.overlays, run.out_dir / "trials" / key, keep_rows=True)
+            run.timings_s[key] = round(time.perf_counter() - t0, 2)
+            resp_hz = spec.physiology.respiration_per_min / 60.0 if spec.physiology is not None else 0.25
+            analysis = min(ANALYSIS_S, spec.duration_s / 2)
+            res.setdefault(label, {})["rc" if rc else "fb"] = {
+                "rows": r["rows"], "lines": harmonic_lines(r["rows"], analysis, resp_hz),
+                "lock": lock_figures(r["rows"]), "spec": name}
+    run.beyond["physio"] = res
+    _plot_physio(run)
+
+
+def _db(fb: float, rc: float) -> str:
+    return f"{20 * math.log10(fb / rc):.1f}" if rc > 0 and fb > 0 else "n/a"
+
+
+def physio_lines(run: ReportRun) -> list[str]:
+    res = run.beyond.get("physio", {})
+    lines = ["| case | line | feedback alone (°) | with repetitive control (°) | attenuation (dB) |",
+             "|---|---|---|---|---|"]
+    for label, r in res.items():
+        fb, rc = r["fb"]["lines"], r["rc"]["lines"]
+        names = [(f"h{k}", f"cardiac ×{k}") for k in HARMONICS] + [("resp", "respiration"), ("rms", "RMS (all)")]
+        for key, what in names:
+            lines.append(f"| {label} | {what} | {fb[key]:.4f} | {rc[key]:.4f} | {_db(fb[key], rc[key])} |")
+    lines += ["", "| case | locked after (s) | engaged after lock | period error, median | period error, max |",
+              "|---|---|---|---|---|"]
+    for label, r in res.items():
+        lk = r["rc"]["lock"]
+        if lk["lock_s"] is None:
+            lines.append(f"| {label} | never | – | – | – |")
+            continue
+        lines.append(f"| {label} | {lk['lock_s']:.1f} | {100 * lk['engaged_frac']:.0f} % | "
+                     f"{100 * lk['period_err_median']:.2f} % | {100 * lk['period_err_max']:.2f} % |")
+    return lines
+
+
+def _plot_physio(run: ReportRun) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = run.beyond["physio"]
+    label = list(res)[min(1, len(res) - 1)]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), constrained_layout=True)
+    for key, style, lab in (("fb", "C3", "feedback alone"), ("rc", "C0", "repetitive control, estimated period")):
+        rows = res[label][key]["rows"]
+        t = _col(rows, "t_s")
+        axes[0].plot(t, _col(rows, "alpha_true_deg") - _col(rows, "alpha_ref_deg"), style, lw=0.7, label=lab)
+    rows = res[label]["rc"]["rows"]
+    t = _col(rows, "t_s")
+    axes[1].plot(t, _col(rows, "heart_period_true_s"), "k", lw=1, label="true heart period (twin)")
+    axes[1].plot(t, _col(rows, "disturbance_period_s"), "C0", lw=1, label="estimated (locked)")
+    axes[0].set_ylabel("α − α_SP, true (°)")
+    axes[0].set_title(f"held setpoint at 437 mm in the vessel, physiological motion: {label}")
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[1].set_ylabel("period (s)")
+    axes[1].set_xlabel("time (s)")
+    axes[1].legend(fontsize=7, loc="upper right")
+    width = 0.8 / max(1, len(res))
+    for j, (lab, r) in enumerate(res.items()):
+        fb, rc = r["fb"]["lines"], r["rc"]["lines"]
+        att = [20 * math.log10(fb[f"h{k}"] / rc[f"h{k}"]) if rc[f"h{k}"] > 0 else 0.0 for k in HARMONICS]
+        axes[2].bar(np.array(HARMONICS) + (j - (len(res) - 1) / 2) * width, att, width, label=lab)
+    axes[2].set_xticks(HARMONICS, [f"cardiac ×{k}" for k in HARMONICS])
+    axes[2].set_ylabel("attenuation vs feedback alone (dB)")
+    axes[2].legend(fontsize=7)
+    path = run.out_dir / "figures" / "physio_rejection.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_fluoroscopy(run: ReportRun) -> None:
+    from control.fluoroscopy.accuracy import dose_table
+
+    run._tick("fluoroscopy dose table", 0.0)
+    run.beyond["dose"] = dose_table((10.0, 30.0), n_poses=3, seed=0) if run.quick else dose_table()
+    spec = load_spec(CONFIG_DIR / "trials" / f"{FLUORO_SPEC}.yaml")
+    if run.quick:
+        spec = spec.model_copy(update={"duration_s": 2.0, "rmse_periods": 1})
+    run._tick(f"trial {FLUORO_SPEC}", 0.0)
+    out = run.out_dir / "trials" / FLUORO_SPEC
+    t0 = time.perf_counter()
+    r = run_trial(spec, run.overlays, out)
+    run.timings_s[FLUORO_SPEC] = round(time.perf_counter() - t0, 2)
+    run.beyond["fluoro"] = r["metrics"]
+    src = out / "figure.png"
+    if src.exists():
+        (run.out_dir / "figures").mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, run.out_dir / "figures" / f"trial_{FLUORO_SPEC}.png")
+
+
+def _metric(m: dict, key: str, axis: str) -> str:
+    v = (m.get(key) or {}).get(axis)
+    return f"{v:.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else "n/a"
+
+
+def beyond_lines(run: ReportRun) -> list[str]:
+    """The section's markdown."""
+    lines = ["## Beyond the paper", "",
+             "The paper's outlook (issue #19): automatic rejection of physiological disturbances by repetitive "
+             "control, and fluoroscopy-rate pose feedback. Neither is a claim of the paper; these are the twin's "
+             "figures, computed by this run.", "",
+             "### Physiological disturbance rejection", "",
+             "Held setpoint (α 2°) at 437 mm in the vessel; the twin moves the vessel and the holder with a "
+             "72 bpm heartbeat (three harmonics) and 15 /min breathing and adds the pulsatile flow torque "
+             "(cerebral figures, `control/twin/physiology.py`). Repetitive control learns over the period it "
+             "estimates from the measured motion of the tip's centre of rotation "
+             "(`control/controllers/adaptive_repetitive.py`); feedback alone is the same run with it off. Lines "
+             f"of the true-angle error (α, β combined) over the last {ANALYSIS_S:g} s "
+             "(half the run when shorter), cardiac harmonics by the twin's true cardiac phase:", "",
+             *physio_lines(run), ""]
+    if "physio" in run.beyond:
+        lines += ["![physio_rejection](figures/physio_rejection.png)", ""]
+    lines += ["### Fluoroscopy pose feedback", "",
+              "Dose–accuracy of the biplane reconstruction against the rendered pose "
+              "(`control/fluoroscopy/accuracy.py`):", "",
+              "| dose (nGy/frame) | position median (mm) | position p95 (mm) | direction median (°) | "
+              "direction p95 (°) |", "|---|---|---|---|---|"]
+    for d in run.beyond.get("dose", []):
+        lines.append(f"| {d['dose_ngy_per_frame']:g} | {d['position_mm_median']:.3f} | {d['position_mm_p95']:.3f} | "
+                     f"{d['direction_deg_median']:.3f} | {d['direction_deg_p95']:.3f} |")
+    m = run.beyond.get("fluoro", {})
+    lines += ["", f"Closed loop through the fluoroscopy pose (`config/trials/{FLUORO_SPEC}.yaml`: α 5° at 0.75 Hz, "
+              f"437 mm, 15 frames/s, designed gains): RMSE α {_metric(m, 'rmse_true_deg', 'alpha')}°, "
+              f"β {_metric(m, 'rmse_true_deg', 'beta')}° (true angle); the 15 Hz stereo run of the table above "
+              "is the comparison (target: within 1.5×).", ""]
+    if (run.out_dir / "figures" / f"trial_{FLUORO_SPEC}.png").exists():
+        lines += [f"![{FLUORO_SPEC}](figures/trial_{FLUORO_SPEC}.png)", ""]
+    return lines
+
+
+__all__ = ["beyond_lines", "harmonic_lines", "lock_figures", "physio_lines", "run_fluoroscopy", "run_physio"]

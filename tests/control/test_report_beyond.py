@@ -1,0 +1,52 @@
+"""The "Beyond the paper" figures from hand-made rows with known content: harmonic lines by the
+true cardiac phase under a drifting heart rate (synchronous demodulation against the amplitudes
+put in) and the lock figures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.report_beyond import harmonic_lines, lock_figures
+
+
+def _rows(t: np.ndarray, phase: np.ndarray, a_deg: dict[int, float], resp_deg: float, period: np.ndarray,
+          est: np.ndarray, engaged: np.ndarray) -> list[dict]:
+    alpha = 2.0 + sum(a * np.sin(2 * np.pi * k * phase + 0.3 * k) for k, a in a_deg.items())
+    alpha = alpha + resp_deg * np.sin(2 * np.pi * 0.25 * t)
+    beta = 0.5 * (alpha - 2.0)                                     # β carries half of it
+    return [{"t_s": float(t[i]), "alpha_true_deg": float(alpha[i]), "alpha_ref_deg": 2.0,
+             "beta_true_deg": float(beta[i]), "beta_ref_deg": 0.0, "cardiac_phase_true": float(phase[i]),
+             "heart_period_true_s": float(period[i]), "disturbance_period_s": float(est[i]),
+             "compensation_engaged": int(engaged[i])} for i in range(t.size)]
+
+
+def test_harmonic_lines_follow_a_drifting_heart_rate() -> None:
+    t = np.arange(0, 40.0, 0.01)
+    hr = 70.0 + 20.0 * t / 40.0                                    # 70 → 90 bpm
+    phase = np.cumsum(hr / 60.0) * 0.01
+    amps = {1: 0.1, 2: 0.04, 3: 0.02}
+    rows = _rows(t, phase, amps, 0.15, 60.0 / hr, np.full(t.size, np.nan), np.zeros(t.size))
+    lines = harmonic_lines(rows, 20.0, 0.25)
+    scale = math.hypot(1.0, 0.5)                                   # α and β combined
+    for k, a in amps.items():
+        assert lines[f"h{k}"] == pytest.approx(a * scale, rel=0.02)
+    assert lines["resp"] == pytest.approx(0.15 * scale, rel=0.02)
+    rms = math.sqrt(sum(a * a / 2 for a in amps.values()) + 0.15**2 / 2) * scale
+    assert lines["rms"] == pytest.approx(rms, rel=0.02)
+
+
+def test_lock_figures() -> None:
+    t = np.arange(0, 20.0, 0.01)
+    period = np.full(t.size, 0.8)
+    engaged = t >= 6.5
+    est = np.where(engaged, 0.8 * (1 + 0.01 * np.sin(t)), np.nan)
+    rows = _rows(t, t / 0.8, {1: 0.1}, 0.0, period, est, engaged)
+    lk = lock_figures(rows)
+    assert lk["lock_s"] == pytest.approx(6.5, abs=0.011)
+    assert lk["engaged_frac"] == 1.0
+    assert lk["period_err_max"] == pytest.approx(0.01, rel=0.01)
+    none = lock_figures(_rows(t, t / 0.8, {1: 0.1}, 0.0, period, est, np.zeros(t.size)))
+    assert none["lock_s"] is None and none["engaged_frac"] == 0.0
