@@ -230,6 +230,9 @@ def test_modes_and_setpoint_reach_the_server(console: Console, server: Server) -
         assert desc.startswith(name.split()[0]), desc
     page.get_by_role("radio", name="Attitude").check()
     server.wait_state(lambda f: f["mode"] == "attitude", what="mode attitude")
+    # the disturbance readout follows controller.disturbance_period_s (null: this loop learns over
+    # the reference's period, docs/architecture.md §2)
+    page.wait_for_function("document.getElementById('disturbance').textContent === 'disturbance period: not locked'")
     page.get_by_label("alpha setpoint (degrees)").fill("4")
     page.get_by_label("beta setpoint (degrees)").fill("-2.5")
     server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 4.0) < 1e-6 and abs(f["ref"]["beta_deg"] + 2.5) < 1e-6,
