@@ -8,6 +8,7 @@ the configuration are resolved against the directory of the default file.
 from __future__ import annotations
 
 import copy
+import math
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -214,3 +215,18 @@ def load_config(overlays: list[Path | str] | None = None, extra: dict[str, Any] 
                 model: type[C] = Config) -> C:  # type: ignore[assignment]
     """Default configuration with each overlay YAML (then ``extra``) deep-merged onto it."""
     return config_from_dict(load_config_dict(overlays, extra), model)
+
+
+def pose_loss_floor_ms(data: dict) -> float:
+    """The pose-loss limit (ms, rounded up) that tolerates one missed frame of a configuration's
+    pose source (``data``: a config dict): two frame periods plus the delivery latency; 0 for the
+    twin's ideal pose, which comes every period."""
+    source = (data.get("loop") or {}).get("pose_source", LoopConfig().pose_source)
+    if source == "fluoroscopy":
+        return FluoroscopyConfig(**(data.get("fluoroscopy") or {})).pose_loss_floor_ms()
+    if source == "images":
+        cams = data.get("cameras") or {}
+        rate_hz = float(cams.get("rate_hz", CamerasConfig().rate_hz))
+        latency_s = float(cams.get("latency_s", CamerasConfig().latency_s))
+        return float(math.ceil(2e3 / rate_hz + 1e3 * latency_s))
+    return 0.0

@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from control.config import Config, config_from_dict, deep_merge, load_config_dict
+from control.config import Config, SafetyConfig, config_from_dict, deep_merge, load_config_dict, pose_loss_floor_ms
 from control.schema import StrictModel
 from control.telemetry import TelemetryFrame, TrialStatus, encode_frame
 from control.trial_hooks import HookDefaults, TrialOverrides
@@ -327,16 +327,16 @@ def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
 def spec_config(spec: TrialSpec, overlays: list | None = None) -> Config:
     """The system configuration a batch run of ``spec`` uses (default ← overlays ← spec).
 
-    With fluoroscopy pose feedback the pose-loss limit is at least the pose's own age between
-    frames plus one frame (one missed frame is tolerated, two are a pose loss)."""
+    With a pose slower than the loop (15 Hz cameras, fluoroscopy) the pose-loss limit is at least
+    the pose's own age between frames plus one frame: one missed frame is tolerated, two are a pose
+    loss (at 15 Hz one rejected frame leaves a 133 ms gap, past the default 100 ms)."""
     data = deep_merge(load_config_dict(overlays), spec.config_overlay())
-    if (data.get("loop") or {}).get("pose_source") == "fluoroscopy":
-        from control.fluoroscopy.config import FluoroscopyConfig
-
-        floor_ms = FluoroscopyConfig(**(data.get("fluoroscopy") or {})).pose_loss_floor_ms()
+    floor_ms = pose_loss_floor_ms(data)
+    if floor_ms > 0.0:
         safety = data.setdefault("safety", {})
-        safety["pose_loss_ms"] = max(float(safety.get("pose_loss_ms", 0.0)), floor_ms)
+        safety["pose_loss_ms"] = max(float(safety.get("pose_loss_ms", SafetyConfig().pose_loss_ms)), floor_ms)
     return config_from_dict(data)
+
 
 
 def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path | str | None = None,

@@ -6,10 +6,10 @@ pose source is built with the runtime and the designed gains depend on its rate 
 nothing is swapped under a running loop).  It is allowed only when that restart cannot move
 anything: the operator seat is held by the caller, no realtime trial runs, and the loop is in mode
 ``idle`` and state ``idle`` (currents zero, nothing commanded).  Otherwise 409 and nothing
-changes.  With fluoroscopy the pose-loss limit is raised to one missed frame beyond the pose's
-own age (``FluoroscopyConfig.pose_loss_floor_ms``), as ``config/overlays/fluoroscopy.yaml`` does;
-switching away restores the configured limit.  If the new loop does not start, the previous
-pose source is restored and restarted (500 with the reason).
+changes.  The pose-loss limit is raised to tolerate one missed frame of the new pose source
+(``control.config.pose_loss_floor_ms``: fluoroscopy's is 194 ms, as
+``config/overlays/fluoroscopy.yaml`` sets); switching away restores the configured limit.  If the
+new loop does not start, the previous pose source is restored and restarted (500 with the reason).
 
 **Images.** :class:`FluoroFrames` asks the loop (``fluoro_frame``, answered in its command
 thread, off the loop thread) for the newest exposure at most twice per frame period, whoever
@@ -31,8 +31,7 @@ import cv2
 import numpy as np
 from fastapi import HTTPException
 
-from control.config import ConfigError, config_from_dict
-from control.fluoroscopy.config import FluoroscopyConfig
+from control.config import ConfigError, config_from_dict, pose_loss_floor_ms
 from server.config import AppConfig
 
 if TYPE_CHECKING:
@@ -122,9 +121,7 @@ def config_with_pose_source(cfg_dict: dict[str, Any], pose_source: str, configur
     d = copy.deepcopy(cfg_dict)
     d.setdefault("loop", {})["pose_source"] = pose_source
     safety = d.setdefault("safety", {})
-    floor = FluoroscopyConfig(**(d.get("fluoroscopy") or {})).pose_loss_floor_ms()
-    safety["pose_loss_ms"] = max(configured_pose_loss_ms, floor) if pose_source == "fluoroscopy" \
-        else configured_pose_loss_ms
+    safety["pose_loss_ms"] = max(configured_pose_loss_ms, pose_loss_floor_ms(d))
     return d
 
 
