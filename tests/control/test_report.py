@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from control.report_claims import rc_claim, tracking_claims, within
 from server.cli import main
 
@@ -28,6 +30,8 @@ EXPECTED = [
 ]
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(2400)   # ~5 min on an idle 2-core machine, 10+ under load: its speed is not under test
 def test_quick_report(tmp_path) -> None:
     out = tmp_path / "rep"
     pub = tmp_path / "pub"

@@ -28,7 +28,7 @@ from typing import Any
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis.errors import Unsatisfiable
+from hypothesis.errors import Flaky, Unsatisfiable
 from schemathesis import GenerationMode
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
@@ -108,6 +108,13 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
     @settings(max_examples=FUZZ_EXAMPLES, deadline=None, database=None, phases=[Phase.generate],
               suppress_health_check=list(HealthCheck), derandomize=True)
     def one(case: Any) -> None:
+        try:
+            check_one(case)
+        except Exception as exc:   # kept: hypothesis's replay of this case may not reproduce it
+            failures.append(f"{type(exc).__name__}: {exc}")
+            raise
+
+    def check_one(case: Any) -> None:
         oper.ensure_claim()
         before = snapshot(s, settle_periods=1)
         headers = oper.headers() if caller == "operator" else None
@@ -150,10 +157,16 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
         if s.state()["state"] in ("estop", "fault"):
             oper.reset()
 
+    failures: list[str] = []
     try:
         one()
     except Unsatisfiable:
         stats[f"unsatisfiable {method} {path} {mode}"] += 1
+    except Flaky as exc:
+        # the failing case did not fail again on replay (e.g. "Unreliable assumption"): report the
+        # failure the first run saw, not hypothesis's note about the replay
+        raise AssertionError(f"{method} {path} ({caller}, {mode}) failed once, not on replay: "
+                             f"{failures[:1] or exc}") from exc
 
 
 @pytest.mark.slow
