@@ -1,7 +1,7 @@
 """Console endurance in Chromium against a real ``emns serve`` (the single long browser test):
 two minutes of 60 Hz telemetry while driving with the virtual gamepad.  Asserts what is not
-timing: the plots keep redrawing in every 10 s window, the JS heap after forced GC grows ≤ 20 %,
-the seat stays claimed, no page errors.  The redraw-rate target (≥ 30/s) is a benchmark figure
+timing: the plots keep redrawing in every 10 s window, the JS heap after forced GC grows ≤ 10 %
+over the second half, the seat stays claimed, no page errors.  The redraw-rate target (≥ 30/s) is a benchmark figure
 (``emns bench --only console``); this test prints the rate it saw beside the load."""
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def cpu_seconds(server_pid: int) -> tuple[float, float]:
 @pytest.mark.slow
 def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
     """2 minutes of 60 Hz telemetry while driving: the plots keep drawing and the JS heap after
-    forced GC grows ≤ 20 % (no leak); the redraw rate is printed, its target is the benchmark's."""
+    forced GC grows ≤ 10 % over the second half (no leak; the first may still settle); the redraw
+    rate is printed, its target is the benchmark's."""
     ctx, con = open_console(browser, server)
     token = None
     try:
@@ -84,10 +85,13 @@ def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
         c0 = (*cpu_seconds(server.proc.pid), time.monotonic())
         r0, f0, t0 = page.evaluate("[__emns.renders, __emns.frames, performance.now()]")
         rates = []
-        t_end = time.monotonic() + 105.0
+        t_mid, t_end = time.monotonic() + 50.0, time.monotonic() + 105.0
+        hm = None
         while time.monotonic() < t_end:
             time.sleep(10.0)
             rates.append(page.evaluate("__emns.drawRate"))
+            if hm is None and time.monotonic() >= t_mid:
+                hm, hms = heap()
         r1, f1, t1 = page.evaluate("[__emns.renders, __emns.frames, performance.now()]")
         c1 = (*cpu_seconds(server.proc.pid), time.monotonic())
         h1, h1s = heap()
@@ -95,15 +99,20 @@ def test_render_rate_and_heap_over_two_minutes(browser, server: Server) -> None:
         fps = (r1 - r0) / dt
         tel_hz = (f1 - f0) / dt
         growth = (h1 - h0) / h0
+        # a leak grows the heap steadily, so its second half grows too (a 20 % leak over the run
+        # is ~9.5 % over the second half); a start still settling (a loaded machine's warm-up
+        # read 4.13-4.51 MB beside a flat 5.1) grows the first half only
+        growth_late = (h1 - hm) / hm
         mb = lambda xs: [round(x / 1e6, 2) for x in xs]  # noqa: E731
         cpu = [(c1[k] - c0[k]) / (c1[2] - c0[2]) * 100 for k in (0, 1)]
         print(f"\n[web] over {dt:.0f} s: telemetry {tel_hz:.1f} frames/s received, {fps:.1f} plot redraws/s "
               f"(per-10 s samples {rates}); JS heap after GC {h0 / 1e6:.2f} MB → {h1 / 1e6:.2f} MB "
-              f"({growth * 100:+.1f} %; readings {mb(h0s)} → {mb(h1s)}); CPU: Chromium {cpu[0]:.0f} %, "
+              f"({growth * 100:+.1f} %, second half {growth_late * 100:+.1f} %; readings {mb(h0s)} → {mb(hms)} → "
+              f"{mb(h1s)}); CPU: Chromium {cpu[0]:.0f} %, "
               f"emns serve + loop {cpu[1]:.0f} % of one core; load average {os.getloadavg()[0]:.1f} "
               f"on {os.cpu_count()} cores")
         assert fps > 0.0 and min(rates) > 0, rates        # the plots never stopped drawing
-        assert growth <= 0.20
+        assert growth_late <= 0.10, f"the JS heap still grows: {growth_late * 100:+.1f} % over the second half"
         assert server.state()["owner"] == "operator"   # the seat stayed claimed throughout
         page.evaluate("clearInterval(window.__sweep); __pad.buttons[5] = 0")
         assert not con.errors, con.errors
