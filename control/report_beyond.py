@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from control.config import CONFIG_DIR
+from control.config import CONFIG_DIR, load_config
 from control.trials import TrialSpec, load_spec, run_trial
 
 if TYPE_CHECKING:
@@ -189,6 +189,24 @@ def _metric(m: dict, key: str, axis: str) -> str:
     return f"{v:.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else "n/a"
 
 
+def fluoro_vs_stereo(run: ReportRun, m: dict) -> str:
+    """The fluoroscopy closed loop against the 15 Hz stereo run (target: α RMSE within 1.5×), with
+    its verdict."""
+    stereo = ((run.trials.get("alpha_437mm_15hz") or {}).get("metrics") or {}).get("rmse_true_deg", {}).get("alpha")
+    fluoro = (m.get("rmse_true_deg") or {}).get("alpha")
+    if not (isinstance(stereo, (int, float)) and isinstance(fluoro, (int, float)) and stereo > 0):
+        return "The 15 Hz stereo run is the comparison (target: within 1.5×); not available in this run."
+    ratio = fluoro / stereo
+    cfg = load_config(run.overlays)
+    if ratio <= 1.5:
+        return f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *holds* (target: within 1.5×)."
+    return (f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *differs* (target: within 1.5×). "
+            f"Both poses come at 15 Hz, but the fluoroscopy pose is {1e3 * cfg.fluoroscopy.latency_s:.0f} ms "
+            "old on arrival (exposure, readout and reconstruction) against the cameras' "
+            f"{1e3 * cfg.cameras.latency_s:.0f} ms, so the gain rule allows less loop gain for the same 6 dB "
+            "margin; the stereo run also keeps the paper's hand-set 100 ms lead and N_q = 17.")
+
+
 def beyond_lines(run: ReportRun) -> list[str]:
     """The section's markdown."""
     lines = ["## Beyond the paper", "",
@@ -217,8 +235,7 @@ def beyond_lines(run: ReportRun) -> list[str]:
     m = run.beyond.get("fluoro", {})
     lines += ["", f"Closed loop through the fluoroscopy pose (`config/trials/{FLUORO_SPEC}.yaml`: α 5° at 0.75 Hz, "
               f"437 mm, 15 frames/s, designed gains): RMSE α {_metric(m, 'rmse_true_deg', 'alpha')}°, "
-              f"β {_metric(m, 'rmse_true_deg', 'beta')}° (true angle); the 15 Hz stereo run of the table above "
-              "is the comparison (target: within 1.5×).", ""]
+              f"β {_metric(m, 'rmse_true_deg', 'beta')}° (true angle). {fluoro_vs_stereo(run, m)}", ""]
     if (run.out_dir / "figures" / f"trial_{FLUORO_SPEC}.png").exists():
         lines += [f"![{FLUORO_SPEC}](figures/trial_{FLUORO_SPEC}.png)", ""]
     return lines

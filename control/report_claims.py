@@ -100,8 +100,8 @@ def tracking_claims(m: dict) -> list[Claim]:
     ok15 = within(ratio, 1.0) and act15 > 0.0
     why = [] if ok15 else [s for s, bad in (
         (f"no active constraint (the paper's 15 Hz run has one): {100 * act15:.1f} % of periods", act15 <= 0.0),
-        (f"RMSE {ratio:.2f}× the 100 Hz run: the slower, delayed pose supports less loop gain (the spec "
-         "halves k_p at 15 Hz)", not within(ratio, 1.0))) if bad]
+        (f"RMSE {ratio:.2f}× the 100 Hz run: the slower, delayed pose supports less loop gain (the gain "
+         "rule lowers k_p at 15 Hz to keep 6 dB gain margin on the multirate loop)", not within(ratio, 1.0))) if bad]
     out.append(Claim("α tracking at 437 mm, 15 Hz pose feedback, under active constraints", "Fig. allocation_limit",
                      Q_15, "comparable to 100 Hz", f"{_rmse_text(a15, 'alpha')}, {ratio:.2f}× the 100 Hz run; "
                      f"constraint active {100 * act15:.1f} %", verdict(ok15),

@@ -71,6 +71,7 @@ class FluoroFrames:
         self._asked_mono = -math.inf
         self._lock = asyncio.Lock()
         self.loop_calls = 0
+        self.waiting: str | None = None     # why the loop gave no exposure at the last ask
 
     async def _refresh(self, st: ServerState) -> dict[str, Any] | None:
         async with self._lock:
@@ -83,7 +84,11 @@ class FluoroFrames:
             self.loop_calls += 1
             rep = await st.call("fluoro_frame", {"after": self.latest["index"] if self.latest else 0})
             if not rep.get("ok"):
-                raise HTTPException(409, f"{rep.get('error')}; POST /api/pose_source switches it")
+                # the configuration says fluoroscopy but the loop answering does not serve it yet (a
+                # switch is restarting it): no exposure yet, not a refusal -- the caller asks again
+                self.waiting = str(rep.get("error"))
+                return self.latest
+            self.waiting = None
             if rep.get("views") is not None:
                 self.latest = await asyncio.get_running_loop().run_in_executor(None, encode_frame, rep)
             return self.latest
@@ -99,7 +104,8 @@ class FluoroFrames:
             if f is not None and (f["index"] > after or time.monotonic() >= t_end):
                 return f
             if time.monotonic() >= t_end:          # no exposure yet (a loop just started): ask again
-                return {"index": 0, "views": None, "frame_rate_hz": st.cfg.fluoroscopy.frame_rate_hz}
+                return {"index": 0, "views": None, "frame_rate_hz": st.cfg.fluoroscopy.frame_rate_hz,
+                        "waiting": self.waiting}
             await asyncio.sleep(0.5 / st.cfg.fluoroscopy.frame_rate_hz)
 
 

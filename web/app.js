@@ -20,6 +20,7 @@ import { Steer3d } from "./js/steer3d.js";
 
 const $ = (id) => document.getElementById(id);
 const COMMAND_PERIOD_MS = 20;   // 50 Hz while enabled
+const LIVE_FRAME_MS = 500;      // a telemetry frame this recent: the loop is up (it publishes at >= 20 Hz)
 const STATES = ["idle", "running", "hold", "fault", "estop"];
 const MODE_DESC = {
   idle: "Idle — coil currents are zero; nothing is commanded. Stick input is ignored.",
@@ -589,6 +590,7 @@ const tel = new TelemetryClient({
   onFrame: (f) => {
     timeline.serverTime(f.server_t);
     S.frame = f;
+    S.frameMs = performance.now();
     S.frameDirty = true;
     updateHoldingTorque(f);
     S.telCount++;
@@ -752,9 +754,14 @@ async function main() {
   startCommands();
   requestAnimationFrame(frameLoop);
   new Trials(api, { say, fail, isOperator: () => S.isOperator }).start();
-  new Tune(api, { say, fail, isOperator: () => S.isOperator }).start();
+  const fluoro = new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode });
+  // the tune panel asks the loop for its gains only while the loop is up: not during a pose-source
+  // switch this page asked for (the loop restarts), nor when telemetry has stopped
+  new Tune(api, { say, fail, isOperator: () => S.isOperator,
+    loopLive: () => !fluoro.switching && S.health?.loop?.alive !== false &&
+      performance.now() - (S.frameMs ?? -1e9) < LIVE_FRAME_MS }).start();
   timeline.start();
-  new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode }).start();
+  fluoro.start();
   new Steer3d(api, $("steer3d"), { say, isOperator: () => S.isOperator && Boolean(viserUrl) }).start();
 }
 

@@ -26,9 +26,9 @@ def _runtime(worker: bool, latency_s: float):
     return rt
 
 
-def _run(rt, n: int) -> list[tuple[float, float, float, float]]:
-    """(tick, capture time, measured − true α, measured − true β) (rad) of every measurement the
-    loop took over n periods; the truth is the twin's pose at the capture time."""
+def _run(rt, n: int) -> list[tuple[float, float, float, float, float]]:
+    """(tick, capture time, measured − true α, measured − true β, measured α) (rad) of every
+    measurement the loop took over n periods; the truth is the twin's pose at the capture time."""
     src, twin = rt.backend.pose, rt.backend.twin
     out = []
     for k in range(n):
@@ -41,12 +41,12 @@ def _run(rt, n: int) -> list[tuple[float, float, float, float]]:
             a, b = angles_from_n(m.n_w, rt.pose.r_wh)
             n_true = twin.world_from_holder.apply_vector(twin.true_tip_pose_holder(max(m.t_capture_s, 0.0))[1])
             a0, b0 = angles_from_n(n_true, rt.pose.r_wh)
-            out.append((k * rt.period_s, m.t_capture_s, a - a0, b - b0))
+            out.append((k * rt.period_s, m.t_capture_s, a - a0, b - b0, a))
     return out
 
 
 def _rms_deg(rows: list) -> float:
-    return float(np.degrees(np.sqrt(np.mean([e_a**2 + e_b**2 for _, _, e_a, e_b in rows]))))
+    return float(np.degrees(np.sqrt(np.mean([e_a**2 + e_b**2 for _, _, e_a, e_b, _ in rows]))))
 
 
 @pytest.mark.parametrize("latency_s", [0.004, 0.012])
@@ -56,17 +56,17 @@ def test_worker_frames_match_the_in_loop_path_at_the_configured_latency(latency_
         assert isinstance(rt_w.backend.pose, WorkerImagePoseSource)
         assert not isinstance(rt_l.backend.pose, WorkerImagePoseSource)
         w, loop = _run(rt_w, 80), _run(rt_l, 80)
-        alpha_w = [angles_from_n(rt_w.pose.last_valid.n_w, rt_w.pose.r_wh)[0]]
     finally:
         rt_w.close()
         rt_l.close()
     # the worker's first answer comes one period later (it is exposed after the first write)
     assert len(w) >= 75 and len(loop) >= 78
-    for tick, cap, _, _ in w:
+    for tick, cap, *_ in w:
         assert tick - cap == pytest.approx(latency_s, abs=1e-9)      # frame age at the tick = configured
     # against the truth at the capture time, the worker tracks as the in-loop path does
     assert _rms_deg(w) == pytest.approx(_rms_deg(loop), rel=0.1), (_rms_deg(w), _rms_deg(loop))
-    assert abs(np.degrees(alpha_w[0])) > 0.5          # the tip moved (a 3 deg sine)
+    swing_deg = float(np.degrees(np.ptp([a for *_, a in w])))
+    assert swing_deg > 1.0, swing_deg                 # the tip moved (a 3 deg sine; the last frame may be near 0)
 
 
 def test_camera_dropout_reaches_the_worker() -> None:

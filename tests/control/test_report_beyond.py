@@ -50,3 +50,19 @@ def test_lock_figures() -> None:
     assert lk["period_err_max"] == pytest.approx(0.01, rel=0.01)
     none = lock_figures(_rows(t, t / 0.8, {1: 0.1}, 0.0, period, est, np.zeros(t.size)))
     assert none["lock_s"] is None and none["engaged_frac"] == 0.0
+
+
+def test_fluoroscopy_closed_loop_is_graded_against_the_stereo_run() -> None:
+    """The fluoroscopy row's verdict: α RMSE within 1.5× the 15 Hz stereo run holds, beyond it
+    differs with the reason, and without the stereo run nothing is claimed."""
+    from pathlib import Path
+
+    from control.report import ReportRun
+    from control.report_beyond import fluoro_vs_stereo
+
+    run = ReportRun(out_dir=Path("."), quick=True)
+    assert "not available" in fluoro_vs_stereo(run, {"rmse_true_deg": {"alpha": 0.3}})
+    run.trials["alpha_437mm_15hz"] = {"metrics": {"rmse_true_deg": {"alpha": 0.2}}}
+    assert "1.50× the 15 Hz stereo run (0.200°): *holds*" in fluoro_vs_stereo(run, {"rmse_true_deg": {"alpha": 0.3}})
+    text = fluoro_vs_stereo(run, {"rmse_true_deg": {"alpha": 0.64}})
+    assert "3.20×" in text and "*differs*" in text and "60 ms old" in text

@@ -151,6 +151,9 @@ def open_console(browser, server: Server, width: int = 1920, height: int = 1080,
                                     for k, v in storage.items()))
     page = ctx.new_page()
     con = Console(page, server)
+    # Chromium logs a refused request as "Failed to load resource" without its URL: name it
+    page.on("response", lambda r: con.errors.append(f"  ({r.request.method} {r.url} -> {r.status})")
+            if r.status >= 400 else None)
     page.on("console", lambda m: con.errors.append(f"console.error: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: con.errors.append(f"pageerror: {e}"))
     page.goto(server.url + "/")

@@ -129,11 +129,12 @@ export function drawBode(canvas, frf) {
 }
 
 export class Tune {
-  constructor(api, { say, fail, isOperator }) {
+  constructor(api, { say, fail, isOperator, loopLive = null }) {
     this.api = api;
     this.say = say;
     this.fail = fail;
     this.isOperator = isOperator;
+    this.loopLive = loopLive;   // () => true while the loop's telemetry flows
     this.job = null;
     this.proposal = null;
     this.gains = null;
@@ -190,6 +191,9 @@ export class Tune {
   }
 
   async refreshGains() {
+    // the loop answers for its gains; while it restarts (a pose-source switch) there is nobody to ask,
+    // and a refused request would be logged in the page: wait for telemetry to flow again
+    if (this.loopLive && !this.loopLive()) { this.updateButtons(); return; }
     try {
       this.gains = await this.api.get("/api/tune/gains");
       const g = this.gains.in_effect;

@@ -16,6 +16,10 @@ WATER = {"env": "water", "K_rad_per_nm": 8.3e5, "K_rad_per_nm_se": 1.0e4, "f0_hz
          "damping": 0.40, "damping_se": 0.01, "delay_s": 0.015, "delay_s_se": 0.0005, "sigma_ratio_median": 1.1}
 
 
+# the pose latency emns tune takes from the configured plant of the same environment
+WATER_POSE_LATENCY_S = load_config().controllers.plants["water"].pose_latency_s
+
+
 def _params(tmp_path, **over):
     p = tmp_path / "params.json"
     p.write_text(json.dumps({**WATER, **over}))
@@ -26,7 +30,7 @@ def test_tune_prints_the_design_and_writes_an_overlay(tmp_path, capsys):
     out = tmp_path / "overlay.yaml"
     assert main(["tune", "--params", str(_params(tmp_path)), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015, 0.0), Loop(pose_rate_hz=100.0))
+    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015, WATER_POSE_LATENCY_S), Loop(pose_rate_hz=100.0))
     assert f"k_p = {want.attitude.kp_nm_per_rad:.4g}" in text
     assert "gain margin" in text and "closed-loop bandwidth" in text
     overlay = yaml.safe_load(out.read_text())
@@ -39,7 +43,7 @@ def test_tune_prints_the_design_and_writes_an_overlay(tmp_path, capsys):
 def test_tune_at_15hz_designs_for_the_slower_pose(tmp_path, capsys):
     assert main(["tune", "--params", str(_params(tmp_path)), "--pose-rate-hz", "15"]) == 0
     text = capsys.readouterr().out
-    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015, 0.0), Loop(pose_rate_hz=15.0))
+    want = design_controller(Plant(8.3e5, 2.9, 0.40, 0.015, WATER_POSE_LATENCY_S), Loop(pose_rate_hz=15.0))
     assert "pose 15 Hz" in text and f"k_p = {want.attitude.kp_nm_per_rad:.4g}" in text
 
 
