@@ -98,6 +98,7 @@ class Console:
     page: object
     server: Server
     errors: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)    # the page's requests answered >= 400
 
     def token(self) -> str | None:
         return self.page.evaluate("sessionStorage.getItem('emns.token')")
@@ -151,8 +152,8 @@ def open_console(browser, server: Server, width: int = 1920, height: int = 1080,
                                     for k, v in storage.items()))
     page = ctx.new_page()
     con = Console(page, server)
-    # Chromium logs a refused request as "Failed to load resource" without its URL: name it
-    page.on("response", lambda r: con.errors.append(f"  ({r.request.method} {r.url} -> {r.status})")
+    # Chromium logs a refused request as "Failed to load resource" without its URL: keep the URLs
+    page.on("response", lambda r: con.refused.append(f"{r.request.method} {r.url} -> {r.status}")
             if r.status >= 400 else None)
     page.on("console", lambda m: con.errors.append(f"console.error: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: con.errors.append(f"pageerror: {e}"))
@@ -172,4 +173,4 @@ def console(browser, server: Server) -> Iterator[Console]:
             token = con.token()
         ctx.close()
         _cleanup(server, token)
-    assert not con.errors, "\n".join(con.errors)
+    assert not con.errors, "\n".join([*con.errors, "refused requests:", *con.refused])
