@@ -8,7 +8,6 @@ the configuration are resolved against the directory of the default file.
 from __future__ import annotations
 
 import copy
-import math
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -21,6 +20,7 @@ from control.controllers.config import ControllersConfig
 from control.estimation import EstimatorConfig
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.frames import RigidTransform
+from control.pose_source import pose_loss_floor_ms as pose_loss_floor_for
 from control.schema import Rotation3, StrictModel, format_validation_error
 from control.sysid.multisine import SysidConfig
 from control.tracking.config import CamerasConfig, TrackingConfig
@@ -225,8 +225,6 @@ def pose_loss_floor_ms(data: dict) -> float:
     if source == "fluoroscopy":
         return FluoroscopyConfig(**(data.get("fluoroscopy") or {})).pose_loss_floor_ms()
     if source == "images":
-        cams = data.get("cameras") or {}
-        rate_hz = float(cams.get("rate_hz", CamerasConfig().rate_hz))
-        latency_s = float(cams.get("latency_s", CamerasConfig().latency_s))
-        return float(math.ceil(2e3 / rate_hz + 1e3 * latency_s))
+        cams = CamerasConfig(**(data.get("cameras") or {}))
+        return pose_loss_floor_for(cams.rate_hz, cams.latency_s)
     return 0.0

@@ -10,6 +10,7 @@ A measurement is never presented as fresh: it carries its capture time, the loop
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -18,6 +19,18 @@ import numpy as np
 from control.frames import RigidTransform
 
 _E_Z = np.array([0.0, 0.0, 1.0])
+
+
+def max_pose_age_ms(rate_hz: float, latency_s: float) -> float:
+    """The oldest a pose gets before the next one arrives (ms): one frame period plus the delivery
+    latency.  ``safety.pose_loss_ms`` must exceed it, or every frame gap is a pose loss."""
+    return 1e3 / rate_hz + 1e3 * latency_s
+
+
+def pose_loss_floor_ms(rate_hz: float, latency_s: float) -> float:
+    """The pose-loss limit that tolerates one missed frame (ms, rounded up): the pose's own age
+    between frames plus one frame period; two missed frames are a pose loss."""
+    return float(math.ceil(max_pose_age_ms(rate_hz, latency_s) + 1e3 / rate_hz))
 
 
 @dataclass(frozen=True)

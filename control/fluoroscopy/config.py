@@ -13,10 +13,9 @@ At ~60 keV effective energy, 1 nGy of air kerma is ≈ 150 photons per mm², and
 
 from __future__ import annotations
 
-import math
-
 from pydantic import Field
 
+from control.pose_source import max_pose_age_ms, pose_loss_floor_ms
 from control.schema import StrictModel
 
 
@@ -68,14 +67,14 @@ class FluoroscopyConfig(StrictModel):
     """How far the real C-arm sits from its nominal placement (1σ, twin only): registration to
     the eMNS through the fiducials removes it."""
     def max_pose_age_ms(self) -> float:
-        """The oldest a fluoroscopy pose gets before the next one arrives (ms): one frame period plus
-        the latency.  ``safety.pose_loss_ms`` must exceed it, or every frame gap is a pose loss."""
-        return 1e3 / self.frame_rate_hz + 1e3 * self.latency_s
+        """The oldest a fluoroscopy pose gets before the next one arrives (ms); see
+        ``control.pose_source.max_pose_age_ms``."""
+        return max_pose_age_ms(self.frame_rate_hz, self.latency_s)
 
     def pose_loss_floor_ms(self) -> float:
-        """The pose-loss limit that tolerates one missed frame (ms, rounded up): the pose's own age
-        between frames plus one frame period; two missed frames are a pose loss."""
-        return float(math.ceil(self.max_pose_age_ms() + 1e3 / self.frame_rate_hz))
+        """The pose-loss limit that tolerates one missed frame (ms); see
+        ``control.pose_source.pose_loss_floor_ms``."""
+        return pose_loss_floor_ms(self.frame_rate_hz, self.latency_s)
 
     roi_px: int = Field(160, ge=32, le=1024)
     """Side of the region rendered and searched around the predicted tip (px)."""
