@@ -37,7 +37,7 @@ import numpy as np
 from control.controllers.attitude import ReducedAttitudeController
 from control.controllers.base import Controller, ControlOutput, ControlState
 from control.controllers.period_estimator import PeriodEstimateConfig, PeriodEstimator
-from control.controllers.repetitive import q_filter
+from control.controllers.repetitive import lead_seconds, learning_gain, q_filter
 
 RESAMPLE_REL = 0.10
 
@@ -107,13 +107,9 @@ class AdaptiveRepetitiveController(Controller):
                  lever_m: float = 0.01) -> None:
         """``plant`` = (K rad/(N m), f0 Hz, D, T_d s): the identified plant of the run, T_d from
         the command to the (latency-compensated) estimated angle."""
-        if not (np.isfinite(gain) and gain >= 0.0):
-            raise ValueError(f"repetitive gain must be finite and >= 0, got {gain}")
-        if not (np.isfinite(lead_s) and lead_s >= 0.0):
-            raise ValueError(f"lead_s must be finite and >= 0, got {lead_s}")
         self.inner = inner
-        self.gain = float(gain)
-        self.lead_s = float(lead_s)
+        self.gain = learning_gain(gain)
+        self.lead_s = lead_seconds(lead_s)
         self.window = int(window)
         self.dt_s = float(dt_s)
         est = estimate or PeriodEstimateConfig()

@@ -25,6 +25,20 @@ from control.controllers.attitude import ReducedAttitudeController
 from control.controllers.base import Controller, ControlOutput, ControlState
 
 
+def learning_gain(gain: float) -> float:
+    """The repetitive learning gain (dimensionless, × k_p) checked: finite and >= 0 (ValueError)."""
+    if not (np.isfinite(gain) and gain >= 0.0):
+        raise ValueError(f"repetitive gain must be finite and >= 0, got {gain}")
+    return float(gain)
+
+
+def lead_seconds(lead_s: float) -> float:
+    """The phase lead (s) checked: finite and >= 0 (ValueError)."""
+    if not (np.isfinite(lead_s) and lead_s >= 0.0):
+        raise ValueError(f"lead_s must be finite and >= 0, got {lead_s}")
+    return float(lead_s)
+
+
 def q_filter(u: np.ndarray, window: int) -> np.ndarray:
     """Centred moving average of odd length ``window`` along the last axis, with wraparound."""
     if window < 1 or window % 2 == 0:
@@ -51,8 +65,7 @@ class PeriodicLearner:
         m = round(period_s / dt_s)
         if m < 2:
             raise ValueError(f"reference period {period_s} s holds fewer than 2 samples of {dt_s} s")
-        if not (np.isfinite(lead_s) and lead_s >= 0.0):
-            raise ValueError(f"lead_s must be finite and >= 0, got {lead_s}")
+        lead_s = lead_seconds(lead_s)
         if window < 1 or window % 2 == 0:
             raise ValueError(f"Q-filter window must be an odd integer >= 1, got {window}")
         self.n_channels = int(n_channels)
@@ -109,10 +122,8 @@ class RepetitiveController(Controller):
 
     def __init__(self, inner: ReducedAttitudeController, period_s: float, dt_s: float, gain: float,
                  lead_s: float = 0.065, window: int = 17) -> None:
-        if not (np.isfinite(gain) and gain >= 0.0):
-            raise ValueError(f"repetitive gain must be finite and >= 0, got {gain}")
         self.inner = inner
-        self.gain = float(gain)
+        self.gain = learning_gain(gain)
         self._lead_s = float(lead_s)
         self._window = int(window)
         self._dt_s = float(dt_s)

@@ -164,3 +164,16 @@ def test_relocks_while_the_period_drifts() -> None:
     assert max(abs(p / period_fn(tt - lag) - 1.0) for tt, p in late) < 0.01
     keep = t >= 50.0
     assert np.std(e_rc[keep]) < np.std(e_fb[keep]) / 2.0
+
+
+@pytest.mark.parametrize(("gain", "lead_s"), [(-0.1, 0.02), (float("nan"), 0.02), (1.0, -0.01), (1.0, float("inf"))])
+def test_bad_gain_or_lead_rejected_like_the_papers_law(gain: float, lead_s: float) -> None:
+    """One check serves both laws: the same inputs fail both, with the same message."""
+    from control.controllers.repetitive import RepetitiveController
+
+    inner = ReducedAttitudeController(1e-6)
+    with pytest.raises(ValueError) as paper:
+        RepetitiveController(inner, 1.0, DT, gain, lead_s)
+    with pytest.raises(ValueError) as adaptive:
+        AdaptiveRepetitiveController(inner, DT, gain, lead_s, 9, (K_RAD_PER_NM, F0_HZ, DAMPING, DT))
+    assert str(paper.value) == str(adaptive.value)
