@@ -36,6 +36,7 @@ holder:
 allocation:
   method: constrained            # constrained | pinv | clip
   epsilon: 1.0e-6                # regularisation of Eq. regularized_allocation
+  model_cache_tol_m: 0.00025     # A(p) re-evaluated beyond this move, first order in between (0: every period)
 
 server:
   host: 127.0.0.1                # bind address (console reachable from this machine only)

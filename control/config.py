@@ -88,6 +88,8 @@ class AllocationConfig(StrictModel):
 
     method: Literal["constrained", "pinv", "clip"] = "constrained"
     epsilon: float = Field(1e-6, gt=0.0, lt=1.0)
+    # A(p) re-evaluated when the magnet moved this far, first-order in between (control.actuation_cache)
+    model_cache_tol_m: float = Field(2.5e-4, ge=0.0, le=0.005)
 
 
 class LoopConfig(StrictModel):

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from control.actuation_cache import ActuationCache
 from control.allocation import QpAllocator, allocate, allocate_field
 from control.backend import Backend, build_backend
 from control.commands import CommandInbox, GainsCommand, RevertGainsCommand
@@ -80,6 +81,7 @@ class Runtime:
         self.backend = backend
         self.clock = backend.clock
         self.model = model
+        self.actuation = ActuationCache(model, cfg.allocation.model_cache_tol_m)
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.supervisor = Supervisor(cfg.safety, co.n_coils, co.current_limit_a, co.slew_limit_a_per_s, self.period_s,
                                      co.resistance_ohm, co.inductance_h, co.bus_voltage_v, co.voltage_headroom)
@@ -347,7 +349,7 @@ class Runtime:
         tau_w = body_rotation(es.alpha_rad, es.beta_rad, self.pose.r_wh)[:, :2] @ ct.tau_body_nm
         tau_m = w2m.apply_vector(tau_w)
         n_m = w2m.apply_vector(es.n_w)
-        a_mat = self.model.actuation_matrix(w2m.apply(es.p_w_m))
+        a_mat = self.actuation.actuation_matrix(w2m.apply(es.p_w_m))
         lam = allocation_from_actuation(a_mat, n_m, tip.m_abs_am2, tip.lever_m)
         out = ct.out
         if out is None:

@@ -80,8 +80,8 @@ def _headroom(rt: Runtime, t: float, es: Estimate, al: Allocation, i_cmd: np.nda
         lam = al.lam
         if lam is None:  # idle: the allocate section did not evaluate the model; the operator still sees it
             w2m, tip = rt.cfg.mpem_to_world.inverse(), rt.cfg.tip
-            lam = allocation_from_actuation(rt.model.actuation_matrix(w2m.apply(es.p_w_m)), w2m.apply_vector(es.n_w),
-                                            tip.m_abs_am2, tip.lever_m)
+            a_mat = rt.actuation.actuation_matrix(w2m.apply(es.p_w_m))
+            lam = allocation_from_actuation(a_mat, w2m.apply_vector(es.n_w), tip.m_abs_am2, tip.lever_m)
         hr = headroom_at_pose(lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
         lp.headroom = HeadroomTelemetry(t, tuple(tuple(round(x, 6) for x in d) for d in hr.directions.tolist()),
                                         _sig(hr.torque_max_nm.tolist()), _sig(hr.torque_max_pinv_nm.tolist()),

@@ -21,22 +21,31 @@ def active_intervals(t_s: np.ndarray, active: np.ndarray) -> list[tuple[float, f
 
 
 def shade(ax, intervals: list[tuple[float, float]]) -> None:
-    for a, b in intervals:
-        ax.axvspan(a, b, color="0.85", lw=0, zorder=0)
+    """Grey bands over ``intervals`` (s), full height: one artist for all of them."""
+    if not intervals:
+        return
+    from matplotlib.collections import PolyCollection
+
+    verts = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b in intervals]
+    ax.add_collection(PolyCollection(verts, facecolors="0.85", edgecolors="none", linewidths=0, zorder=0,
+                                     transform=ax.get_xaxis_transform()), autolim=False)
 
 
 def trial_figure(rows: list[dict], spec, path: Path) -> None:
     """Angles vs reference, currents with ±limit and pinv, torque residuals (log), field–dipole angle."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # The Agg canvas without pyplot (no global figure manager, no GUI backend lookup) and fixed
+    # margins instead of constrained layout (which draws the figure twice to measure it).
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0] if k != "state"}
     t = col["t_s"]
     act = col["constraint_active"] > 0.5
     iv = active_intervals(t, act)
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9.5), sharex=True, constrained_layout=True)
+    fig = Figure(figsize=(8, 9.5))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True)
+    fig.subplots_adjust(left=0.1, right=0.9, bottom=0.055, top=0.965, hspace=0.12)
     ax = axes[0]
     for name, c in (("alpha", "C0"), ("beta", "C1")):
         ax.plot(t, col[f"{name}_deg"], c, lw=1.2, label=f"{'α' if name == 'alpha' else 'β'}")
@@ -71,4 +80,3 @@ def trial_figure(rows: list[dict], spec, path: Path) -> None:
     for a in axes:
         shade(a, iv)
     fig.savefig(path, dpi=110)
-    plt.close(fig)

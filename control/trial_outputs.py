@@ -94,10 +94,9 @@ def write_outputs(out_dir: Path, spec: TrialSpec, rows: list[dict], metrics: dic
     paths["metrics"].write_text(json.dumps(metrics, indent=2))
     paths["spec"].write_text(spec.model_dump_json(indent=2))
     with paths["timeseries"].open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=TIMESERIES_COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k, "") for k in TIMESERIES_COLUMNS})
+        w = csv.writer(fh)
+        w.writerow(TIMESERIES_COLUMNS)
+        w.writerows([r.get(k, "") for k in TIMESERIES_COLUMNS] for r in rows)
     from control.trial_figures import trial_figure
 
     trial_figure(rows, spec, paths["figure"])

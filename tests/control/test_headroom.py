@@ -172,7 +172,9 @@ def test_loop_frames_carry_the_headroom_at_20_hz(config: Config, navion: MpemMod
     from tests.control.test_telemetry import _frames
 
     cfg = config
-    frames = _frames(30)
+    # the exact model every period: the LP oracle below is evaluated at the frame's own pose to 6
+    # digits (the loop's A(p) cache errs by < 0.05 %: tests/control/test_actuation_cache.py)
+    frames = _frames(30, {"allocation": {"model_cache_tol_m": 0.0}})
     with_pose = [f for f in frames if f.tip.alpha_deg is not None]
     assert len(with_pose) >= 25 and all(f.headroom is not None for f in with_pose)
     computed = [f for f in with_pose if f.headroom.t_s == f.t_s]

@@ -33,8 +33,9 @@ WIRE_KEYS = {
 }
 
 
-def _frames(n: int = 40) -> list[TelemetryFrame]:
-    cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "twin_pose"}}))
+def _frames(n: int = 40, overlay: dict | None = None) -> list[TelemetryFrame]:
+    cfg = config_from_dict(deep_merge(deep_merge(load_config_dict(), {"loop": {"pose_source": "twin_pose"}}),
+                                      overlay or {}))
     rt = build_runtime(cfg, seed=0, realtime=False, preset="water")
     rt.backend.twin.place_tip(np.array([0.0, 0.0, 0.30]))
     assert rt.submit({"type": "claim", "owner": "operator"}, source="server")["ok"]
