@@ -23,9 +23,10 @@ from control.controllers.adaptive_repetitive import AdaptiveRepetitiveController
 from control.controllers.attitude import ReducedAttitudeController, damping_matrix
 from control.controllers.base import ControlOutput, ControlState
 from control.controllers.field_alignment import FieldAlignmentController
+from control.controllers.learning_loop import Learner, respiratory_learning
 from control.controllers.manual import ManualTorqueController, limit_radial
 from control.controllers.repetitive import RepetitiveController
-from control.controllers.resolve import plant_of
+from control.controllers.resolve import loop_of, plant_of
 from control.trial_hooks import TrialOverrides
 
 MODES = ("idle", "manual", "attitude", "field_alignment")
@@ -82,9 +83,14 @@ class ControllerBank:
         cfg, rc = self._cfg, self._cfg.controllers.repetitive
         if rc.period_source == "estimated":
             p = plant_of(cfg, self._preset)
+            cardiac = Learner(g.repetitive_gain, g.repetitive_lead_ms * 1e-3, g.repetitive_window,
+                              rc.estimate.period_min_s, rc.estimate.period_max_s)
+            resp = respiratory_learning(p, loop_of(cfg), g.kp_nm_per_rad, g.kd_nms_per_rad, g.estimator_model,
+                                        cardiac, rc.respiratory)
             return AdaptiveRepetitiveController(
                 self.attitude, self.period_s, g.repetitive_gain, g.repetitive_lead_ms * 1e-3, g.repetitive_window,
-                (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m)
+                (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m,
+                resp)
         return RepetitiveController(self.attitude, ref_s, self.period_s, g.repetitive_gain,
                                     g.repetitive_lead_ms * 1e-3, g.repetitive_window)
 
@@ -142,14 +148,15 @@ class ControllerBank:
         self.repetitive_enabled = enabled
         self.repetitive.reset()
 
-    def disturbance_status(self) -> tuple[float | None, bool]:
-        """(estimated disturbance period s or None, compensation engaged) of the attitude mode's
-        repetitive law on an estimated period; (None, False) for the paper's law."""
+    def disturbance_status(self) -> tuple[float | None, bool, float | None, bool]:
+        """(estimated cardiac period s or None, its compensation engaged, the respiratory ones)
+        of the attitude mode's repetitive law on estimated periods; (None, False, None, False)
+        for the paper's law."""
         r = self.repetitive
         if not isinstance(r, AdaptiveRepetitiveController):
-            return None, False
+            return None, False, None, False
         active = self.mode == "attitude" and self.repetitive_enabled
-        return r.period_s, bool(active and r.engaged)
+        return r.period_s, bool(active and r.engaged), r.respiratory_period_s, bool(active and r.respiratory_engaged)
 
     def step(self, cs: ControlState, operator_tau_nm: np.ndarray, profile_tau_nm: np.ndarray | None) -> ControlOutput:
         """One period of the active controller (``mode`` must not be idle)."""

@@ -244,6 +244,11 @@ class ControllerTelemetry:
     (repetitive control on an estimated period), else null."""
     compensation_engaged: bool = False
     """Disturbance compensation is applied (estimator locked, attitude mode, repetitive on)."""
+    respiratory_period_s: float | None = None
+    """Estimated period of the respiratory disturbance (s) while its estimator is locked (the
+    second learner of repetitive control on estimated periods), else null."""
+    respiratory_engaged: bool = False
+    """Respiratory compensation is applied (its estimator locked, attitude mode, repetitive on)."""
 
 
 @with_config(_DOCS)

@@ -62,6 +62,8 @@ class RepetitiveSpec(StrictModel):
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: int | None = Field(None, ge=1, le=101)
     period_source: Literal["reference", "estimated"] | None = None
+    # the respiratory learner beside the cardiac one (period_source: estimated); None: the config's
+    respiratory: bool | None = None
 
 
 class FieldAlignmentSpec(StrictModel):
@@ -176,7 +178,8 @@ class TrialSpec(StrictModel):
             "coils": {"current_limit_a": self.current_limit_a},
             "allocation": {"method": self.allocation},
             "controllers": {
-                "repetitive": {k: v for k, v in self.repetitive.model_dump().items() if v is not None},
+                "repetitive": {k: ({"enabled": v} if k == "respiratory" else v)
+                               for k, v in self.repetitive.model_dump().items() if v is not None},
                 "field_alignment": {"field_mt": self.field_alignment.field_mt},
             },
             "loop": {"reference_period_s": self.reference.period_s()},
@@ -312,6 +315,9 @@ def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
         "disturbance_period_s": nan if frame.controller.disturbance_period_s is None
         else frame.controller.disturbance_period_s,
         "compensation_engaged": int(frame.controller.compensation_engaged),
+        "respiratory_period_s": nan if frame.controller.respiratory_period_s is None
+        else frame.controller.respiratory_period_s,
+        "respiratory_engaged": int(frame.controller.respiratory_engaged),
         "cardiac_phase_true": nan if truth is None or truth.cardiac_phase is None else truth.cardiac_phase,
         "heart_period_true_s": nan if truth is None or truth.heart_period_s is None else truth.heart_period_s,
     }

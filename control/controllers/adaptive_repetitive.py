@@ -27,10 +27,17 @@ was given.  A heartbeat's period is not given and not constant, so here:
   the static error is the feedback's: a static error learned through bins that a drifting T̂
   visits unevenly would come back as a comb of spikes);
 - compensation is engaged only while the estimator is locked; losing lock stops applying and
-  learning, and the memory is kept for a re-lock within 10 % of its period (else forgotten).
+  learning, and the memory is kept for a re-lock within 10 % of its period (else forgotten);
+- a second rhythm, respiration (``respiratory``: 2.5–7.5 s, a 20 s window), has its own
+  estimator on the same signal and its own learner (``RhythmChannel``), its Q-filter applied
+  twice; both learn from the same error and their corrections add.  Its gain and window are
+  designed on the loop the cardiac learner closes, which keeps the combined loop stable
+  (``control.controllers.learning_loop``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,13 +52,16 @@ RESAMPLE_REL = 0.10
 class PhaseLearner:
     """A periodic correction store indexed by phase (no units of its own; ``gain`` sets them)."""
 
-    def __init__(self, n_channels: int, m_bins: int, window: int) -> None:
+    def __init__(self, n_channels: int, m_bins: int, window: int, passes: int = 1) -> None:
         if m_bins < 2:
             raise ValueError(f"a phase learner needs at least 2 bins, got {m_bins}")
         if window < 1 or window % 2 == 0:
             raise ValueError(f"Q-filter window must be an odd integer >= 1, got {window}")
+        if passes < 1:
+            raise ValueError(f"the Q-filter is applied at least once, got passes = {passes}")
         self.m = int(m_bins)
         self.window = int(window)
+        self.passes = int(passes)
         self.u = np.zeros((int(n_channels), self.m))
         self.phase = 0.0
         self.cycle_index = 0
@@ -89,33 +99,119 @@ class PhaseLearner:
         self.phase = b1 / self.m
         if self.phase >= 1.0:
             self.phase -= np.floor(self.phase)
-            self.u = q_filter(self.u, self.window)
+            for _ in range(self.passes):
+                self.u = q_filter(self.u, self.window)
             self.u -= self.u.mean(axis=1, keepdims=True)
             self.cycle_index += 1
         return out
 
 
+@dataclass(frozen=True)
+class RhythmLearning:
+    """The second (respiratory) rhythm's learner: gain (× k_p), lead (s), Q window and passes
+    (``control.controllers.learning_loop``), and its period estimator's settings."""
+
+    gain: float
+    lead_s: float
+    window: int
+    estimate: PeriodEstimateConfig
+    passes: int = 2
+
+
+class RhythmChannel:
+    """One rhythm: its period estimator, its phase learner (made at lock) and the running mean
+    of the error over about its period (module docstring)."""
+
+    def __init__(self, estimate: PeriodEstimateConfig, dt_s: float, n_signal: int, lead_s: float, window: int,
+                 passes: int = 1) -> None:
+        self.dt_s = float(dt_s)
+        self.lead_s = lead_seconds(lead_s)
+        self.window = int(window)
+        self.passes = int(passes)
+        self.estimator = PeriodEstimator(estimate, dt_s, n_signal)
+        self.learner: PhaseLearner | None = None
+        self._learner_period_s: float | None = None
+        self._was_locked = False
+        self._e_mean: np.ndarray | None = None
+
+    @property
+    def period_s(self) -> float | None:
+        """The estimated period (s) while locked, else None."""
+        return self.estimator.period_s if self.estimator.locked else None
+
+    @property
+    def engaged(self) -> bool:
+        return self.estimator.locked and self.learner is not None
+
+    @property
+    def cycle_index(self) -> int:
+        return 0 if self.learner is None else self.learner.cycle_index
+
+    def forget(self) -> None:
+        """Forget the learned correction (the period estimate stays)."""
+        self.learner, self._learner_period_s = None, None
+
+    def reset(self) -> None:
+        self.forget()
+        self.estimator.reset()
+        self._e_mean = None
+
+    def _learner_for(self, period_s: float) -> PhaseLearner:
+        """The learner for the locked period: made at lock (or at a re-lock more than 10 % from
+        the kept memory's period), resampled as the period drifts more than 10 % while locked."""
+        m = max(2, round(period_s / self.dt_s))
+        rel = None if self._learner_period_s is None else abs(period_s / self._learner_period_s - 1.0)
+        if self.learner is None or rel is None or (rel > RESAMPLE_REL and not self._was_locked):
+            self.learner = PhaseLearner(2, m, self.window, self.passes)
+            self._learner_period_s = period_s
+        elif rel > RESAMPLE_REL:
+            self.learner.resample(m)
+            self._learner_period_s = period_s
+        return self.learner
+
+    def correction(self, e: np.ndarray, gain_nm_per_rad: float, learn: bool) -> np.ndarray:
+        """The (α, β) correction (N m) to apply now; learn from the error ``e`` (rad) less its
+        running mean when ``learn`` (and locked: unlocked neither applies nor learns, the memory
+        is kept)."""
+        period = self.period_s
+        tau_m = period if period is not None else self.estimator.cfg.period_max_s
+        a = min(1.0, self.dt_s / tau_m)
+        self._e_mean = e.copy() if self._e_mean is None else self._e_mean + a * (e - self._e_mean)
+        u = np.zeros(2)
+        if period is not None:
+            u = self._learner_for(period).step(self.dt_s, period, e - self._e_mean, gain_nm_per_rad, self.lead_s,
+                                               learn=learn)
+        self._was_locked = period is not None
+        return u
+
+
 class AdaptiveRepetitiveController(Controller):
-    """Reduced-attitude PD plus a correction learned over the ESTIMATED disturbance period
-    (module docstring).  Channels and units as ``RepetitiveController``: α → τ_By, β → τ_Bx,
-    ``gain`` relative to k_p."""
+    """Reduced-attitude PD plus corrections learned over the ESTIMATED disturbance periods
+    (module docstring): the cardiac rhythm's and, with ``respiratory``, the respiratory one's,
+    summed.  Channels and units as ``RepetitiveController``: α → τ_By, β → τ_Bx, gains relative
+    to k_p."""
 
     name = "repetitive"
 
     def __init__(self, inner: ReducedAttitudeController, dt_s: float, gain: float, lead_s: float, window: int,
                  plant: tuple[float, float, float, float], estimate: PeriodEstimateConfig | None = None,
-                 lever_m: float = 0.01) -> None:
+                 lever_m: float = 0.01, respiratory: RhythmLearning | None = None) -> None:
         """``plant`` = (K rad/(N m), f0 Hz, D, T_d s): the identified plant of the run, T_d from
         the command to the (latency-compensated) estimated angle."""
         self.inner = inner
         self.gain = learning_gain(gain)
-        self.lead_s = lead_seconds(lead_s)
-        self.window = int(window)
         self.dt_s = float(dt_s)
         est = estimate or PeriodEstimateConfig()
         self.signal = est.signal
         self.lever_m = float(lever_m)
-        self.estimator = PeriodEstimator(est, dt_s, 3 if est.signal == "pivot" else 2)
+        n_sig = 3 if est.signal == "pivot" else 2
+        self.cardiac = RhythmChannel(est, dt_s, n_sig, lead_s, window)
+        self.respiratory: RhythmChannel | None = None
+        self.respiratory_gain = 0.0
+        if respiratory is not None:
+            self.respiratory_gain = learning_gain(respiratory.gain)
+            self.respiratory = RhythmChannel(respiratory.estimate.model_copy(update={"signal": est.signal}), dt_s,
+                                             n_sig, respiratory.lead_s, respiratory.window, respiratory.passes)
         k, f0, damping, delay = (float(x) for x in plant)
         if not (k > 0.0 and f0 > 0.0 and damping > 0.0 and delay >= 0.0):
             raise ValueError(f"plant (K, f0, D, T_d) must be positive, got {plant}")
@@ -123,38 +219,56 @@ class AdaptiveRepetitiveController(Controller):
         self._inv = (1.0 / k, 2.0 * damping / (w0 * k), 1.0 / (w0 * w0 * k))
         self._u_hist = np.zeros((max(1, round(delay / self.dt_s)) + 1, 2))   # (τx, τy) ring
         self._rate_last: np.ndarray | None = None
-        self._e_mean: np.ndarray | None = None
-        self.learner: PhaseLearner | None = None
-        self._learner_period_s: float | None = None
-        self._was_locked = False
 
     # --- what the telemetry shows -----------------------------------------------------------------
     @property
+    def estimator(self) -> PeriodEstimator:
+        """The cardiac period estimator."""
+        return self.cardiac.estimator
+
+    @property
+    def learner(self) -> PhaseLearner | None:
+        """The cardiac learner (None until locked)."""
+        return self.cardiac.learner
+
+    @property
     def period_s(self) -> float | None:
-        """The estimated disturbance period (s) while locked, else None."""
-        return self.estimator.period_s if self.estimator.locked else None
+        """The estimated cardiac period (s) while locked, else None."""
+        return self.cardiac.period_s
 
     @property
     def engaged(self) -> bool:
-        """Compensation is applied (the estimator is locked and the learner runs)."""
-        return self.estimator.locked and self.learner is not None
+        """Cardiac compensation is applied (its estimator is locked and the learner runs)."""
+        return self.cardiac.engaged
+
+    @property
+    def respiratory_period_s(self) -> float | None:
+        """The estimated respiratory period (s) while locked, else None (also without that learner)."""
+        return None if self.respiratory is None else self.respiratory.period_s
+
+    @property
+    def respiratory_engaged(self) -> bool:
+        return self.respiratory is not None and self.respiratory.engaged
 
     @property
     def cycle_index(self) -> int:
-        return 0 if self.learner is None else self.learner.cycle_index
+        return self.cardiac.cycle_index
+
+    def _channels(self) -> list[RhythmChannel]:
+        return [self.cardiac] + ([self.respiratory] if self.respiratory is not None else [])
 
     def set_reference(self, period_s: float | None = None, t0_s: float | None = None) -> None:
-        """A new setpoint: forget the learned correction (the period estimate is the
-        disturbance's, it stays); ``period_s`` is not used (the period is estimated)."""
-        self.learner, self._learner_period_s = None, None
+        """A new setpoint: forget the learned corrections (the period estimates are the
+        disturbance's, they stay); ``period_s`` is not used (the periods are estimated)."""
+        for ch in self._channels():
+            ch.forget()
         self.inner.reset()
 
     def reset(self) -> None:
-        self.learner, self._learner_period_s = None, None
-        self.estimator.reset()
+        for ch in self._channels():
+            ch.reset()
         self._u_hist[:] = 0.0
         self._rate_last = None
-        self._e_mean = None
         self.inner.reset()
 
     def disturbance_nm(self, state: ControlState, tau_nm: np.ndarray) -> np.ndarray:
@@ -170,42 +284,29 @@ class AdaptiveRepetitiveController(Controller):
         self._u_hist[-1] = tau_nm
         return a0 * y + a1 * rate + a2 * acc - u_then
 
-    def _learner_for(self, period_s: float) -> PhaseLearner:
-        """The learner for the locked period: made at lock (or at a re-lock more than 10 % from
-        the kept memory's period), resampled as the period drifts more than 10 % while locked."""
-        m = max(2, round(period_s / self.dt_s))
-        rel = None if self._learner_period_s is None else abs(period_s / self._learner_period_s - 1.0)
-        if self.learner is None or rel is None or (rel > RESAMPLE_REL and not self._was_locked):
-            self.learner = PhaseLearner(2, m, self.window)
-            self._learner_period_s = period_s
-        elif rel > RESAMPLE_REL:
-            self.learner.resample(m)
-            self._learner_period_s = period_s
-        return self.learner
-
     def step(self, state: ControlState, dt_s: float) -> ControlOutput:
         tau_fb = self.inner.torque(state)
         e = np.array([state.alpha_ref_rad - state.alpha_rad, state.beta_ref_rad - state.beta_rad])
-        period = self.period_s
-        # the error's slow part (running mean over about a period) is the feedback's: learn the rest
-        tau_m = period if period is not None else self.estimator.cfg.period_max_s
-        a = min(1.0, self.dt_s / tau_m)
-        self._e_mean = e.copy() if self._e_mean is None else self._e_mean + a * (e - self._e_mean)
-        u = np.zeros(2)
-        if period is not None:   # locked: apply and learn; unlocked: neither (the memory is kept)
-            ln = self._learner_for(period)
-            u = ln.step(self.dt_s, period, e - self._e_mean, self.gain * self.inner.kp_nm_per_rad, self.lead_s,
-                        learn=state.pose_valid)
-        self._was_locked = period is not None
+        kp = self.inner.kp_nm_per_rad
+        u = self.cardiac.correction(e, self.gain * kp, state.pose_valid)
+        u_resp = np.zeros(2)
+        if self.respiratory is not None:
+            u_resp = self.respiratory.correction(e, self.respiratory_gain * kp, state.pose_valid)
+        u = u + u_resp
         tau_rc = np.array([u[1], u[0]])  # (τx, τy) = (β correction, α correction)
         tau = tau_fb + tau_rc
         d = self.disturbance_nm(state, tau)
-        self.estimator.push(state.p_w_m - self.lever_m * state.n_w if self.signal == "pivot" else d)
-        return ControlOutput(
-            tau_body_nm=tau, b_sp_w_t=None,
-            info={"tau_fb_nm": tau_fb, "tau_rc_nm": tau_rc, "rc_cycle": self.cycle_index,
-                  "rc_period_est_s": self.estimator.last_estimate_s, "rc_period_score": self.estimator.score},
-        )
+        x = state.p_w_m - self.lever_m * state.n_w if self.signal == "pivot" else d
+        for ch in self._channels():
+            ch.estimator.push(x)
+        est = self.cardiac.estimator
+        info = {"tau_fb_nm": tau_fb, "tau_rc_nm": tau_rc, "rc_cycle": self.cycle_index,
+                "rc_period_est_s": est.last_estimate_s, "rc_period_score": est.score}
+        if self.respiratory is not None:
+            info |= {"tau_rc_resp_nm": np.array([u_resp[1], u_resp[0]]),
+                     "rc_resp_period_est_s": self.respiratory.estimator.last_estimate_s,
+                     "rc_resp_period_score": self.respiratory.estimator.score}
+        return ControlOutput(tau_body_nm=tau, b_sp_w_t=None, info=info)
 
 
-__all__ = ["AdaptiveRepetitiveController", "PhaseLearner"]
+__all__ = ["AdaptiveRepetitiveController", "PhaseLearner", "RhythmChannel", "RhythmLearning"]

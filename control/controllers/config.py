@@ -9,9 +9,9 @@ repeated here so that ``control.config`` can import this module without an impor
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import AfterValidator, Field
 
 from control.controllers.period_estimator import PeriodEstimateConfig
 from control.schema import StrictModel
@@ -30,6 +30,35 @@ class AttitudeConfig(StrictModel):
     kd_nms_per_rad: float | None = Field(None, ge=0.0)
 
 
+def _odd_window(v: int | None) -> int | None:
+    if v is not None and v % 2 == 0:
+        raise ValueError("the Q-filter window must be odd (a centred moving average)")
+    return v
+
+
+OddWindow = Annotated[int | None, AfterValidator(_odd_window)]
+
+
+def _respiratory_estimate() -> PeriodEstimateConfig:
+    # breathing at 8–24 /min (periods 2.5–7.5 s): a window of 20 s (≥ 2 of the longest), the
+    # band its first two harmonics and below the resting heart rate
+    return PeriodEstimateConfig(period_min_s=2.5, period_max_s=7.5, band_hz=(0.12, 0.9), window_s=20.0,
+                                update_s=0.5)
+
+
+class RespiratoryConfig(StrictModel):
+    """``controllers.repetitive.respiratory``: a second learner over the respiratory period,
+    also estimated from the measured motion, beside the cardiac one (``period_source:
+    estimated`` only; ``control.controllers.learning_loop``).  ``gain`` (× k_p) and ``window``
+    (of the Q-filter, applied twice) ``None``: designed on the loop the cardiac learner closes;
+    the lead is the cardiac learner's."""
+
+    enabled: bool = True
+    gain: float | None = Field(None, ge=0.0, le=100.0)
+    window: OddWindow = Field(None, ge=1, le=401)
+    estimate: PeriodEstimateConfig = Field(default_factory=_respiratory_estimate)
+
+
 class RepetitiveConfig(StrictModel):
     """Repetitive control with phase lead and Q-filter (paper Sec. Repetitive Control).
 
@@ -43,16 +72,10 @@ class RepetitiveConfig(StrictModel):
     enabled: bool = True
     gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
-    window: int | None = Field(None, ge=1, le=101)
+    window: OddWindow = Field(None, ge=1, le=101)
     period_source: Literal["reference", "estimated"] = "reference"
     estimate: PeriodEstimateConfig = PeriodEstimateConfig()
-
-    @field_validator("window")
-    @classmethod
-    def _odd(cls, v: int | None) -> int | None:
-        if v is not None and v % 2 == 0:
-            raise ValueError("the Q-filter window must be odd (a centred moving average)")
-        return v
+    respiratory: RespiratoryConfig = RespiratoryConfig()
 
 
 class FieldAlignmentConfig(StrictModel):
