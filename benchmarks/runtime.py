@@ -109,19 +109,40 @@ def _realtime(overlays, pose_source: str, seconds: float) -> dict:
 
 
 def _trial_speed(overlays, pose_source: str, duration_s: float) -> dict:
-    """``emns trial run`` of a ``duration_s`` trial: wall time incl. start-up, x real time."""
-    from control.trials import TrialSpec, run_trial
+    """``emns trial run`` of a ``duration_s`` trial in its own process: wall time incl. the
+    interpreter's start and imports, x real time, and where it goes (``phases_s``: interpreter
+    and imports, start-up (config, twin, controller design, recorder), the loop, the outputs
+    (metrics, recording, CSV, figure); ``per_period_us``: the loop's wall time per period and
+    its sections' p50, the floor a Python loop of these pieces sets)."""
+    import json
+    import subprocess
+    import sys
+
+    from control.trials import TrialSpec
 
     spec = TrialSpec(name=f"speed_{pose_source}", controller="attitude", duration_s=duration_s,
                      pose_source=pose_source, tip_distance_m=0.437,
                      reference={"axis": "alpha", "amplitude_deg": 5.0, "frequency_hz": 0.75})
     with tempfile.TemporaryDirectory(prefix="emns-bench-trial-") as tmp:
+        spec_path = os.path.join(tmp, "spec.json")
+        with open(spec_path, "w") as fh:
+            fh.write(spec.model_dump_json())
+        cmd = [sys.executable, "-m", "server.cli", "trial", "run", spec_path, "--out", os.path.join(tmp, "out")]
+        for ov in overlays or []:
+            cmd += ["--config", str(ov)]
         t0 = time.perf_counter()
-        res = run_trial(spec, overlays, tmp)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, check=True)
         wall = time.perf_counter() - t0
-    step = res["metrics"]["loop"]["compute_ms"]
+        with open(os.path.join(tmp, "out", "metrics.json")) as fh:
+            loop = json.load(fh)["loop"]
+    out = proc.stdout
+    timing = json.loads(out[out.index("{"):out.rindex("}") + 1])["timing_s"]
+    periods = max(int(loop["periods"]), 1)
+    phases = {"interpreter_and_imports": round(wall - sum(timing.values()), 3), **timing}
+    per_period = {"loop_wall": round(timing["loop"] / periods * 1e6, 1),
+                  **{k: v["p50"] for k, v in loop["sections_us"].items()}}
     return {"duration_s": duration_s, "wall_s": round(wall, 3), "x_realtime": round(duration_s / wall, 2),
-            "step_ms": step}
+            "step_ms": loop["compute_ms"], "phases_s": phases, "per_period_us": per_period}
 
 
 def _verdict(ok: bool) -> str:
@@ -158,6 +179,9 @@ def summary(out: dict[str, Any]) -> list[str]:
         tx = t["trial_speed_x_realtime"][ps]
         lines.append(f"[{ps}] emns trial run {s['duration_s']:g} s: {s['wall_s']:.2f} s wall incl. start-up ="
                      f" {s['x_realtime']:.1f}x real time (target ≥ {tx:g}x: {_verdict(s['x_realtime'] >= tx)})")
+        ph = ", ".join(f"{k} {v:.2f}" for k, v in s["phases_s"].items())
+        pp = ", ".join(f"{k} {v:.0f}" for k, v in s["per_period_us"].items())
+        lines.append(f"[{ps}] where it goes (s): {ph}; per period (µs, p50 of the sections): {pp}")
     return lines
 
 

@@ -349,12 +349,16 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
               progress=None, cancel: threading.Event | None = None, cfg: Config | None = None,
               keep_rows: bool = False) -> dict:
     """Run a trial on a fresh batch twin (as fast as possible); returns its result (metrics, paths,
-    and with ``keep_rows`` the per-period rows)."""
+    ``timing_s``: wall time of start-up, the loop and the outputs, and with ``keep_rows`` the
+    per-period rows)."""
+    import time
+
     from control.foxglove_messages import SceneStatic
     from control.recording import McapRecorder
     from control.runners import BatchRunner
     from control.runtime import build_runtime
 
+    t0 = time.perf_counter()
     if cfg is None:
         cfg = spec_config(spec, cfg_overlays)
     rt = build_runtime(cfg, seed=spec.seed, realtime=False, preset=spec.environment)
@@ -370,12 +374,16 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
         recorder.write("/events", {"kind": "trial_start", "message": spec.name,
                                    "data": json.loads(spec.model_dump_json())})
     driver = TrialDriver(spec, None, recorder)
+    timing = {"start_up": 0.0, "loop": 0.0, "outputs": 0.0}
     try:
         rt.start_trial(driver)
         runner = BatchRunner(rt)
         # settle one period for the first pose, then the trial's duration
         n = round(spec.duration_s / rt.period_s) + 2
+        t1 = time.perf_counter()
+        timing["start_up"] = t1 - t0
         runner.run(n, progress=progress, cancel=cancel)
+        timing["loop"] = time.perf_counter() - t1
         if cancel is not None and cancel.is_set() and driver.state == "running":
             rt.cancel_trial()
             raise TrialCancelled(spec.name)
@@ -390,6 +398,9 @@ def run_trial(spec: TrialSpec, cfg_overlays: list | None = None, out_dir: Path |
         rt.close()
     if out_dir is not None:
         driver.result["paths"] = write_outputs(out_dir, spec, driver.rows, driver.result["metrics"])
+    # metrics, the recording closed, files and figure written
+    timing["outputs"] = time.perf_counter() - t0 - timing["start_up"] - timing["loop"]
+    driver.result["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
     if keep_rows:
         driver.result["rows"] = driver.rows
     return driver.result

@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {k: m[k] for k in ("rmse_deg", "max_abs_current_a", "mean_current_norm_a", "constraint_active_fraction",
                                  "torque_residual_rel_median_active", "clip_residual_rel_median_active",
                                  "pinv_violation_fraction")}
+    summary["timing_s"] = result["timing_s"]   # start-up, loop, outputs (wall, s)
     print(json.dumps(summary, indent=2))
     print(f"wrote {args.out}/metrics.json, timeseries.csv, figure.png, recording.mcap")
     return 0
