@@ -20,6 +20,12 @@ from control.fluoroscopy.config import FluoroscopyConfig
 from control.frames import RigidTransform
 from control.tracking.camera_model import PinholeCamera
 
+SUPERSAMPLE = 4
+"""Sub-rays per pixel side: a pixel integrates over its area.  The magnet is ~3 px wide on the
+detector; 2 × 2 point samples of its sharp-edged profile alias into the image (the lines it
+draws shift by up to ~0.05 px with their sub-pixel phase, a ~0.2° tilt of the reconstructed axis
+that the scene does not have), 4 × 4 leave < 0.01° (tests/control/fluoroscopy/test_pose.py)."""
+
 
 @dataclass(frozen=True)
 class Roi:
@@ -114,7 +120,7 @@ def sphere_path(o: np.ndarray, d: np.ndarray, centre: np.ndarray, radius: float)
 
 
 def line_integral(cfg: FluoroscopyConfig, cam: PinholeCamera, world_from_carm: RigidTransform, scene: Scene,
-                  roi: Roi, ss: int = 2) -> np.ndarray:
+                  roi: Roi, ss: int = SUPERSAMPLE) -> np.ndarray:
     """Σ μ L per sub-pixel ray (ss·size, ss·size), dimensionless.  Each object is traced only on
     the rays of its projected bounding box (the rest of the ROI sees nothing of it)."""
     to_c = world_from_carm.inverse()
@@ -152,12 +158,22 @@ def line_integral(cfg: FluoroscopyConfig, cam: PinholeCamera, world_from_carm: R
     return total
 
 
+def pixel_transmission(mu_l: np.ndarray, size: int, ss: int) -> np.ndarray:
+    """Each pixel's mean transmission over its ``ss × ss`` sub-rays, ``mean exp(−μL)`` (size, size):
+    the detector integrates the photons over the pixel's area.  Only the rays that cross an
+    object are exponentiated (the rest transmit 1)."""
+    idx = np.flatnonzero(mu_l)
+    rows, cols = np.divmod(idx, size * ss)
+    pix = (rows // ss) * size + cols // ss
+    absorbed = np.bincount(pix, weights=-np.expm1(-mu_l.ravel()[idx]), minlength=size * size)
+    return (1.0 - absorbed / (ss * ss)).reshape(size, size)
+
+
 def render(cfg: FluoroscopyConfig, cam: PinholeCamera, world_from_carm: RigidTransform, scene: Scene, roi: Roi,
-           rng: np.random.Generator | None, ss: int = 2) -> np.ndarray:
+           rng: np.random.Generator | None, ss: int = SUPERSAMPLE) -> np.ndarray:
     """Log-attenuation image (size, size) of ``roi``: ``−ln(N / N_open)`` of Poisson counts N
     (``rng=None``: the noise-free expectation)."""
-    mu_l = line_integral(cfg, cam, world_from_carm, scene, roi, ss)
-    trans = np.exp(-mu_l).reshape(roi.size, ss, roi.size, ss).mean(axis=(1, 3))
+    trans = pixel_transmission(line_integral(cfg, cam, world_from_carm, scene, roi, ss), roi.size, ss)
     n_open = open_counts(cfg)
     expected = n_open * trans
     if rng is None:
@@ -174,5 +190,5 @@ def roi_around(cam: PinholeCamera, p_c: np.ndarray, size: int) -> Roi:
     return Roi(u0, v0, size)
 
 
-__all__ = ["Roi", "Scene", "cylinder_path", "line_integral", "open_counts", "pixel_rays", "render", "roi_around",
-           "sphere_path"]
+__all__ = ["SUPERSAMPLE", "Roi", "Scene", "cylinder_path", "line_integral", "open_counts", "pixel_rays",
+           "pixel_transmission", "render", "roi_around", "sphere_path"]

@@ -22,7 +22,7 @@ import numpy as np
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
 from control.fluoroscopy.reconstruct import FluoroPose, Registration, reconstruct, register_from_exposure
-from control.fluoroscopy.render import Roi, Scene, render, roi_around
+from control.fluoroscopy.render import SUPERSAMPLE, Roi, Scene, render, roi_around
 from control.frames import RigidTransform
 from control.pose_source import PoseMeasurement, PoseSource
 
@@ -84,7 +84,7 @@ class FluoroscopyPoseSource(PoseSource):
             rois = tuple(roi_around(cam, self._last_p_c, self.cfg.roi_px) for cam in self.cams)
         else:
             rois = tuple(Roi(0, 0, cam.width) for cam in self.cams)
-        ss = 2 if self._last_p_c is not None else 1   # the whole-detector search is coarser
+        ss = SUPERSAMPLE if self._last_p_c is not None else 1   # the whole-detector search is coarser
         images = tuple(render(self.cfg, cam, self.true_world_from_carm, scene, roi, self._rng, ss)
                        for cam, roi in zip(self.cams, rois, strict=True))
         forward_w = self.twin.world_from_holder.rotation[:, 2]

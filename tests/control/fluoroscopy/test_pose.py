@@ -12,7 +12,10 @@ from control.config import ConfigError, config_from_dict, load_config_dict
 from control.fluoroscopy.accuracy import pose_errors
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
-from control.fluoroscopy.reconstruct import register_from_exposure
+from control.fluoroscopy.reconstruct import fit_axis_profile, reconstruct, register_from_exposure, segment_magnet
+from control.fluoroscopy.render import Scene, render, roi_around
+from control.frames import RigidTransform
+from control.tracking.triangulation import triangulate_axis
 
 
 def test_registration_recovers_the_carm_placement() -> None:
@@ -74,3 +77,68 @@ def test_pose_source_delivers_on_the_frame_grid_after_its_latency() -> None:
         k = round(m.t_capture_s * fl.frame_rate_hz)
         assert m.t_capture_s == pytest.approx(k / fl.frame_rate_hz)
         assert fl.latency_s - 1e-9 <= t_rx - m.t_capture_s < fl.latency_s + 0.0101   # next period after
+
+
+def _axis_w(alpha_deg: float, beta_deg: float) -> np.ndarray:
+    """A magnet direction near W's x (the holder axis of the default set-up): α about z_W, β about y_W."""
+    a, b = np.radians(alpha_deg), np.radians(beta_deg)
+    return np.array([np.cos(b) * np.cos(a), np.cos(b) * np.sin(a), np.sin(b)])
+
+
+@pytest.mark.parametrize("alpha_deg", [-10.0, 0.0, 10.0])
+def test_known_poses_are_recovered_without_noise(alpha_deg: float) -> None:
+    """The oracle: a known pose rendered noise-free (magnet and the wire behind it, the C-arm at a
+    perturbed placement that the beads register) comes back to ≪ 0.1° over the workspace's angles;
+    the thresholded region's moments alone are off by up to ~0.4° (the test can fail)."""
+    cfg = FluoroscopyConfig()
+    cams = biplane(cfg)
+    rng = np.random.default_rng(3)
+    truth = perturbed_placement(cfg, rng)
+    reg = register_from_exposure(cfg, cams, truth, None)
+    iso = np.asarray(cfg.isocentre_w_m)
+    worst_fit = worst_blob = 0.0
+    for beta_deg in (-10.0, -5.0, 0.0, 5.0, 10.0):
+        n = _axis_w(alpha_deg, beta_deg)
+        p = iso + np.array([-0.003, 0.002, -0.004])
+        back = p - 0.0045 * n
+        scene = Scene(p, n, 0.009, 0.0006, np.array([back, back - 0.012 * n, back - 0.04 * n + [0, 0.004, 0]]),
+                      np.zeros((0, 3)))
+        to_c = reg.world_from_carm.inverse()
+        rois = tuple(roi_around(cam, to_c.apply(p), cfg.roi_px) for cam in cams)
+        imgs = tuple(render(cfg, cam, truth, scene, roi, None) for cam, roi in zip(cams, rois, strict=True))
+        fp = reconstruct(cams, imgs, rois, reg, cfg.magnet_threshold, 0.009, np.array([1.0, 0.0, 0.0]))
+        assert fp.valid
+        worst_fit = max(worst_fit, float(np.degrees(np.arccos(np.clip(fp.n_w @ n, -1.0, 1.0)))))
+        assert np.linalg.norm(fp.p_w_m - p) < 0.2e-3
+        blobs = [segment_magnet(img, roi, cfg.magnet_threshold)[0] for img, roi in zip(imgs, rois, strict=True)]
+        est = triangulate_axis(cams[0], cams[1], blobs[0], blobs[1], 0.009)
+        n_blob = reg.world_from_carm.apply_vector(est.n_h)
+        worst_blob = max(worst_blob, float(np.degrees(np.arccos(min(abs(float(n_blob @ n)), 1.0)))))
+    assert worst_fit < 0.03, worst_fit
+    assert worst_blob > 2 * worst_fit
+
+
+def test_profile_fit_has_no_pixel_locking() -> None:
+    """A magnet whose lateral image lies ~0.5° off a pixel column, moved by quarter pixels: the
+    fitted image axis stays on the true projected axis (the two projected endpoints: a closed
+    form of the geometry) whatever the sub-pixel phase; the tapered centroid line is not enough."""
+    cfg = FluoroscopyConfig()
+    cam = biplane(cfg)[1]
+    iso = np.asarray(cfg.isocentre_w_m)
+    n = np.array([1.0, np.radians(0.4), 0.0])
+    n /= np.linalg.norm(n)
+    errs = []
+    for dy in np.linspace(0.0, 0.2e-3, 5):                   # ~1 px at the detector over the sweep
+        p = iso + np.array([0.0, dy, 0.0])
+        ends = cam.project(np.array([p - 0.0045 * n, p + 0.0045 * n]))
+        true_dir = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+        roi = roi_around(cam, p, cfg.roi_px)
+        img = render(cfg, cam, RigidTransform.identity(), Scene(p, n, 0.009, 0.0006, np.zeros((0, 3)),
+                                                                  np.zeros((0, 3))), roi, None)
+        blob, _ = segment_magnet(img, roi, cfg.magnet_threshold)
+        fit = fit_axis_profile(img, roi, blob)
+        errs.append([abs(float(np.degrees(np.arcsin(true_dir[0] * b.axis[1] - true_dir[1] * b.axis[0]))))
+                     for b in (blob, fit)])
+    errs = np.array(errs)
+    assert errs[:, 1].max() < 0.01, errs
+    assert errs[:, 0].max() > 0.03, errs
