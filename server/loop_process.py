@@ -21,12 +21,11 @@ The loop process asks for real-time scheduling (``server.loop_priority``: SCHED_
 nice −10) before it starts any thread, so all its threads (loop, command pipe, replies) run
 above the web server and other load and no lower-priority thread can hold the GIL the loop
 waits for; OpenCV runs single-threaded in it and the GIL switch interval is 1 ms.  With at
-least three usable CPUs the loop process is pinned to the last one (``pin_to_spare_cpu``).
+least three usable CPUs the loop process is pinned to the last one (``server.loop_setup``).
 The real-time runner keeps the garbage collector out of the period (``control.runners``:
 ``gc.freeze`` after start-up, collections only in slack time).
 The loop process (and every batch-trial worker) starts with single-threaded BLAS
-(``OPENBLAS_NUM_THREADS=1`` etc.): the loop's matrices are tiny, and a BLAS thread pool on a
-loaded machine turns a 4×4 ``expm`` from 0.2 ms into 10–20 ms (threads spinning for cores).
+(``server.loop_setup.single_threaded_blas``).
 
 If the loop process dies, the pipes hit EOF, every pending call fails with "loop process
 died", ``LoopProcess.alive`` turns false, and the server reports it; the twin lives in the
@@ -52,31 +51,12 @@ from concurrent.futures import Future
 from typing import TYPE_CHECKING, Any
 
 from server.frame_ring import FrameRing
+from server.loop_setup import realtime_setup, single_threaded_blas
 
 if TYPE_CHECKING:
     from control.telemetry import TelemetryFrame
 
 log = logging.getLogger("emns.loop")
-
-BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def single_threaded_blas() -> Any:
-    """Environment for spawning a child process whose numpy/scipy use one BLAS thread
-    (variables already set by the user are kept)."""
-    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARS}
-    for k in BLAS_THREAD_VARS:
-        os.environ.setdefault(k, "1")
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
 
 class LoopDiedError(RuntimeError):
     """The loop process is not running (died or not started)."""
@@ -111,50 +91,6 @@ def fault_knobs_of(rt: Any) -> Any:
         if obj is not None and hasattr(obj, "set") and hasattr(obj, "clear"):
             return obj
     return None
-
-
-def pin_to_spare_cpu(min_cpus: int = 3) -> str:
-    """Pin the calling (loop) process to the last CPU it may use when it may use at least
-    ``min_cpus`` (one for the loop, the rest for the server and everything else); returns a
-    note for the scheduling report ("" when not pinned: on 2 cores the loop is better off free
-    to run on whichever core is idle, above the rest by its priority)."""
-    if not hasattr(os, "sched_getaffinity"):
-        return ""
-    cpus = sorted(os.sched_getaffinity(0))
-    if len(cpus) < min_cpus:
-        return ""
-    try:
-        os.sched_setaffinity(0, {cpus[-1]})
-    except OSError as exc:
-        return f", not pinned ({exc})"
-    return f", pinned to CPU {cpus[-1]}"
-
-
-def realtime_setup(priority: str, rt_priority: int) -> str:
-    """Scheduling for the calling (loop) process; returns what was applied.  Threads started
-    afterwards inherit it (Linux)."""
-    import sys
-
-    sys.setswitchinterval(0.001)
-    with contextlib.suppress(ImportError):
-        import cv2
-
-        cv2.setNumThreads(1)
-    pinned = pin_to_spare_cpu()
-    if priority == "normal":
-        return "normal" + pinned
-    why = "asked for"
-    if priority == "realtime":
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-            return f"SCHED_FIFO {rt_priority}{pinned}"
-        except (OSError, AttributeError) as exc:
-            why = f"SCHED_FIFO refused: {exc}"
-    try:
-        os.nice(-10)
-        return f"nice -10 ({why}){pinned}"
-    except OSError as exc:
-        return f"normal ({why}; nice refused: {exc}){pinned}"
 
 
 def rows_to_columns(rows: list[dict]) -> dict[str, list]:

@@ -166,7 +166,7 @@ class TrialManager:
         q = self._ctx.Queue()
         proc = self._ctx.Process(target=_batch_main, name=f"emns-trial-{tid}", daemon=True,
                                  args=(rec["spec"], self.cfg_dict, str(out_dir), q, cancel, os.getpid()))
-        from server.loop_process import single_threaded_blas
+        from server.loop_setup import single_threaded_blas
 
         with single_threaded_blas():
             proc.start()
