@@ -7,7 +7,9 @@ The magnet's silhouette is the projection of a cylinder = projected axis segment
 disc: a band of half-width ``f r / depth`` (tapered along the segment) closed by elliptical caps
 whose along-axis semi-axis is ``r |d · view ray|``; anti-aliased through a signed distance
 evaluated only in a window around the magnet, composited into a full-size frame drawn from a
-bank of precomputed noisy backgrounds (fresh noise is drawn inside the window every frame).
+bank of precomputed noisy backgrounds (fresh noise inside the magnet's window every frame: a
+slice at a random offset of a pool of i.i.d. standard normals drawn once, ``NOISE_POOL``; drawing
+~14 k normals per view per frame cost ~40 % of a window render).
 
 ``TwinStereoCamera`` is the registered ``cameras`` driver ``twin``: frame k is captured at
 ``k / rate_hz + phase_s`` (mid-exposure; the twin triggers its cameras ``latency_s`` ahead of
@@ -41,6 +43,7 @@ from control.twin.faults import FaultKnobs
 from control.twin.optics import apparent_segment, perturbed_calibration
 
 PoseSource = Callable[[float], tuple[np.ndarray, np.ndarray]]
+NOISE_POOL = 1 << 21   # standard normals (8 MB float32) the magnet windows' fresh noise is sliced from
 
 
 @dataclass(frozen=True)
@@ -164,6 +167,7 @@ class StereoRenderer:
                 frames.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
             self._bank.append(frames)
         self._mean = [_mean_u8(b) for b in self._bank]
+        self._pool = np.random.default_rng([self.seed, 1 << 29]).standard_normal(NOISE_POOL, dtype=np.float32)
 
     def background(self) -> tuple[np.ndarray, np.ndarray]:
         """Empty reference pair: the mean of the bank's empty frames (as averaged at start-up)."""
@@ -227,7 +231,7 @@ class StereoRenderer:
         x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
         if x1 - x0 <= 0 or y1 - y0 <= 0:
             return None
-        noise = rng.standard_normal((y1 - y0, x1 - x0), dtype=np.float32)
+        noise = self._fresh_noise(rng, y1 - y0, x1 - x0)
         # The part of the magnet's window on the canvas.
         cx0, cy0 = max(x0, ox), max(y0, oy)
         cx1, cy1 = min(x1, ox + img.shape[1]), min(y1, oy + img.shape[0])
@@ -242,6 +246,17 @@ class StereoRenderer:
             noisy = level + _sigma(level, cfg) * noise[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
             img[cy0 - oy:cy1 - oy, cx0 - ox:cx1 - ox] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         return x0, y0, x1 - x0, y1 - y0
+
+    def _fresh_noise(self, rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+        """(h, w) i.i.d. standard normals (float32) for one frame's window: a slice of the pool at
+        a random offset (a fresh draw for a window larger than a quarter of the pool).  Two frames
+        share a pixel's noise only at the same offset (chance h w / NOISE_POOL per pair of frames,
+        the rest of a partial overlap is shifted)."""
+        m = h * w
+        if 4 * m > NOISE_POOL:
+            return rng.standard_normal((h, w), dtype=np.float32)
+        off = int(rng.integers(0, NOISE_POOL - m + 1))
+        return self._pool[off:off + m].reshape(h, w)
 
     def _artefacts(self, img: np.ndarray, ox: int, oy: int, cam: PinholeCamera,
                    roi: tuple[int, int, int, int] | None, rng: np.random.Generator) -> None:
