@@ -7,7 +7,7 @@ frame H, metres and pixels.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -30,6 +30,15 @@ class PinholeCamera:
     dist: np.ndarray       # (4|5|8,)
     R: np.ndarray          # (3, 3) holder → camera
     t: np.ndarray          # (3,) m
+    # (k1, k2, p1, p2, k3, k4, k5, k6, fx, skew, cx, fy, cy) as floats, once (K and dist are not changed in place)
+    _coef: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        k = np.zeros(8)
+        k[: self.dist.size] = self.dist
+        kk = self.K
+        object.__setattr__(self, "_coef", (*(float(v) for v in k), float(kk[0, 0]), float(kk[0, 1]),
+                                           float(kk[0, 2]), float(kk[1, 1]), float(kk[1, 2])))
 
     @staticmethod
     def from_config(c: CameraCalibration) -> PinholeCamera:
@@ -61,16 +70,16 @@ class PinholeCamera:
 
     def distort_normalised(self, xy: np.ndarray) -> np.ndarray:
         """Normalised undistorted coordinates (N, 2) → distorted pixels (N, 2)."""
-        k = np.zeros(8)
-        k[: self.dist.size] = self.dist
-        k1, k2, p1, p2, k3, k4, k5, k6 = k
+        k1, k2, p1, p2, k3, k4, k5, k6, fx, sk, cx, fy, cy = self._coef
         x, y = xy[:, 0], xy[:, 1]
         r2 = x * x + y * y
         radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
         xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        kk = self.K
-        return np.column_stack([kk[0, 0] * xd + kk[0, 1] * yd + kk[0, 2], kk[1, 1] * yd + kk[1, 2]])
+        out = np.empty((xy.shape[0], 2))
+        out[:, 0] = fx * xd + sk * yd + cx
+        out[:, 1] = fy * yd + cy
+        return out
 
     def undistort(self, uv_px: np.ndarray) -> np.ndarray:
         """Distorted pixels (N, 2) → normalised image coordinates (N, 2) (``x/z, y/z``)."""
