@@ -46,6 +46,8 @@ class LoopState:
     advancer_cmd_mm_s: float = 0.0
     headroom: HeadroomTelemetry | None = None
     """The newest torque headroom (``HeadroomTelemetry``), recomputed at 20 Hz."""
+    headroom_due: tuple | None = None
+    """A headroom to compute after the period (``control.runtime_frame.headroom_due``)."""
 
     def __post_init__(self) -> None:
         self.currents_cmd_a = np.zeros(self.n_coils)

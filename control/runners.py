@@ -4,7 +4,9 @@ The real-time runner keeps Python's garbage collector out of the period: at star
 collects and freezes everything built so far (``gc.freeze``: the runtime, models, caches are
 never scanned again), disables automatic collection, and runs a young-generation collection
 only in slack time — after a period's work, when the next deadline is at least
-``gc_slack_s`` away — every ``gc_every`` periods (a full one every ``gc_full_every``).
+``gc_slack_s`` away — every ``gc_every`` periods (a full one every ``gc_full_every``).  The work a
+period leaves for after its frame (``Runtime.slack_work``: the 20 Hz torque headroom, 36 LPs)
+runs there too; without the slack the next ``step`` does it first.
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ class RealTimeRunner:
                 k = k_next
             if self.on_frame is not None:
                 self.on_frame(frame)
+            if t0 + k * T - clock.now() >= self.gc_slack_s:
+                rt.slack_work()   # else the next step does it first (counted in its compute)
             if self.manage_gc and self.periods % self.gc_every == 0:
                 self._collect_in_slack(clock.now(), t0 + k * T)
 
@@ -124,6 +128,7 @@ class BatchRunner:
             clock.sleep_until(t0 + k * T)
             w0 = perf()
             frame = rt.step()
+            rt.slack_work()   # the headroom the period left: in its compute time, as in one period
             self.compute_ms.append((perf() - w0) * 1e3)
             if on_frame is not None:
                 on_frame(frame)

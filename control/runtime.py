@@ -59,7 +59,7 @@ from control.messages import (
     parse_command,
 )
 from control.pose_track import PoseTrack
-from control.runtime_frame import build_frame_body
+from control.runtime_frame import build_frame_body, headroom_due
 from control.safety import Supervisor
 from control.schema import format_validation_error
 from control.telemetry import TelemetryFrame, TimingTelemetry
@@ -248,6 +248,7 @@ class Runtime:
     def step(self, period_error_s: float | None = None) -> TelemetryFrame:
         """Run one control period and return its telemetry frame (``period_error_s``: how late
         the runner started it, reported in the frame)."""
+        headroom_due(self)   # left by the previous period when its runner had no slack for it
         tm = self.timer
         tm.start()
         t = self.clock.now()
@@ -268,6 +269,11 @@ class Runtime:
         with tm.section("telemetry"):
             body = build_frame_body(self, t, rd, tr, es, ct, al, sf, wr)
         return self._close_period(body, period_error_s)
+
+    def slack_work(self) -> bool:
+        """Work a period leaves for after its frame (the headroom, ``control.runtime_frame``):
+        the runners call it in slack time; ``step`` does it first otherwise.  True if it did any."""
+        return headroom_due(self)
 
     def _read(self, t: float) -> Reading:
         """Commands queued since the last period, the trial's schedule, then the devices."""

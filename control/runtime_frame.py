@@ -69,24 +69,38 @@ def _sig(v: list[float], digits: int = 6) -> tuple[float, ...]:
 
 def _headroom(rt: Runtime, t: float, es: Estimate, al: Allocation, i_cmd: np.ndarray,
               limit_a: float) -> HeadroomTelemetry | None:
-    """The newest torque headroom, recomputed at HEADROOM_RATE_HZ after the coils are written
-    (off the command's path) and carried by every frame in between (a client that sees only
-    some frames still sees it at the full rate); None without a pose."""
+    """The newest torque headroom, carried by every frame (a client that sees only some frames
+    still sees it at the full rate); None without a pose.  At HEADROOM_RATE_HZ this period's
+    pose, Λ and written currents are kept for ``headroom_due``, which the runner calls after the
+    period in slack time (the 36 LPs cost ~250 µs: they were the telemetry section's p99), else
+    the next ``step`` before its sections; the frame after carries it."""
     lp = rt.loop
     if not es.have_pose:
-        lp.headroom = None
-    elif lp.headroom is None or t - lp.headroom.t_s >= 1.0 / HEADROOM_RATE_HZ - 0.5 * rt.period_s:
-        r_wb = body_rotation(es.alpha_rad, es.beta_rad, rt.pose.r_wh)
-        lam = al.lam
-        if lam is None:  # idle: the allocate section did not evaluate the model; the operator still sees it
-            w2m, tip = rt.cfg.mpem_to_world.inverse(), rt.cfg.tip
-            a_mat = rt.actuation.actuation_matrix(w2m.apply(es.p_w_m))
-            lam = allocation_from_actuation(a_mat, w2m.apply_vector(es.n_w), tip.m_abs_am2, tip.lever_m)
-        hr = headroom_at_pose(lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
-        lp.headroom = HeadroomTelemetry(t, tuple(tuple(round(x, 6) for x in d) for d in hr.directions.tolist()),
-                                        _sig(hr.torque_max_nm.tolist()), _sig(hr.torque_max_pinv_nm.tolist()),
-                                        tuple(round(x, 4) for x in hr.coil_margin_a.tolist()))
+        lp.headroom = lp.headroom_due = None
+    elif lp.headroom_due is None and (lp.headroom is None or
+                                      t - lp.headroom.t_s >= 1.0 / HEADROOM_RATE_HZ - 0.5 * rt.period_s):
+        lp.headroom_due = (t, es.alpha_rad, es.beta_rad, es.p_w_m, es.n_w, al.lam, i_cmd.copy(), limit_a)
     return lp.headroom
+
+
+def headroom_due(rt: Runtime) -> bool:
+    """Compute the headroom a period left due (at its pose and written currents); False if none."""
+    lp = rt.loop
+    due = lp.headroom_due
+    if due is None:
+        return False
+    lp.headroom_due = None
+    t, alpha, beta, p_w_m, n_w, lam, i_cmd, limit_a = due
+    r_wb = body_rotation(alpha, beta, rt.pose.r_wh)
+    if lam is None:  # idle: the allocate section did not evaluate the model; the operator still sees it
+        w2m, tip = rt.cfg.mpem_to_world.inverse(), rt.cfg.tip
+        a_mat = rt.actuation.actuation_matrix(w2m.apply(p_w_m))
+        lam = allocation_from_actuation(a_mat, w2m.apply_vector(n_w), tip.m_abs_am2, tip.lever_m)
+    hr = headroom_at_pose(lam, r_wb, rt.cfg.mpem_to_world.rotation, limit_a, i_cmd)
+    lp.headroom = HeadroomTelemetry(t, tuple(tuple(round(x, 6) for x in d) for d in hr.directions.tolist()),
+                                    _sig(hr.torque_max_nm.tolist()), _sig(hr.torque_max_pinv_nm.tolist()),
+                                    tuple(round(x, 4) for x in hr.coil_margin_a.tolist()))
+    return True
 
 
 def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate, ct: Control, al: Allocation,

@@ -167,8 +167,9 @@ def test_headroom_at_pose_in_world_frame(config: Config, navion: MpemModel, rng:
 
 def test_loop_frames_carry_the_headroom_at_20_hz(config: Config, navion: MpemModel) -> None:
     """Every frame with a pose carries the newest headroom, recomputed every 5th period at
-    100 Hz at that period's pose and written currents: against the LP at that pose (to the
-    6 significant digits the frame keeps), the margins of the written currents."""
+    100 Hz at that period's pose and written currents (after the period: the next frame carries
+    it): against the LP at that pose (to the 6 significant digits the frame keeps), the margins
+    of the written currents."""
     from tests.control.test_telemetry import _frames
 
     cfg = config
@@ -176,16 +177,18 @@ def test_loop_frames_carry_the_headroom_at_20_hz(config: Config, navion: MpemMod
     # digits (the loop's A(p) cache errs by < 0.05 %: tests/control/test_actuation_cache.py)
     frames = _frames(30, {"allocation": {"model_cache_tol_m": 0.0}})
     with_pose = [f for f in frames if f.tip.alpha_deg is not None]
-    assert len(with_pose) >= 25 and all(f.headroom is not None for f in with_pose)
-    computed = [f for f in with_pose if f.headroom.t_s == f.t_s]
+    assert len(with_pose) >= 25 and all(f.headroom is not None for f in with_pose[1:])
+    by_t = {f.t_s: f for f in frames}
+    carried = {f.headroom.t_s: f.headroom for f in with_pose[1:]}
+    computed = [by_t[t] for t in sorted(carried)]   # the frames it was computed at
     gaps = np.diff([round(f.seq) for f in computed])
     assert len(computed) >= 5 and set(gaps.tolist()) == {5}
-    for f in with_pose:  # in between, the newest one
-        assert 0.0 <= f.t_s - f.headroom.t_s < 0.05 - 1e-9
+    for f in with_pose[1:]:  # the newest one: computed one to five periods before
+        assert 0.01 - 1e-9 <= f.t_s - f.headroom.t_s <= 0.05 + 1e-9
     w2m = cfg.mpem_to_world.inverse()
     f = computed[-1]
     assert f.state == "running" and max(map(abs, f.currents.cmd_a)) > 0.1
-    hr = f.headroom
+    hr = carried[f.t_s]
     n_w = np.array(f.tip.n_w)
     lam_m = allocation_matrix(w2m.apply_vector(n_w), w2m.apply(np.array(f.tip.p_w_m)), navion,
                               cfg.tip.m_abs_am2, cfg.tip.lever_m)
