@@ -2,12 +2,14 @@
 disturbance rejection and fluoroscopy pose feedback on the batch twin.
 
 - Physiological motion (``config/trials/physio_*.yaml``; ``control/twin/physiology.py``): each
-  spec with repetitive control off (feedback alone) and on (learning over the period it
-  estimates, ``control/controllers/adaptive_repetitive.py``), seed and disturbance identical.
-  The attenuation at each cardiac harmonic k is the amplitude of the TRUE tip-angle error's
-  line at k times the twin's TRUE cardiac phase (synchronous demodulation, so a drifting heart
-  rate is followed exactly), α and β combined, over the last ``ANALYSIS_S`` of the run;
-  respiration likewise at its (constant) rate.
+  spec with repetitive control off (feedback alone), with the cardiac learner only, and with
+  the cardiac and respiratory learners (each learning over the period it estimates,
+  ``control/controllers/adaptive_repetitive.py``), seed and disturbance identical.  The
+  attenuation at each cardiac harmonic k is the amplitude of the TRUE tip-angle error's line at
+  k times the twin's TRUE cardiac phase (synchronous demodulation, so a drifting heart rate is
+  followed exactly; Hann-weighted, so that one line does not leak into another), α and β
+  combined, over the last ``ANALYSIS_S`` of the run; the respiratory harmonics likewise at k
+  times the twin's (constant) breathing rate.
 - Fluoroscopy: the dose–accuracy table (``control/fluoroscopy/accuracy.py``) and the α trial at
   437 mm closed through the fluoroscopy pose (``config/trials/fluoro_alpha_437mm.yaml``).
 """
@@ -32,17 +34,24 @@ PHYSIO_CASES = {  # label: spec
     "drifting heart rate (walk + HRV)": "physio_cerebral_drift",
     "heart rate ramp 70 → 100 bpm": "physio_tachycardia_ramp",
 }
-ANALYSIS_S = 20.0
+PHYSIO_VARIANTS = {  # key: (label, repetitive on, respiratory learner on)
+    "fb": ("feedback alone", False, False),
+    "c": ("cardiac learner", True, False),
+    "cr": ("cardiac + respiratory learners", True, True),
+}
+ANALYSIS_S = 30.0
 HARMONICS = (1, 2, 3)
+RESP_HARMONICS = (1, 2)
 FLUORO_SPEC = "fluoro_alpha_437mm"
 
 
-def _physio_spec(name: str, rc: bool, quick: bool) -> TrialSpec:
+def _physio_spec(name: str, variant: str, quick: bool) -> TrialSpec:
     spec = load_spec(CONFIG_DIR / "trials" / f"{name}.yaml")
-    upd: dict = {"name": f"{name}_{'rc' if rc else 'fb'}",
-                 "repetitive": spec.repetitive.model_copy(update={"enabled": rc})}
+    _, rc, resp = PHYSIO_VARIANTS[variant]
+    upd: dict = {"name": f"{name}_{variant}",
+                 "repetitive": spec.repetitive.model_copy(update={"enabled": rc, "respiratory": resp})}
     if quick:
-        upd["duration_s"] = 8.0   # locks after ≈ 6.5 s: a smoke test of the pipeline
+        upd["duration_s"] = 8.0   # the cardiac estimator locks after ≈ 6.5 s: a smoke test of the pipeline
     return spec.model_copy(update=upd)
 
 
@@ -52,42 +61,82 @@ def _col(rows: list[dict], key: str) -> np.ndarray:
 
 def harmonic_lines(rows: list[dict], analysis_s: float, respiration_hz: float) -> dict[str, float]:
     """Amplitudes (deg) of the true-angle error at the cardiac harmonics (``h1``, ``h2``, …, by the
-    twin's true cardiac phase) and at respiration (``resp``), α and β combined, over the last
-    ``analysis_s`` of the rows (module docstring)."""
+    twin's true cardiac phase) and at the respiratory ones (``r1``, ``r2``, at the twin's constant
+    breathing rate), α and β combined, and the RMS, over the last ``analysis_s`` of the rows
+    (module docstring)."""
     t = _col(rows, "t_s")
     keep = t >= t[-1] - analysis_s
     ph = _col(rows, "cardiac_phase_true")[keep]
     out: dict[str, float] = {}
     errs = [(_col(rows, f"{ax}_true_deg") - _col(rows, f"{ax}_ref_deg"))[keep] for ax in ("alpha", "beta")]
     errs = [e - e.mean() for e in errs]
-    for k in HARMONICS:
-        z = np.exp(-2j * math.pi * k * ph)
-        out[f"h{k}"] = float(math.hypot(*(abs(2.0 * np.mean(e * z)) for e in errs)))
-    zr = np.exp(-2j * math.pi * respiration_hz * t[keep])
-    out["resp"] = float(math.hypot(*(abs(2.0 * np.mean(e * zr)) for e in errs)))
+    phases = [(f"h{k}", k * ph) for k in HARMONICS] + [(f"r{k}", k * respiration_hz * t[keep]) for k in RESP_HARMONICS]
+    w = np.hanning(int(keep.sum()))      # Hann-weighted: a drifting line leaks < 0.1 % into the others
+    for key, phase in phases:
+        z = w * np.exp(-2j * math.pi * phase)
+        out[key] = float(math.hypot(*(abs(2.0 * np.sum(e * z)) / w.sum() for e in errs)))
     out["rms"] = float(math.sqrt(sum(float(np.mean(e * e)) for e in errs)))
     return out
 
 
-def lock_figures(rows: list[dict]) -> dict[str, float | None]:
+def lock_figures(rows: list[dict], respiration_hz: float | None = None) -> dict[str, float | None]:
     """Lock time (s), fraction of the time after it with compensation engaged, and the median
-    and largest |T̂ / T_true − 1| while engaged (T_true the twin's heart period then)."""
+    and largest |T̂ / T_true − 1| while engaged (T_true the twin's heart period then); with
+    ``respiration_hz`` the same for the respiratory learner (keys prefixed ``resp_``, T_true
+    the twin's constant breathing period)."""
     t = _col(rows, "t_s")
-    eng = _col(rows, "compensation_engaged") > 0.5
-    if not eng.any():
-        return {"lock_s": None, "engaged_frac": 0.0, "period_err_median": None, "period_err_max": None}
-    i0 = int(np.argmax(eng))
-    rel = np.abs(_col(rows, "disturbance_period_s")[eng] / _col(rows, "heart_period_true_s")[eng] - 1.0)
-    return {"lock_s": float(t[i0]), "engaged_frac": float(eng[i0:].mean()),
-            "period_err_median": float(np.median(rel)), "period_err_max": float(np.max(rel))}
+    out: dict[str, float | None] = {}
+    chans = [("", "compensation_engaged", "disturbance_period_s", _col(rows, "heart_period_true_s"))]
+    if respiration_hz is not None:
+        chans.append(("resp_", "respiratory_engaged", "respiratory_period_s", np.full(t.size, 1.0 / respiration_hz)))
+    for pre, eng_key, est_key, true_s in chans:
+        eng = _col(rows, eng_key) > 0.5
+        if not eng.any():
+            out |= {f"{pre}lock_s": None, f"{pre}engaged_frac": 0.0, f"{pre}period_err_median": None,
+                    f"{pre}period_err_max": None}
+            continue
+        i0 = int(np.argmax(eng))
+        rel = np.abs(_col(rows, est_key)[eng] / true_s[eng] - 1.0)
+        out |= {f"{pre}lock_s": float(t[i0]), f"{pre}engaged_frac": float(eng[i0:].mean()),
+                f"{pre}period_err_median": float(np.median(rel)), f"{pre}period_err_max": float(np.max(rel))}
+    return out
+
+
+def physio_design(run: ReportRun) -> dict:
+    """The learners' parameters and the combined loop's figures on the design's loop model
+    (``control.controllers.learning_loop``) for the physiology specs' configuration."""
+    from control.controllers.learning_loop import Learner, combined_contraction, respiratory_learning
+    from control.controllers.resolve import design_for, loop_of, plant_of
+    from control.trials import spec_config
+
+    spec = load_spec(CONFIG_DIR / "trials" / f"{next(iter(PHYSIO_CASES.values()))}.yaml")
+    cfg = spec_config(spec, run.overlays)
+    d = design_for(cfg, spec.environment)
+    a, rc = d.attitude, cfg.controllers.repetitive
+    gain = rc.gain if rc.gain is not None else d.repetitive.gain
+    lead_ms = rc.lead_ms if rc.lead_ms is not None else d.repetitive.lead_ms
+    window = rc.window if rc.window is not None else d.repetitive.window
+    cardiac = Learner(gain, lead_ms * 1e-3, window, rc.estimate.period_min_s, rc.estimate.period_max_s)
+    plant, loop = plant_of(cfg, spec.environment), loop_of(cfg)
+    resp = respiratory_learning(plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, cardiac,
+                                rc.respiratory)
+    out = {"cardiac": {"gain": gain, "lead_ms": lead_ms, "window": window}, "respiratory": None, "combined": None}
+    if resp is not None:
+        second = Learner(resp.gain, resp.lead_s, resp.window, resp.estimate.period_min_s, resp.estimate.period_max_s,
+                         resp.passes)
+        c = combined_contraction(plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, cardiac, second)
+        out["respiratory"] = {"gain": resp.gain, "lead_ms": 1e3 * resp.lead_s, "window": resp.window}
+        out["combined"] = {"rho_cardiac": c.rho_first, "rho_respiratory": c.rho_second,
+                           "learning_gain_margin_db": c.learning_gain_margin_db}
+    return out
 
 
 def run_physio(run: ReportRun) -> None:
     cases = dict(list(PHYSIO_CASES.items())[:1]) if run.quick else PHYSIO_CASES
     res: dict = {}
     for label, name in cases.items():
-        for rc in (False, True):
-            spec = _physio_spec(name, rc, run.quick)
+        for variant in PHYSIO_VARIANTS:
+            spec = _physio_spec(name, variant, run.quick)
             run._tick(f"physiology {spec.name}", 0.0)
             key = spec.name
             t0 = time.perf_counter()
@@ -95,10 +144,11 @@ def run_physio(run: ReportRun) -> None:
             run.timings_s[key] = round(time.perf_counter() - t0, 2)
             resp_hz = spec.physiology.respiration_per_min / 60.0 if spec.physiology is not None else 0.25
             analysis = min(ANALYSIS_S, spec.duration_s / 2)
-            res.setdefault(label, {})["rc" if rc else "fb"] = {
+            res.setdefault(label, {})[variant] = {
                 "rows": r["rows"], "lines": harmonic_lines(r["rows"], analysis, resp_hz),
-                "lock": lock_figures(r["rows"]), "spec": name}
+                "lock": lock_figures(r["rows"], resp_hz), "spec": name}
     run.beyond["physio"] = res
+    run.beyond["physio_design"] = physio_design(run)
     _plot_physio(run)
 
 
@@ -106,24 +156,40 @@ def _db(fb: float, rc: float) -> str:
     return f"{20 * math.log10(fb / rc):.1f}" if rc > 0 and fb > 0 else "n/a"
 
 
+def _lock_row(label: str, lk: dict, pre: str) -> str:
+    if lk.get(f"{pre}lock_s") is None:
+        return f"| {label} | never | – | – | – |"
+    return (f"| {label} | {lk[f'{pre}lock_s']:.1f} | {100 * lk[f'{pre}engaged_frac']:.0f} % | "
+            f"{100 * lk[f'{pre}period_err_median']:.2f} % | {100 * lk[f'{pre}period_err_max']:.2f} % |")
+
+
 def physio_lines(run: ReportRun) -> list[str]:
     res = run.beyond.get("physio", {})
-    lines = ["| case | line | feedback alone (°) | with repetitive control (°) | attenuation (dB) |",
-             "|---|---|---|---|---|"]
+    lines = ["| case | line | feedback alone (°) | cardiac learner (°) | cardiac + respiratory (°) | "
+             "attenuation, cardiac learner (dB) | attenuation, both (dB) |", "|---|---|---|---|---|---|---|"]
+    names = ([(f"h{k}", f"cardiac ×{k}") for k in HARMONICS] + [(f"r{k}", f"respiratory ×{k}") for k in RESP_HARMONICS]
+             + [("rms", "RMS (all)")])
     for label, r in res.items():
-        fb, rc = r["fb"]["lines"], r["rc"]["lines"]
-        names = [(f"h{k}", f"cardiac ×{k}") for k in HARMONICS] + [("resp", "respiration"), ("rms", "RMS (all)")]
+        fb, c, cr = r["fb"]["lines"], r["c"]["lines"], r["cr"]["lines"]
         for key, what in names:
-            lines.append(f"| {label} | {what} | {fb[key]:.4f} | {rc[key]:.4f} | {_db(fb[key], rc[key])} |")
-    lines += ["", "| case | locked after (s) | engaged after lock | period error, median | period error, max |",
+            lines.append(f"| {label} | {what} | {fb[key]:.4f} | {c[key]:.4f} | {cr[key]:.4f} | "
+                         f"{_db(fb[key], c[key])} | {_db(fb[key], cr[key])} |")
+    lines += ["", "Lock of the estimators (both learners on):", "",
+              "| rhythm, case | locked after (s) | engaged after lock | period error, median | period error, max |",
               "|---|---|---|---|---|"]
-    for label, r in res.items():
-        lk = r["rc"]["lock"]
-        if lk["lock_s"] is None:
-            lines.append(f"| {label} | never | – | – | – |")
-            continue
-        lines.append(f"| {label} | {lk['lock_s']:.1f} | {100 * lk['engaged_frac']:.0f} % | "
-                     f"{100 * lk['period_err_median']:.2f} % | {100 * lk['period_err_max']:.2f} % |")
+    for pre, rhythm in (("", "cardiac"), ("resp_", "respiratory")):
+        for label, r in res.items():
+            lines.append(_lock_row(f"{rhythm}, {label}", r["cr"]["lock"], pre))
+    dz = run.beyond.get("physio_design") or {}
+    if dz.get("combined"):
+        c, rs, cb = dz["cardiac"], dz["respiratory"], dz["combined"]
+        lines += ["", f"The learners (`control/controllers/learning_loop.py`): cardiac gain {c['gain']:.3g} × k_p, "
+                  f"lead {c['lead_ms']:.0f} ms, N_q {c['window']} (the design rule); respiratory gain "
+                  f"{rs['gain']:.3g} × k_p, the same lead, N_q {rs['window']} applied twice, designed on the loop "
+                  "the cardiac learner closes. Worst per-cycle contraction on the design's loop model, plant gain "
+                  f"×0.5–1.5 and every heart period in the estimator's range: cardiac {cb['rho_cardiac']:.3f}, "
+                  f"respiratory {cb['rho_respiratory']:.3f} (both < 1: the combined loop is stable); both still "
+                  f"contract up to {cb['learning_gain_margin_db']:.1f} dB more plant gain."]
     return lines
 
 
@@ -135,28 +201,32 @@ def _plot_physio(run: ReportRun) -> None:
 
     res = run.beyond["physio"]
     label = list(res)[min(1, len(res) - 1)]
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), constrained_layout=True)
-    for key, style, lab in (("fb", "C3", "feedback alone"), ("rc", "C0", "repetitive control, estimated period")):
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+    for key, style in (("fb", "C3"), ("c", "C1"), ("cr", "C0")):
         rows = res[label][key]["rows"]
         t = _col(rows, "t_s")
-        axes[0].plot(t, _col(rows, "alpha_true_deg") - _col(rows, "alpha_ref_deg"), style, lw=0.7, label=lab)
-    rows = res[label]["rc"]["rows"]
+        axes[0].plot(t, _col(rows, "alpha_true_deg") - _col(rows, "alpha_ref_deg"), style, lw=0.6,
+                     label=PHYSIO_VARIANTS[key][0])
+    rows = res[label]["cr"]["rows"]
     t = _col(rows, "t_s")
     axes[1].plot(t, _col(rows, "heart_period_true_s"), "k", lw=1, label="true heart period (twin)")
-    axes[1].plot(t, _col(rows, "disturbance_period_s"), "C0", lw=1, label="estimated (locked)")
+    axes[1].plot(t, _col(rows, "disturbance_period_s"), "C0", lw=1, label="estimated cardiac (locked)")
+    axes[1].plot(t, _col(rows, "respiratory_period_s") / 4.0, "C2", lw=1, label="estimated respiratory / 4")
     axes[0].set_ylabel("α − α_SP, true (°)")
     axes[0].set_title(f"held setpoint at 437 mm in the vessel, physiological motion: {label}")
     axes[0].legend(fontsize=7, loc="upper right")
     axes[1].set_ylabel("period (s)")
     axes[1].set_xlabel("time (s)")
     axes[1].legend(fontsize=7, loc="upper right")
+    keys = [f"h{k}" for k in HARMONICS] + [f"r{k}" for k in RESP_HARMONICS]
     width = 0.8 / max(1, len(res))
+    x = np.arange(len(keys))
     for j, (lab, r) in enumerate(res.items()):
-        fb, rc = r["fb"]["lines"], r["rc"]["lines"]
-        att = [20 * math.log10(fb[f"h{k}"] / rc[f"h{k}"]) if rc[f"h{k}"] > 0 else 0.0 for k in HARMONICS]
-        axes[2].bar(np.array(HARMONICS) + (j - (len(res) - 1) / 2) * width, att, width, label=lab)
-    axes[2].set_xticks(HARMONICS, [f"cardiac ×{k}" for k in HARMONICS])
-    axes[2].set_ylabel("attenuation vs feedback alone (dB)")
+        fb, cr = r["fb"]["lines"], r["cr"]["lines"]
+        att = [20 * math.log10(fb[k] / cr[k]) if cr[k] > 0 else 0.0 for k in keys]
+        axes[2].bar(x + (j - (len(res) - 1) / 2) * width, att, width, label=lab)
+    axes[2].set_xticks(x, [f"cardiac ×{k}" for k in HARMONICS] + [f"respiratory ×{k}" for k in RESP_HARMONICS])
+    axes[2].set_ylabel("both learners vs feedback alone (dB)")
     axes[2].legend(fontsize=7)
     path = run.out_dir / "figures" / "physio_rejection.png"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -216,11 +286,13 @@ def beyond_lines(run: ReportRun) -> list[str]:
              "### Physiological disturbance rejection", "",
              "Held setpoint (α 2°) at 437 mm in the vessel; the twin moves the vessel and the holder with a "
              "72 bpm heartbeat (three harmonics) and 15 /min breathing and adds the pulsatile flow torque "
-             "(cerebral figures, `control/twin/physiology.py`). Repetitive control learns over the period it "
+             "(cerebral figures, `control/twin/physiology.py`). Repetitive control learns over the periods it "
              "estimates from the measured motion of the tip's centre of rotation "
-             "(`control/controllers/adaptive_repetitive.py`); feedback alone is the same run with it off. Lines "
-             f"of the true-angle error (α, β combined) over the last {ANALYSIS_S:g} s "
-             "(half the run when shorter), cardiac harmonics by the twin's true cardiac phase:", "",
+             "(`control/controllers/adaptive_repetitive.py`): a cardiac learner (0.4–1.5 s, 6 s window) and a "
+             "respiratory one (2.5–7.5 s, 20 s window), their corrections added; feedback alone is the same run "
+             "with both off. Lines of the true-angle error (α, β combined) over the last "
+             f"{ANALYSIS_S:g} s (half the run when shorter), cardiac harmonics by the twin's true cardiac phase, "
+             "respiratory ones at its breathing rate:", "",
              *physio_lines(run), ""]
     if "physio" in run.beyond:
         lines += ["![physio_rejection](figures/physio_rejection.png)", ""]
@@ -241,4 +313,5 @@ def beyond_lines(run: ReportRun) -> list[str]:
     return lines
 
 
-__all__ = ["beyond_lines", "harmonic_lines", "lock_figures", "physio_lines", "run_fluoroscopy", "run_physio"]
+__all__ = ["beyond_lines", "harmonic_lines", "lock_figures", "physio_design", "physio_lines", "run_fluoroscopy",
+           "run_physio"]

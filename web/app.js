@@ -15,6 +15,7 @@ import { headroomBody, headroomFraction, drawHeadroom, clipToHeadroom, HOLD_AVER
 import { Haptics } from "./js/haptics.js";
 import { PadSteer, setpointReach, reachClassifier, shadeReach, REACH_TEXT } from "./js/steer.js";
 import { Timeline } from "./js/timeline.js";
+import { disturbanceText } from "./js/disturbance.js";
 import { FluoroPanel } from "./js/fluoro.js";
 import { Steer3d } from "./js/steer3d.js";
 
@@ -272,12 +273,9 @@ function renderStatus(f) {
   // who owns the currents: operator (us or someone else) | trial | nobody
   renderHolder(f.owner ?? null, S.holderName ?? null);
   setText("state-reason", state === "hold" ? (f.hold_reason || "") : "");
-  // repetitive control on an estimated period: the period it locked to and whether it compensates
-  const dp = f.controller?.disturbance_period_s;
-  setText("disturbance", Number.isFinite(dp)
-    ? `disturbance period ${dp.toFixed(3)} s (${(60 / dp).toFixed(0)} /min), compensation `
-      + (f.controller.compensation_engaged ? "engaged" : "off")
-    : "disturbance period: not locked");
+  // repetitive control on estimated periods: the cardiac and respiratory periods it locked to
+  // and whether each learner compensates
+  setText("disturbance", disturbanceText(f.controller));
   const applied = f.torque?.cmd_body_nm;
   setText("t-applied", Array.isArray(applied)
     ? `${(applied[0] * 1e6).toFixed(2)}, ${(applied[1] * 1e6).toFixed(2)}` : "—");

@@ -11,5 +11,5 @@ pose_source: twin_pose
 reference: {axis: alpha, amplitude_deg: 0.0, offset_deg: 2.0, frequency_hz: 0.75}
 repetitive: {enabled: true, period_source: estimated}
 physiology: {enabled: true, hrv_amplitude_bpm: 4.0, hrv_period_s: 12.0}
-duration_s: 40
+duration_s: 90
 seed: 1

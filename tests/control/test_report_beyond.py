@@ -13,14 +13,17 @@ from control.report_beyond import harmonic_lines, lock_figures
 
 
 def _rows(t: np.ndarray, phase: np.ndarray, a_deg: dict[int, float], resp_deg: float, period: np.ndarray,
-          est: np.ndarray, engaged: np.ndarray) -> list[dict]:
+          est: np.ndarray, engaged: np.ndarray, resp2_deg: float = 0.0, resp_est: np.ndarray | None = None
+          ) -> list[dict]:
     alpha = 2.0 + sum(a * np.sin(2 * np.pi * k * phase + 0.3 * k) for k, a in a_deg.items())
-    alpha = alpha + resp_deg * np.sin(2 * np.pi * 0.25 * t)
+    alpha = alpha + resp_deg * np.sin(2 * np.pi * 0.25 * t) + resp2_deg * np.sin(2 * np.pi * 0.5 * t + 1.0)
     beta = 0.5 * (alpha - 2.0)                                     # β carries half of it
+    resp_est = np.full(t.size, np.nan) if resp_est is None else resp_est
     return [{"t_s": float(t[i]), "alpha_true_deg": float(alpha[i]), "alpha_ref_deg": 2.0,
              "beta_true_deg": float(beta[i]), "beta_ref_deg": 0.0, "cardiac_phase_true": float(phase[i]),
              "heart_period_true_s": float(period[i]), "disturbance_period_s": float(est[i]),
-             "compensation_engaged": int(engaged[i])} for i in range(t.size)]
+             "compensation_engaged": int(engaged[i]), "respiratory_period_s": float(resp_est[i]),
+             "respiratory_engaged": int(np.isfinite(resp_est[i]))} for i in range(t.size)]
 
 
 def test_harmonic_lines_follow_a_drifting_heart_rate() -> None:
@@ -28,13 +31,14 @@ def test_harmonic_lines_follow_a_drifting_heart_rate() -> None:
     hr = 70.0 + 20.0 * t / 40.0                                    # 70 → 90 bpm
     phase = np.cumsum(hr / 60.0) * 0.01
     amps = {1: 0.1, 2: 0.04, 3: 0.02}
-    rows = _rows(t, phase, amps, 0.15, 60.0 / hr, np.full(t.size, np.nan), np.zeros(t.size))
+    rows = _rows(t, phase, amps, 0.15, 60.0 / hr, np.full(t.size, np.nan), np.zeros(t.size), resp2_deg=0.03)
     lines = harmonic_lines(rows, 20.0, 0.25)
     scale = math.hypot(1.0, 0.5)                                   # α and β combined
     for k, a in amps.items():
-        assert lines[f"h{k}"] == pytest.approx(a * scale, rel=0.02)
-    assert lines["resp"] == pytest.approx(0.15 * scale, rel=0.02)
-    rms = math.sqrt(sum(a * a / 2 for a in amps.values()) + 0.15**2 / 2) * scale
+        assert lines[f"h{k}"] == pytest.approx(a * scale, rel=5e-3)
+    assert lines["r1"] == pytest.approx(0.15 * scale, rel=5e-3)
+    assert lines["r2"] == pytest.approx(0.03 * scale, rel=5e-3)
+    rms = math.sqrt(sum(a * a / 2 for a in amps.values()) + 0.15**2 / 2 + 0.03**2 / 2) * scale
     assert lines["rms"] == pytest.approx(rms, rel=0.02)
 
 
@@ -50,6 +54,12 @@ def test_lock_figures() -> None:
     assert lk["period_err_max"] == pytest.approx(0.01, rel=0.01)
     none = lock_figures(_rows(t, t / 0.8, {1: 0.1}, 0.0, period, est, np.zeros(t.size)))
     assert none["lock_s"] is None and none["engaged_frac"] == 0.0
+    # the respiratory learner against the twin's constant breathing period (4 s at 15 /min)
+    resp_est = np.where(t >= 12.0, 4.0 * (1 - 0.02 * np.cos(t)), np.nan)
+    lk = lock_figures(_rows(t, t / 0.8, {1: 0.1}, 0.0, period, est, engaged, resp_est=resp_est), 0.25)
+    assert lk["resp_lock_s"] == pytest.approx(12.0, abs=0.011) and lk["resp_engaged_frac"] == 1.0
+    assert lk["resp_period_err_max"] == pytest.approx(0.02, rel=0.01)
+    assert lk["lock_s"] == pytest.approx(6.5, abs=0.011)
 
 
 def test_fluoroscopy_closed_loop_is_graded_against_the_stereo_run() -> None:
