@@ -47,6 +47,9 @@ def test_resolved_defaults_are_the_design(config):
     {"controllers": {"attitude": {"kp_nm_per_rad": -1.0}}},
     {"controllers": {"attitude": {"kp": 1.0}}},
     {"estimator": {"model": "magic"}},
+    {"controllers": {"repetitive": {"respiratory": {"window": 20}}}},
+    {"controllers": {"repetitive": {"respiratory": {"gain": -0.5}}}},
+    {"controllers": {"repetitive": {"respiratory": {"estimate": {"period_max_s": 12.0}}}}},   # window 20 s < 2 × 12
 ])
 def test_bad_values_name_the_key(extra):
     with pytest.raises(ConfigError) as exc:

@@ -23,7 +23,7 @@ from control.controllers.adaptive_repetitive import AdaptiveRepetitiveController
 from control.controllers.attitude import ReducedAttitudeController
 from control.controllers.base import ControlState
 from control.controllers.config import RespiratoryConfig
-from control.controllers.learning_loop import Learner, closed_by, learner_frf
+from control.controllers.learning_loop import Learner, closed_by, contraction, learner_frf
 from control.controllers.period_estimator import PeriodEstimateConfig, PeriodEstimator
 from control.frames import n_from_angles
 from tests.control.controllers.plant import AxisPlant
@@ -140,3 +140,44 @@ def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None
         learned = [k for k in got if k[0] == "c" or case == "both"]
         fb = {k: abs(1.0 / (1.0 + KP * _plant_frf(np.array([_freq(k)]), plant)[0])) * abs(d0[k]) for k in learned}
         assert all(abs(got[k]) < fb[k] / math.sqrt(10.0) for k in learned), {k: (abs(got[k]), fb[k]) for k in learned}
+
+
+def test_designed_respiratory_learner_contracts_on_a_finer_grid() -> None:
+    """The design (vessel preset at 437 mm, the designed feedback and cardiac learner) checked on
+    a grid 4× finer in frequency and 8× in heart period than the rule's: both learners contract
+    at every frequency ≥ 0.05 Hz, heart period 0.4–1.5 s and plant gain ×0.5–1.5; eight times the
+    respiratory gain does not, and the combined figures say so."""
+    from control.controllers.design import GAIN_SCALES, learning_frf
+    from control.controllers.learning_loop import SECOND_PASSES, combined_contraction, design_second_learner
+    from control.controllers.resolve import design_for, loop_of, plant_of
+    from control.trials import load_spec, spec_config
+
+    spec = load_spec("config/trials/physio_cerebral.yaml")
+    cfg = spec_config(spec)
+    d = design_for(cfg, spec.environment)
+    plant, loop, a, rc = plant_of(cfg, spec.environment), loop_of(cfg), d.attitude, d.repetitive
+    est = cfg.controllers.repetitive.estimate
+    cardiac = Learner(rc.gain, rc.lead_ms * 1e-3, rc.window, est.period_min_s, est.period_max_s)
+    resp = design_second_learner(plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, cardiac,
+                                 RESP_EST.period_min_s, RESP_EST.period_max_s)
+    second = Learner(resp.gain, resp.lead_ms * 1e-3, resp.window, RESP_EST.period_min_s, RESP_EST.period_max_s,
+                     SECOND_PASSES)
+    f = np.geomspace(0.05, 49.9, 2000)
+    t = learning_frf(f, plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model)
+    periods = np.linspace(est.period_min_s, est.period_max_s, 256)
+    for scale in GAIN_SCALES:
+        rho_c = contraction(f, scale * t, cardiac.gain * a.kp_nm_per_rad, cardiac.lead_s, cardiac.window,
+                            cardiac.period_s, loop.t_s)
+        assert rho_c.max() < 1.0
+        for chunk in np.array_split(periods, 8):
+            one = Learner(cardiac.gain, cardiac.lead_s, cardiac.window, float(chunk[0]), float(chunk[-1]))
+            t_c = closed_by(f, scale * t, a.kp_nm_per_rad, one, loop.t_s)
+            rho_r = contraction(f, t_c, second.gain * a.kp_nm_per_rad, second.lead_s, second.window,
+                                second.period_s, loop.t_s, SECOND_PASSES)
+            assert rho_r.max() < 1.0, (scale, chunk[0], rho_r.max())
+    ok = combined_contraction(plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, cardiac, second)
+    assert ok.rho_first < 1.0 and ok.rho_second < 1.0 and ok.learning_gain_margin_db >= 20 * math.log10(1.5)
+    over = Learner(8 * second.gain, second.lead_s, second.window, second.period_min_s, second.period_max_s,
+                   SECOND_PASSES)
+    bad = combined_contraction(plant, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, cardiac, over)
+    assert bad.rho_second > 1.0 and bad.learning_gain_margin_db == 0.0
