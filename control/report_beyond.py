@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from control.config import CONFIG_DIR, load_config
+from control.config import CONFIG_DIR
 from control.trials import TrialSpec, load_spec, run_trial
 
 if TYPE_CHECKING:
@@ -259,22 +259,42 @@ def _metric(m: dict, key: str, axis: str) -> str:
     return f"{v:.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else "n/a"
 
 
+def estimate_bias_of(spec_name: str, overlays: list | None) -> dict[str, float]:
+    """What the gain design says of a spec's loop: the closed-loop estimate's relative error over
+    the references' band (``control.controllers.design.estimate_bias``: repetitive control drives
+    the ESTIMATE to the reference, so this share of the reference stays on the true angle), the
+    pose latency (ms), the filter's measurement noise (deg) and its model."""
+    from control.controllers.design import estimate_bias, lifted
+    from control.controllers.resolve import design_for
+    from control.trials import spec_config
+
+    spec = load_spec(CONFIG_DIR / "trials" / f"{spec_name}.yaml")
+    d = design_for(spec_config(spec, overlays), spec.environment)
+    a = d.attitude
+    return {"estimate_bias": estimate_bias(lifted(d.plant, d.loop, a.estimator_model), a.kp_nm_per_rad,
+                                           a.kd_nms_per_rad),
+            "latency_ms": 1e3 * d.plant.pose_latency_s, "noise_deg": math.degrees(d.loop.measurement_noise_rad),
+            "model": a.estimator_model}
+
+
 def fluoro_vs_stereo(run: ReportRun, m: dict) -> str:
     """The fluoroscopy closed loop against the 15 Hz stereo run (target: α RMSE within 1.5×), with
-    its verdict."""
+    its verdict and, when it differs, what the design says of the two loops."""
     stereo = ((run.trials.get("alpha_437mm_15hz") or {}).get("metrics") or {}).get("rmse_true_deg", {}).get("alpha")
     fluoro = (m.get("rmse_true_deg") or {}).get("alpha")
     if not (isinstance(stereo, (int, float)) and isinstance(fluoro, (int, float)) and stereo > 0):
         return "The 15 Hz stereo run is the comparison (target: within 1.5×); not available in this run."
     ratio = fluoro / stereo
-    cfg = load_config(run.overlays)
     if ratio <= 1.5:
         return f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *holds* (target: within 1.5×)."
+    f, s = estimate_bias_of(FLUORO_SPEC, run.overlays), estimate_bias_of("alpha_437mm_15hz", run.overlays)
     return (f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *differs* (target: within 1.5×). "
-            f"Both poses come at 15 Hz, but the fluoroscopy pose is {1e3 * cfg.fluoroscopy.latency_s:.0f} ms "
-            "old on arrival (exposure, readout and reconstruction) against the cameras' "
-            f"{1e3 * cfg.cameras.latency_s:.0f} ms, so the gain rule allows less loop gain for the same 6 dB "
-            "margin; the stereo run also keeps the paper's hand-set 100 ms lead and N_q = 17.")
+            "The rate is the same and the noise is not the cause (the fluoroscopy pose's measured noise, "
+            f"{f['noise_deg']:.3f}° per axis, is what its filter assumes). The latency is: repetitive control "
+            f"drives the filter's estimate to the reference, and predicted across {f['latency_ms']:.0f} ms "
+            f"(the cameras': {s['latency_ms']:.0f} ms) the estimate is {100 * f['estimate_bias']:.1f} % off the "
+            f"true angle over 0.1–0.75 Hz against {100 * s['estimate_bias']:.1f} % (the design's closed-loop "
+            "estimate bias), which no learning on the estimate removes (docs/fluoroscopy.md).")
 
 
 def beyond_lines(run: ReportRun) -> list[str]:
@@ -313,5 +333,5 @@ def beyond_lines(run: ReportRun) -> list[str]:
     return lines
 
 
-__all__ = ["beyond_lines", "harmonic_lines", "lock_figures", "physio_design", "physio_lines", "run_fluoroscopy",
-           "run_physio"]
+__all__ = ["beyond_lines", "estimate_bias_of", "harmonic_lines", "lock_figures", "physio_design", "physio_lines",
+           "run_fluoroscopy", "run_physio"]

@@ -56,6 +56,17 @@ def plant_of(cfg: Config, preset: str | None = None) -> Plant:
     return Plant(p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s, p.pose_latency_s, p.pose_rate_hz)
 
 
+def measurement_noise_rad(cfg: Config) -> float:
+    """The pose's angle noise the filter and the design assume (1σ per axis, rad): with
+    fluoroscopy the reconstruction's at the configured dose (``fluoroscopy.measurement_noise_rad``,
+    else measured: ``control.fluoroscopy.accuracy``), else ``estimator.measurement_noise_rad``."""
+    if cfg.loop.pose_source == "fluoroscopy":
+        from control.fluoroscopy.accuracy import direction_noise_rad
+
+        return direction_noise_rad(cfg.fluoroscopy, cfg.tip.magnet_length_m, cfg.tip.magnet_diameter_m)
+    return cfg.estimator.measurement_noise_rad
+
+
 def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
     """Loop timing and filter noise of the run.  A configured ``second_order`` model runs with
     the configured ``estimator.plant_*``; a designed one with the identified plant's own."""
@@ -64,7 +75,7 @@ def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
     so = ((e.plant_static_gain_rad_per_nm, e.plant_natural_frequency_hz, e.plant_damping_ratio)
           if e.model == "second_order" else None)
     return Loop(min(rate, cfg.loop.rate_hz), cfg.loop.rate_hz, e.accel_noise_psd_rad2_per_s3,
-                e.jerk_noise_psd_rad2_per_s5, e.measurement_noise_rad, so)
+                e.jerk_noise_psd_rad2_per_s5, measurement_noise_rad(cfg), so)
 
 
 def needs_design(cfg: Config) -> bool:
@@ -90,10 +101,17 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
 
 
 def resolve_design(cfg: Config, preset: str | None = None) -> Config:
-    """``cfg`` with its ``None`` gains designed (unchanged when it sets them all)."""
+    """``cfg`` with its ``None`` gains designed (unchanged when it sets them all), and with
+    fluoroscopy the filter's ``estimator.measurement_noise_rad`` the pose's (``measurement_noise_rad``)."""
+    from control.config import config_from_dict
+
+    r_pose = measurement_noise_rad(cfg)
+    if r_pose != cfg.estimator.measurement_noise_rad:
+        data = cfg.model_dump(mode="json")
+        data["estimator"]["measurement_noise_rad"] = r_pose
+        cfg = config_from_dict(data)
     if not needs_design(cfg):
         return cfg
-    from control.config import config_from_dict
 
     d = design_for(cfg, preset)
     a, r = cfg.controllers.attitude, cfg.controllers.repetitive

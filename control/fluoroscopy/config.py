@@ -80,3 +80,8 @@ class FluoroscopyConfig(StrictModel):
     """Side of the region rendered and searched around the predicted tip (px)."""
     magnet_threshold: float = Field(0.55, gt=0.0, le=5.0)
     """Log-attenuation −ln(I/I_open) above which a pixel belongs to the magnet (the wire stays below)."""
+    measurement_noise_rad: float | None = Field(None, gt=0.0, le=0.2)
+    """The tip-angle noise (1σ per axis, rad) the Kalman filter and the gain design assume for a
+    fluoroscopy pose, in place of ``estimator.measurement_noise_rad`` (the cameras').  None: the
+    reconstruction's accuracy measured at this dose and geometry
+    (``control.fluoroscopy.accuracy.direction_noise_rad``)."""

@@ -169,17 +169,22 @@ def pixel_transmission(mu_l: np.ndarray, size: int, ss: int) -> np.ndarray:
     return (1.0 - absorbed / (ss * ss)).reshape(size, size)
 
 
+def exposure(cfg: FluoroscopyConfig, transmission: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """Log-attenuation image ``−ln(N / N_open)`` of one Poisson draw N of the expected counts
+    ``N_open · transmission`` at the configured dose (``rng=None``: the noise-free expectation)."""
+    if rng is None:
+        return -np.log(transmission)
+    n_open = open_counts(cfg)
+    counts = rng.poisson(n_open * transmission).astype(float)
+    return -np.log(np.maximum(counts, 0.5) / n_open)
+
+
 def render(cfg: FluoroscopyConfig, cam: PinholeCamera, world_from_carm: RigidTransform, scene: Scene, roi: Roi,
            rng: np.random.Generator | None, ss: int = SUPERSAMPLE) -> np.ndarray:
-    """Log-attenuation image (size, size) of ``roi``: ``−ln(N / N_open)`` of Poisson counts N
-    (``rng=None``: the noise-free expectation)."""
-    trans = pixel_transmission(line_integral(cfg, cam, world_from_carm, scene, roi, ss), roi.size, ss)
-    n_open = open_counts(cfg)
-    expected = n_open * trans
-    if rng is None:
-        return -np.log(trans)
-    counts = rng.poisson(expected).astype(float)
-    return -np.log(np.maximum(counts, 0.5) / n_open)
+    """Log-attenuation image (size, size) of ``roi`` (``exposure`` of the scene's transmission;
+    ``rng=None``: the noise-free expectation)."""
+    mu_l = line_integral(cfg, cam, world_from_carm, scene, roi, ss)
+    return exposure(cfg, pixel_transmission(mu_l, roi.size, ss), rng)
 
 
 def roi_around(cam: PinholeCamera, p_c: np.ndarray, size: int) -> Roi:
@@ -190,5 +195,5 @@ def roi_around(cam: PinholeCamera, p_c: np.ndarray, size: int) -> Roi:
     return Roi(u0, v0, size)
 
 
-__all__ = ["SUPERSAMPLE", "Roi", "Scene", "cylinder_path", "line_integral", "open_counts", "pixel_rays",
+__all__ = ["SUPERSAMPLE", "Roi", "Scene", "cylinder_path", "exposure", "line_integral", "open_counts", "pixel_rays",
            "pixel_transmission", "render", "roi_around", "sphere_path"]

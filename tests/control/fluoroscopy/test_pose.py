@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from control.config import ConfigError, config_from_dict, load_config_dict
-from control.fluoroscopy.accuracy import pose_errors
+from control.fluoroscopy.accuracy import direction_noise_rad, measured_direction_noise_rad, pose_errors
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
 from control.fluoroscopy.reconstruct import fit_axis_profile, reconstruct, register_from_exposure, segment_magnet
@@ -142,3 +142,29 @@ def test_profile_fit_has_no_pixel_locking() -> None:
     errs = np.array(errs)
     assert errs[:, 1].max() < 0.01, errs
     assert errs[:, 0].max() > 0.03, errs
+
+
+def test_measurement_noise_is_the_measured_accuracy_and_falls_as_quantum_noise() -> None:
+    """R of the filter is measured, not configured: quantum-limited between 3 and 30 nGy it falls
+    as 1/√dose (Poisson: σ ∝ 1/√N, a factor √10 ≈ 3.16); a configured figure wins."""
+    lo = measured_direction_noise_rad(FluoroscopyConfig(dose_ngy_per_frame=3.0))
+    hi = measured_direction_noise_rad(FluoroscopyConfig(dose_ngy_per_frame=30.0))
+    assert 2.4 < lo / hi < 4.0, (lo, hi)
+    assert np.degrees(hi) < 0.15
+    assert direction_noise_rad(FluoroscopyConfig(measurement_noise_rad=0.004)) == 0.004
+
+
+def test_the_design_and_the_filter_use_the_fluoroscopy_noise() -> None:
+    from control.controllers.resolve import loop_of, resolve_design
+
+    d = load_config_dict()
+    d["loop"]["pose_source"] = "fluoroscopy"
+    d.setdefault("safety", {})["pose_loss_ms"] = 200.0
+    cfg = config_from_dict(d)
+    r = direction_noise_rad(cfg.fluoroscopy, cfg.tip.magnet_length_m, cfg.tip.magnet_diameter_m)
+    assert r != cfg.estimator.measurement_noise_rad
+    assert loop_of(cfg).measurement_noise_rad == r
+    assert resolve_design(cfg, "vessel").estimator.measurement_noise_rad == r
+    d["loop"]["pose_source"] = "twin_pose"
+    cams = config_from_dict(d)
+    assert loop_of(cams).measurement_noise_rad == cams.estimator.measurement_noise_rad
