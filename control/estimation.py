@@ -216,7 +216,7 @@ class DelayAwareKalman:
         if dt <= 0.0:
             return x.copy(), p.copy()
         f, g, qd = self._matrices(dt)
-        x_new = x @ f.T + np.outer(u, g)
+        x_new = x @ f.T + u[:, None] * g
         p_new = f @ p @ f.T + qd
         return x_new, p_new
 
@@ -292,16 +292,16 @@ class DelayAwareKalman:
             self._t_now_s = t_c if self._t_now_s is None else max(self._t_now_s, t_c)
             self.n_fused += 1
             return True
-        times = [n.t_s for n in self._nodes]
-        if t_c < times[0] - _T_EPS_S:
+        if t_c < self._nodes[0].t_s - _T_EPS_S:
             self.n_dropped += 1
             return False
-        if t_c > times[-1] + _T_EPS_S:
+        if t_c > self._nodes[-1].t_s + _T_EPS_S:   # the usual case: newer than every node
             self._append(t_c, self._u_last)
             self._nodes[-1].z.append(z)
             self._settle(self._nodes[-1])
             self._t_now_s = max(self._t_now_s or t_c, t_c)
         else:
+            times = [n.t_s for n in self._nodes]
             j = bisect.bisect_right(times, t_c + _T_EPS_S) - 1
             if abs(times[j] - t_c) <= _T_EPS_S:
                 self._nodes[j].z.append(z)
@@ -320,13 +320,20 @@ class DelayAwareKalman:
         """(α, β, α̇, β̇) at ``t_s`` (rad, rad/s), predicted from the newest node at or before t_s."""
         if not self._nodes:
             raise ValueError("estimate: no measurement fused yet")
-        times = [n.t_s for n in self._nodes]
-        if t_s < times[0] - _T_EPS_S:
-            raise ValueError(f"estimate: t_s = {t_s} precedes the history (oldest {times[0]})")
-        j = max(bisect.bisect_right(times, t_s + _T_EPS_S) - 1, 0)
-        u = self._nodes[j + 1].u_in if j + 1 < len(self._nodes) else self._u_last
-        node = self._nodes[j]
-        x, _ = self._propagate(node.x, node.p, t_s - node.t_s, u)
+        nodes = self._nodes
+        if t_s < nodes[0].t_s - _T_EPS_S:
+            raise ValueError(f"estimate: t_s = {t_s} precedes the history (oldest {nodes[0].t_s})")
+        if t_s + _T_EPS_S >= nodes[-1].t_s:   # the usual case: at or after the newest node
+            j = len(nodes) - 1
+        else:
+            j = max(bisect.bisect_right([n.t_s for n in nodes], t_s + _T_EPS_S) - 1, 0)
+        u = nodes[j + 1].u_in if j + 1 < len(nodes) else self._u_last
+        node = nodes[j]
+        dt = t_s - node.t_s
+        x = node.x
+        if dt > 0.0:   # the mean only (as _propagate's)
+            f, g, _ = self._matrices(dt)
+            x = x @ f.T + u[:, None] * g
         return float(x[0, 0]), float(x[1, 0]), float(x[0, 1]), float(x[1, 1])
 
     def covariance(self, t_s: float) -> np.ndarray:
