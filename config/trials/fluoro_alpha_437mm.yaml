@@ -15,11 +15,7 @@ pose_rate_hz: 15
 pose_source: fluoroscopy
 reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75}
 repetitive: {enabled: true}   # gain, lead and window designed for the fluoroscopy delay
-# The filter model is kept at constant acceleration: the rule, which ranks the kinematic models by
-# k_p K alone, picks constant velocity here (k_p K 0.106 against 0.089), whose estimate is 13 %
-# off the true angle over 0.1-0.75 Hz against 8.8 % (design.estimate_bias; repetitive control
-# drives the estimate, not the true angle, to the reference) and whose designed learner diverges
-# on the twin (40 s: beta 3.9 deg, alpha 0.91 deg true RMSE, against 0.06 / 0.55 deg).
-estimator_model: constant_acceleration
+# The filter model too is the rule's, from constant acceleration and second order
+# (control.controllers.resolve.FLUOROSCOPY_MODELS: constant velocity's learner diverges here).
 duration_s: 40
 seed: 1

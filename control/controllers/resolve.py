@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from control.controllers.design import (
     ESTIMATOR_MODELS,
     ControllerDesign,
+    EstimatorModel,
     Loop,
     Plant,
     design_attitude,
@@ -83,13 +84,30 @@ def needs_design(cfg: Config) -> bool:
     return None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
 
 
+FLUOROSCOPY_MODELS: tuple[EstimatorModel, ...] = ("constant_acceleration", "second_order")
+"""The filter models the design chooses from with fluoroscopy pose feedback.  Ranked by k_p K alone
+the rule would pick constant velocity at the fluoroscopy delay (15 frames/s, 60 ms: k_p K 0.106
+against 0.089), whose closed-loop estimate is 13 % off the true angle over 0.1–0.75 Hz against
+8.8 % (``design.estimate_bias``; repetitive control drives the estimate to the reference) and
+whose designed learner diverges on the twin (vessel, 437 mm, 40 s: a held 2° setpoint ends at
+β 4.1° true RMSE with the estimate 20° off; α 5° at 0.75 Hz: β 3.9°, against 0.06° with
+constant acceleration)."""
+
+
+def candidate_models(cfg: Config) -> tuple[EstimatorModel, ...]:
+    """The filter models the design may choose: the configured one, else ``FLUOROSCOPY_MODELS``
+    with fluoroscopy pose feedback, else every model."""
+    if cfg.estimator.model is not None:
+        return (cfg.estimator.model,)
+    return FLUOROSCOPY_MODELS if cfg.loop.pose_source == "fluoroscopy" else ESTIMATOR_MODELS
+
+
 def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None = None) -> ControllerDesign:
     """The design for the configured plant and pose rate, honouring the config's explicit gains."""
     plant, loop = plant_of(cfg, preset), loop_of(cfg, pose_rate)
     dc = cfg.controllers.design
     a = cfg.controllers.attitude
-    fixed_model = cfg.estimator.model
-    models = (fixed_model,) if fixed_model is not None else ESTIMATOR_MODELS
+    models = candidate_models(cfg)
     att = design_attitude(plant, loop, dc.phase_margin_deg, dc.gain_margin_db, models,
                           kd_nms_per_rad=a.kd_nms_per_rad)
     kp = a.kp_nm_per_rad if a.kp_nm_per_rad is not None else att.kp_nm_per_rad

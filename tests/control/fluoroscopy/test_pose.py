@@ -168,3 +168,22 @@ def test_the_design_and_the_filter_use_the_fluoroscopy_noise() -> None:
     d["loop"]["pose_source"] = "twin_pose"
     cams = config_from_dict(d)
     assert loop_of(cams).measurement_noise_rad == cams.estimator.measurement_noise_rad
+
+
+def test_fluoroscopy_design_keeps_the_less_biased_filter() -> None:
+    """With fluoroscopy the design does not choose constant velocity (resolve.FLUOROSCOPY_MODELS):
+    at 60 ms its closed-loop estimate is further off the true angle than the chosen model's."""
+    from control.controllers.design import design_attitude, estimate_bias, lifted
+    from control.controllers.resolve import FLUOROSCOPY_MODELS, design_for, loop_of, plant_of
+
+    d = load_config_dict()
+    d["loop"]["pose_source"] = "fluoroscopy"
+    d.setdefault("safety", {})["pose_loss_ms"] = 200.0
+    cfg = config_from_dict(d)
+    att = design_for(cfg, "vessel").attitude
+    assert att.estimator_model in FLUOROSCOPY_MODELS and att.targets_met
+    plant, loop = plant_of(cfg, "vessel"), loop_of(cfg)
+    cv = design_attitude(plant, loop, 45.0, 6.0, ("constant_velocity",))
+    bias = {m: estimate_bias(lifted(plant, loop, m), a.kp_nm_per_rad, a.kd_nms_per_rad)
+            for m, a in ((att.estimator_model, att), ("constant_velocity", cv))}
+    assert bias["constant_velocity"] > 1.2 * bias[att.estimator_model], bias
