@@ -21,6 +21,11 @@ was given.  A heartbeat's period is not given and not constant, so here:
 - the memory is indexed by a phase φ ∈ [0, 1) that advances by ``dt / T̂`` each period
   (``PhaseLearner``), so a drifting T̂ stretches the learned waveform instead of shifting it;
   ``M = round(T̂ / dt)`` bins at lock, resampled when T̂ moves more than 10 % from M dt;
+- T̂ is the mean period over the estimator's window, so it lags a drifting heart rate by half
+  the window (3 s).  A phase-locked loop keeps φ on the measured rhythm between estimates: the
+  high-passed signal demodulated at φ, low-passed over a period, is compared with its value two
+  periods after the learner was made, and φ advances at ``(1 + κ Δ / 2π) / T̂``, Δ the angle
+  between them (rad), κ = ``PLL_GAIN`` (damping 0.5 with the detector's low-pass);
 - the learning update is the paper's: ``u[(i − d) mod M] += k_rc k_p e[i]``, d the phase lead
   in bins (``lead / T̂ · M``), the zero-phase Q-filter once per cycle, on the error less its
   running mean over about a period; the memory is kept zero-mean (it rejects the periodic part,
@@ -47,6 +52,9 @@ from control.controllers.period_estimator import PeriodEstimateConfig, PeriodEst
 from control.controllers.repetitive import lead_seconds, learning_gain, q_filter
 
 RESAMPLE_REL = 0.10
+# phase-locked loop: rate correction per rad of phase error (per period); with the detector's
+# low-pass over a period the phase error obeys T² s² + T s + PLL_GAIN = 0: damping 1/(2√PLL_GAIN) = 0.5
+PLL_GAIN = 1.0
 
 
 class PhaseLearner:
@@ -133,6 +141,9 @@ class RhythmChannel:
         self._learner_period_s: float | None = None
         self._was_locked = False
         self._e_mean: np.ndarray | None = None
+        self._demod: np.ndarray | None = None     # the signal's fundamental against the learner's phase
+        self._demod_ref: np.ndarray | None = None
+        self._demod_s = 0.0
 
     @property
     def period_s(self) -> float | None:
@@ -150,6 +161,7 @@ class RhythmChannel:
     def forget(self) -> None:
         """Forget the learned correction (the period estimate stays)."""
         self.learner, self._learner_period_s = None, None
+        self._demod = self._demod_ref = None
 
     def reset(self) -> None:
         self.forget()
@@ -164,6 +176,7 @@ class RhythmChannel:
         if self.learner is None or rel is None or (rel > RESAMPLE_REL and not self._was_locked):
             self.learner = PhaseLearner(2, m, self.window, self.passes)
             self._learner_period_s = period_s
+            self._demod = self._demod_ref = None
         elif rel > RESAMPLE_REL:
             self.learner.resample(m)
             self._learner_period_s = period_s
@@ -179,10 +192,31 @@ class RhythmChannel:
         self._e_mean = e.copy() if self._e_mean is None else self._e_mean + a * (e - self._e_mean)
         u = np.zeros(2)
         if period is not None:
-            u = self._learner_for(period).step(self.dt_s, period, e - self._e_mean, gain_nm_per_rad, self.lead_s,
-                                               learn=learn)
+            ln = self._learner_for(period)
+            u = ln.step(self.dt_s, self._phase_period(ln, period), e - self._e_mean, gain_nm_per_rad, self.lead_s,
+                        learn=learn)
         self._was_locked = period is not None
         return u
+
+    def _phase_period(self, ln: PhaseLearner, period_s: float) -> float:
+        """The period the learner's phase advances by this sample: the estimate, corrected by a
+        phase-locked loop on the measured signal (module docstring).  The signal's high-passed
+        sample demodulated at the learner's phase, low-passed over a period, is compared with
+        its value two periods after the learner was made; the phase rate follows the angle
+        between them, ``1/T̂ + PLL_GAIN Δ / (2π T̂)`` (limited to ±20 % of 1/T̂)."""
+        x = self.estimator.last_filtered
+        if x is None:
+            return period_s
+        z = x * np.exp(-2j * np.pi * ln.phase)
+        a = min(1.0, self.dt_s / period_s)
+        self._demod = z if self._demod is None else self._demod + a * (z - self._demod)
+        if self._demod_ref is None:
+            self._demod_s += self.dt_s
+            if self._demod_s >= 2.0 * period_s:
+                self._demod_ref, self._demod_s = self._demod.copy(), 0.0
+            return period_s
+        delta = float(np.angle(np.sum(self._demod * np.conj(self._demod_ref))))
+        return period_s / (1.0 + max(-0.2, min(0.2, PLL_GAIN * delta / (2.0 * np.pi))))
 
 
 class AdaptiveRepetitiveController(Controller):

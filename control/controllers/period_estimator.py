@@ -145,6 +145,7 @@ class PeriodEstimator:
         self._buf[:] = 0.0
         self._z[:] = 0.0
         self._x0: np.ndarray | None = None
+        self.last_filtered: np.ndarray | None = None   # the last high-passed sample (C,)
         self._count = 0
         self.period_s: float | None = None
         self.score = 0.0
@@ -168,6 +169,7 @@ class PeriodEstimator:
             x = y
         i = self._count % self.n
         self._buf[:, i] = x
+        self.last_filtered = x
         self._count += 1
         if self._count >= self.n and self._count % self._every == 0:
             window = np.roll(self._buf, -(self._count % self.n), axis=1)

@@ -102,7 +102,8 @@ def _run(rc: bool, period_fn, duration_s: float, seed: int = 0) -> tuple[np.ndar
     """α of the tip ``J ÿ = τ − k (y − θ(t)) − c ẏ`` (2 ms steps, implicit damping, torque held per 10 ms period and
     applied one period late), the vessel turning by θ = 0.25° s(φ) and its pivot moving by
     0.2 mm s(φ) along z, φ the integral of 1 / period_fn(t); controller: P (k_p = k) ± the
-    adaptive repetitive law.  Returns (t, α error rad, [(t, period estimate, engaged)])."""
+    adaptive repetitive law.  Returns (t, α error rad, [(t, period estimate, engaged, true phase,
+    learner phase)])."""
     k = 1.0 / K_RAD_PER_NM
     w0 = 2 * np.pi * F0_HZ
     j, c = k / w0**2, 2 * DAMPING * w0 * k / w0**2
@@ -125,7 +126,7 @@ def _run(rc: bool, period_fn, duration_s: float, seed: int = 0) -> tuple[np.ndar
         tau, tau_next = tau_next, float(out.tau_body_nm[1])       # α is driven by τ_By
         ts[i], es[i] = t, -y
         if rc:
-            status.append((t, ctl.period_s, ctl.engaged))
+            status.append((t, ctl.period_s, ctl.engaged, phase, math.nan if ctl.learner is None else ctl.learner.phase))
         for _ in range(5):
             theta = math.radians(0.25) * _wave1(phase)
             a = (tau - k * (y - theta) - c * v) / j
@@ -147,7 +148,7 @@ def test_rejects_a_periodic_disturbance_of_unknown_period() -> None:
     fb, rc = _lines(t, e_fb, period), _lines(t, e_rc, period)
     assert np.all(fb > 1e-4)                                      # feedback alone leaves each harmonic
     assert np.all(rc < fb / 2.5), (fb, rc)                       # each harmonic: 23x, 6.4x, 3.3x when written
-    late = [(p, eng) for tt, p, eng in status if tt >= 20.0]
+    late = [(p, eng) for tt, p, eng, *_ in status if tt >= 20.0]
     assert all(eng for _, eng in late)
     assert max(abs(p / period - 1.0) for p, _ in late) < 5e-3
 
@@ -158,12 +159,29 @@ def test_relocks_while_the_period_drifts() -> None:
         return 60.0 / (78.0 + 16.0 * t / 60.0)
     t, e_fb, _ = _run(False, period_fn, 60.0)
     _, e_rc, status = _run(True, period_fn, 60.0)
-    late = [(tt, p) for tt, p, eng in status if tt >= 20.0 and eng]
+    late = [(tt, p) for tt, p, eng, *_ in status if tt >= 20.0 and eng]
     assert len(late) > 0.95 * len([s for s in status if s[0] >= 20.0])
     lag = PeriodEstimateConfig().window_s / 2
     assert max(abs(p / period_fn(tt - lag) - 1.0) for tt, p in late) < 0.01
     keep = t >= 50.0
     assert np.std(e_rc[keep]) < np.std(e_fb[keep]) / 2.0
+
+
+def test_learner_phase_stays_on_the_beat_while_the_heart_rate_swings() -> None:
+    """Heart rate 75 ± 6 bpm over 12 s: the period estimate lags it by half its window (error up
+    to 4 % and more); the phase-locked loop keeps the learner's phase within 0.4 cycle peak to
+    peak of the true beat's (0.30 when written; integrating 1 / T̂ alone: 0.56)."""
+    def period_fn(t: float) -> float:
+        return 60.0 / (75.0 + 6.0 * math.sin(2 * math.pi * t / 12.0))
+    t, e_fb, _ = _run(False, period_fn, 40.0)
+    _, e_rc, status = _run(True, period_fn, 40.0)
+    rel = np.array([(ph_true - ph_ln) for tt, _, eng, ph_true, ph_ln in status if tt >= 12.0 and eng])
+    rel = np.unwrap(2 * np.pi * rel) / (2 * np.pi)
+    assert rel.size > 2500 and np.ptp(rel) < 0.4, np.ptp(rel)
+    slip = [abs(p / period_fn(tt) - 1.0) for tt, p, eng, *_ in status if tt >= 12.0 and eng]
+    assert max(slip) > 0.04                                     # the estimate alone would slip
+    keep = t >= 25.0        # the error's std: 1.9x below feedback alone when written (1.1x without the loop)
+    assert np.std(e_rc[keep]) < np.std(e_fb[keep]) / 1.5
 
 
 @pytest.mark.parametrize(("gain", "lead_s"), [(-0.1, 0.02), (float("nan"), 0.02), (1.0, -0.01), (1.0, float("inf"))])
