@@ -3,6 +3,8 @@ format, determinism, and the device's capture/delivery timing and faults."""
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 import pytest
@@ -285,3 +287,22 @@ def test_refraction_follows_the_medium_of_the_preset(config: Config) -> None:
     forced = config.cameras.render.model_copy(update={"refraction": config.cameras.render.refraction.model_copy(
         update={"enabled": False})})
     assert resolve_render(forced, in_water=True).refraction.enabled is False
+
+
+def test_magnet_window_noise_is_fresh_each_frame_at_the_configured_level(config: Config,
+                                                                         calib: StereoCalibration) -> None:
+    """On the magnet (where the window's noise is drawn, from the pool), frames of one pose differ
+    by independent noise of the configured level: (a − b) / (√2 σ(level)) has unit spread and
+    successive frames' noise is uncorrelated (the noise-free render gives the level)."""
+    rc = config.cameras.render.model_copy(update={"bubble_prob": 0.0, "refraction_prob": 0.0})
+    clean_cfg = rc.model_copy(update={"read_noise_dn": 0.0, "shot_noise_gain_dn": 0.0})
+    p, n = POSES[1]
+    level = StereoRenderer(calib, clean_cfg, seed=4).render(0, p, n)[0].astype(float)
+    r = StereoRenderer(calib, rc, seed=4)
+    on = level < r._clean[0] - 30.0                     # inside the silhouette
+    assert on.sum() > 500
+    sigma = np.sqrt(rc.read_noise_dn ** 2 + rc.shot_noise_gain_dn * level[on])
+    noise = [(r.render(k, p, n)[0][on].astype(float) - level[on]) / sigma for k in range(5, 25)]
+    for a, b in itertools.pairwise(noise):
+        assert abs(np.std(a - b) / np.sqrt(2.0) - 1.0) < 0.1
+        assert abs(np.corrcoef(a, b)[0, 1]) < 0.1
