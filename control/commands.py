@@ -36,6 +36,7 @@ class GainsCommand(Message):
     repetitive_lead_ms: SFloat = Field(ge=0.0, le=1000.0)
     repetitive_window: int = Field(ge=1, le=101)
     estimator_model: Literal["constant_velocity", "constant_acceleration", "second_order"]
+    ki_nm_per_rad_s: SFloat = Field(0.0, ge=0.0, le=10.0)     # integral action (0: off)
 
     @field_validator("repetitive_window")
     @classmethod

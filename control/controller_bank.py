@@ -8,8 +8,12 @@ The gains in effect (:class:`Gains`) start as the configuration's and change onl
 :meth:`ControllerBank.set_gains` / :meth:`ControllerBank.revert_gains` (a confirmed tune
 proposal, docs/architecture.md §7.3), which the runtime calls between two periods.
 
-In attitude mode a trial's open-loop torque, when it gives one, is added to the feedback
-torque (the excitation of an identification at the present pose, ``control.sysid.live``).
+In attitude mode the torque is the sum of the reduced-attitude P(D) term (with the repetitive
+correction when enabled), the integral term (``control.controllers.integral``, when its gain is
+> 0) and a trial's open-loop torque when it gives one (the excitation of an identification at
+the present pose, ``control.sysid.live``).  The integral's anti-windup hears from the runtime:
+``note_allocation`` after each allocation (torque not realised at the current bound), ``hold``
+every period nothing is driven (deadman/enable dropped, idle, fault: the integral is reset).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from control.controllers.adaptive_repetitive import AdaptiveRepetitiveController
 from control.controllers.attitude import ReducedAttitudeController, damping_matrix
 from control.controllers.base import ControlOutput, ControlState
 from control.controllers.field_alignment import FieldAlignmentController
+from control.controllers.integral import SATURATION_RESIDUAL, IntegralTerm
 from control.controllers.learning_loop import Learner, respiratory_learning
 from control.controllers.manual import ManualTorqueController, limit_radial
 from control.controllers.repetitive import RepetitiveController
@@ -34,8 +39,9 @@ MODES = ("idle", "manual", "attitude", "field_alignment")
 
 @dataclass(frozen=True, slots=True)
 class Gains:
-    """The attitude and repetitive gains in effect (units in the names); ``source``: ``config``
-    or the id of the tune proposal they were applied from."""
+    """The attitude, integral and repetitive gains in effect (units in the names); ``source``:
+    ``config`` or the id of the tune proposal they were applied from; ``ki_nm_per_rad_s`` 0: no
+    integral action."""
 
     kp_nm_per_rad: float
     kd_nms_per_rad: float
@@ -44,13 +50,15 @@ class Gains:
     repetitive_window: int
     estimator_model: str
     source: str = "config"
+    ki_nm_per_rad_s: float = 0.0
 
     @classmethod
     def from_config(cls, cfg: Config) -> Gains:
         """The (resolved: no ``None`` left) configuration's gains."""
-        a, r = cfg.controllers.attitude, cfg.controllers.repetitive
+        a, r, i = cfg.controllers.attitude, cfg.controllers.repetitive, cfg.controllers.integral
+        ki = float(i.ki_nm_per_rad_s or 0.0) if i.enabled else 0.0
         return cls(float(a.kp_nm_per_rad), float(a.kd_nms_per_rad), float(r.gain), float(r.lead_ms), int(r.window),
-                   str(cfg.estimator.model))
+                   str(cfg.estimator.model), ki_nm_per_rad_s=ki)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -68,6 +76,7 @@ class ControllerBank:
         g = self.gains
         self.manual = ManualTorqueController(c.manual.max_torque_nm)
         self.attitude = ReducedAttitudeController(g.kp_nm_per_rad, g.kd_nms_per_rad)
+        self.integral = IntegralTerm(g.ki_nm_per_rad_s)
         ref_s = cfg.loop.reference_period_s
         self._preset = preset
         self.repetitive: RepetitiveController | AdaptiveRepetitiveController = self._make_repetitive(g, ref_s)
@@ -118,6 +127,10 @@ class ControllerBank:
         self.attitude.kp_nm_per_rad = ov.kp_nm_per_rad if ov.kp_nm_per_rad is not None else g.kp_nm_per_rad
         kd = ov.kd_nms_per_rad if ov.kd_nms_per_rad is not None else g.kd_nms_per_rad
         self.attitude.kd = damping_matrix(kd)
+        # a trial's own k_p runs without the integral gain in effect (designed for another k_p)
+        same_kp = ov.kp_nm_per_rad is None or abs(ov.kp_nm_per_rad - g.kp_nm_per_rad) <= 1e-9 * g.kp_nm_per_rad
+        on = ov.integral_enabled is not False and same_kp
+        self.integral = IntegralTerm(g.ki_nm_per_rad_s if on else 0.0)
         self.repetitive_enabled = c.repetitive.enabled if ov.repetitive_enabled is None else ov.repetitive_enabled
         gain = g.repetitive_gain if ov.repetitive_gain is None else ov.repetitive_gain
         self.repetitive.gain = gain
@@ -136,8 +149,19 @@ class ControllerBank:
         if mode not in MODES:
             raise ValueError(f"no controller for mode {mode!r}")
         self.mode = mode
-        for ctl in (self.manual, self.attitude, self.repetitive, self.field_alignment):
+        for ctl in (self.manual, self.attitude, self.repetitive, self.field_alignment, self.integral):
             ctl.reset()
+
+    def hold(self) -> None:
+        """A period in which nothing is driven (deadman/enable dropped, idle, latched fault): the
+        integral term is reset, so no stored torque is applied when driving resumes."""
+        self.integral.reset()
+
+    def note_allocation(self, realised_residual_rel: float | None, active_constraint: bool) -> None:
+        """The allocation of this period's torque: the integral may not wind further while the
+        current bound leaves the torque unrealised (relative residual > SATURATION_RESIDUAL)."""
+        self.integral.saturated = bool(active_constraint and realised_residual_rel is not None
+                                       and realised_residual_rel > SATURATION_RESIDUAL)
 
     def new_setpoint(self) -> None:
         """A new setpoint: the repetitive memories are reset (paper: reset on reference change)."""
@@ -167,10 +191,16 @@ class ControllerBank:
         if self.mode == "attitude":
             ctl = self.repetitive if self.repetitive_enabled else self.attitude
             out = ctl.step(cs, self.period_s)
-            if profile_tau_nm is None:
-                return out
-            info = {**out.info, "tau_excitation_nm": np.asarray(profile_tau_nm, dtype=float)}
-            return ControlOutput(out.tau_body_nm + profile_tau_nm, None, info)
+            tau, info = out.tau_body_nm, out.info
+            if self.integral.active:
+                tau_i = self.integral.torque_nm()
+                self.integral.advance(cs.alpha_ref_rad - cs.alpha_rad, cs.beta_ref_rad - cs.beta_rad, self.period_s,
+                                      cs.pose_valid)
+                tau, info = tau + tau_i, {**info, "tau_i_nm": tau_i}
+            if profile_tau_nm is not None:
+                tau = tau + profile_tau_nm
+                info = {**info, "tau_excitation_nm": np.asarray(profile_tau_nm, dtype=float)}
+            return out if tau is out.tau_body_nm else ControlOutput(tau, None, info)
         if self.mode == "field_alignment":
             return self.field_alignment.step(cs, self.period_s)
         raise ValueError(f"no controller for mode {self.mode!r}")

@@ -205,14 +205,14 @@ class Runtime:
             g = bank.revert_gains()
         else:
             g = Gains(msg.kp_nm_per_rad, msg.kd_nms_per_rad, msg.repetitive_gain, msg.repetitive_lead_ms,
-                      msg.repetitive_window, msg.estimator_model, msg.proposal_id)
+                      msg.repetitive_window, msg.estimator_model, msg.proposal_id, msg.ki_nm_per_rad_s)
             bank.set_gains(g)
         if g.estimator_model != self.estimator.model:
             self.estimator = DelayAwareKalman.from_config(self.cfg.estimator.model_copy(
                 update={"model": g.estimator_model}))
         self._event("gains", f"{g.source}: k_p {g.kp_nm_per_rad:.4g} N m/rad, k_d {g.kd_nms_per_rad:.4g} N m s/rad, "
-                             f"repetitive {g.repetitive_gain:.3g}/{g.repetitive_lead_ms:g} ms/{g.repetitive_window}, "
-                             f"{g.estimator_model}")
+                             f"k_i {g.ki_nm_per_rad_s:.4g} N m/(rad s), repetitive {g.repetitive_gain:.3g}/"
+                             f"{g.repetitive_lead_ms:g} ms/{g.repetitive_window}, {g.estimator_model}")
 
     def set_mode(self, mode: str) -> None:
         if mode != self.controllers.mode:
@@ -319,6 +319,7 @@ class Runtime:
         lp = self.loop
         if not driving:
             lp.driving_since_s = None
+            self.controllers.hold()          # the integral term starts from zero when driving resumes
         elif lp.driving_since_s is None:
             lp.driving_since_s = t
         profile = None
@@ -366,6 +367,7 @@ class Runtime:
         else:
             res = allocate(lam, tau_m, limit, method=self.allocation_method, eps=self.cfg.allocation.epsilon,
                            solver=self.qp)
+            self.controllers.note_allocation(res.residual_rel, res.active_constraint)   # integral anti-windup
         return Allocation(a_mat, lam, n_m, res, tau_m, res.currents_a)
 
     def _safety(self, t: float, rd: Reading, es: Estimate, ct: Control, al: Allocation) -> Safety:

@@ -42,6 +42,8 @@ class TrialOverrides:
     """Field-alignment field magnitude (T)."""
     reference_period_s: float | None = None
     """Period of the reference the repetitive learners lock to (s)."""
+    integral_enabled: bool | None = None
+    """Integral action (False: the paper's P(D) law for the trial; None: the gains in effect)."""
 
 
 class TrialHooks(Protocol):

@@ -66,6 +66,15 @@ class RepetitiveSpec(StrictModel):
     respiratory: bool | None = None
 
 
+class IntegralSpec(StrictModel):
+    """Integral action on the attitude error (``control.controllers.integral``).  ``None``: on,
+    except for a periodic reference learned by the paper's repetitive law (reference period):
+    there the learner's DC bin is the integral action (ρ(0) < 1 on the P loop) and the paper's
+    P(D) law is what its figures grade."""
+
+    enabled: bool | None = None
+
+
 class FieldAlignmentSpec(StrictModel):
     field_mt: float = Field(3.0, gt=0.0, le=50.0)
 
@@ -140,6 +149,7 @@ class TrialSpec(StrictModel):
     repetitive: RepetitiveSpec = RepetitiveSpec()
     field_alignment: FieldAlignmentSpec = FieldAlignmentSpec()
     gains: GainsSpec = GainsSpec()
+    integral: IntegralSpec = IntegralSpec()
     torque_profile: TorqueProfileSpec | None = None
     estimator_model: Literal["constant_velocity", "constant_acceleration", "second_order"] | None = None
     # The batch twin's physiological disturbances (twin.physiology; None: the configuration's, off)
@@ -165,6 +175,14 @@ class TrialSpec(StrictModel):
                                  "remove repetitive.period_source")
         return self
 
+    def integral_enabled(self) -> bool:
+        """Integral action in this trial (``IntegralSpec``'s rule for ``None``)."""
+        if self.integral.enabled is not None:
+            return self.integral.enabled
+        learned = (self.repetitive.enabled and self.repetitive.period_source != "estimated"
+                   and self.reference.amplitude_deg > 0.0)
+        return not learned
+
     def tip_position_w(self) -> np.ndarray | None:
         if self.tip_position_m is not None:
             return np.array(self.tip_position_m, dtype=float)
@@ -181,6 +199,7 @@ class TrialSpec(StrictModel):
                 "repetitive": {k: ({"enabled": v} if k == "respiratory" else v)
                                for k, v in self.repetitive.model_dump().items() if v is not None},
                 "field_alignment": {"field_mt": self.field_alignment.field_mt},
+                "integral": {"enabled": self.integral_enabled()},
             },
             "loop": {"reference_period_s": self.reference.period_s()},
         }
@@ -247,7 +266,7 @@ class TrialDriver:
             mode=spec.controller, allocation_method=spec.allocation, current_limit_a=spec.current_limit_a,
             kp_nm_per_rad=kp, kd_nms_per_rad=spec.gains.kd_nms_per_rad, repetitive_enabled=spec.repetitive.enabled,
             repetitive_gain=spec.repetitive.gain, field_t=spec.field_alignment.field_mt * 1e-3,
-            reference_period_s=spec.reference.period_s())
+            reference_period_s=spec.reference.period_s(), integral_enabled=spec.integral_enabled())
 
     def reference_rad(self, elapsed_s: float) -> tuple[float, float]:
         return self.spec.reference.angles_rad(elapsed_s)

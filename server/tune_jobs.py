@@ -84,8 +84,10 @@ def design_proposal(cfg: Config, params: dict[str, Any], pose_latency_s: float, 
                   float(params["delay_s"]), float(pose_latency_s))
     loop = loop_of(cfg, pose_rate_hz)
     dc = cfg.controllers.design
-    d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db)
-    a, r = d.attitude, d.repetitive
+    ic = cfg.controllers.integral
+    d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db,
+                          ic.time_constant_s if ic.enabled else None)
+    a, r, i = d.attitude, d.repetitive, d.integral
     problems = design_problems(params, a, loop.pose_rate_hz)
     pm = None if a.phase_margin_deg == float("inf") else a.phase_margin_deg
     gm = None if a.gain_margin_db == float("inf") else a.gain_margin_db
@@ -95,6 +97,11 @@ def design_proposal(cfg: Config, params: dict[str, Any], pose_latency_s: float, 
         "loop_gain": a.loop_gain, "gain_margin_db": gm, "phase_margin_deg": pm, "crossover_hz": a.crossover_hz,
         "closed_loop_bandwidth_hz": a.closed_loop_bandwidth_hz,
         "repetitive": {"gain": r.gain, "lead_ms": r.lead_ms, "window": r.window, "rho_max": r.rho_max},
+        # integral action (None: off); the margins above are those of the loop with it
+        "integral": None if i is None else {
+            "ki_nm_per_rad_s": i.ki_nm_per_rad_s, "integral_time_s": i.integral_time_s,
+            "time_constant_s": i.time_constant_s, "target_time_constant_s": i.target_time_constant_s,
+            "time_constant_met": i.targets_met, "kp_p_only_nm_per_rad": d.p_only.kp_nm_per_rad},
         "overlay": d.config_overlay(),
     }
 
@@ -272,7 +279,8 @@ class TuneJobs:
         r = prop["repetitive"]
         cmd = {"proposal_id": pid, "kp_nm_per_rad": prop["kp_nm_per_rad"], "kd_nms_per_rad": prop["kd_nms_per_rad"],
                "repetitive_gain": r["gain"], "repetitive_lead_ms": r["lead_ms"], "repetitive_window": r["window"],
-               "estimator_model": prop["estimator_model"]}
+               "estimator_model": prop["estimator_model"],
+               "ki_nm_per_rad_s": 0.0 if prop["integral"] is None else prop["integral"]["ki_nm_per_rad_s"]}
         ack = await self.st.call("gains", cmd)
         if not ack.get("ok"):
             raise HTTPException(409, ack.get("error") or "the loop refused the gains")

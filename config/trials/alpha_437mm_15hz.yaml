@@ -15,5 +15,6 @@ reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75
 # twin (twin pose, 40 s, true angle) 0.211 deg with it, 0.219 with the rule's 20 ms lead, 0.205 with
 # the former hand-set k_p 1.1e-5 / gain 2.0.
 repetitive: {enabled: true, lead_ms: 100, window: 17}
+# integral action off (TrialSpec default here): the paper's P(D) law; with it 0.247 deg against 0.224
 duration_s: 40
 seed: 1

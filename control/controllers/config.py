@@ -59,6 +59,16 @@ class RespiratoryConfig(StrictModel):
     estimate: PeriodEstimateConfig = Field(default_factory=_respiratory_estimate)
 
 
+class IntegralConfig(StrictModel):
+    """Integral action on the attitude error (``control.controllers.integral``; beyond the paper,
+    whose law is P(D)).  ``ki_nm_per_rad_s`` ``None``: designed with k_p for the static error to
+    decay with ``time_constant_s`` (1/λ, λ = k_i K/(1 + k_p K)) on the loop's margins."""
+
+    enabled: bool = True
+    ki_nm_per_rad_s: float | None = Field(None, ge=0.0, le=10.0)
+    time_constant_s: float = Field(1.0, gt=0.0, le=60.0)
+
+
 class RepetitiveConfig(StrictModel):
     """Repetitive control with phase lead and Q-filter (paper Sec. Repetitive Control).
 
@@ -129,5 +139,6 @@ class ControllersConfig(StrictModel):
     design: DesignConfig = DesignConfig()
     manual: ManualConfig = ManualConfig()
     attitude: AttitudeConfig = AttitudeConfig()
+    integral: IntegralConfig = IntegralConfig()
     repetitive: RepetitiveConfig = RepetitiveConfig()
     field_alignment: FieldAlignmentConfig = FieldAlignmentConfig()

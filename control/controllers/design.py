@@ -50,12 +50,15 @@ import dataclasses
 import functools
 import math
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from control.controllers import multirate as mr
 from control.controllers.margins import Margins
+
+if TYPE_CHECKING:
+    from control.controllers.integral import IntegralDesign
 
 KinematicModel = Literal["constant_velocity", "constant_acceleration"]
 EstimatorModel = Literal["constant_velocity", "constant_acceleration", "second_order"]
@@ -143,8 +146,11 @@ class Loop:
 
 
 @functools.lru_cache(maxsize=256)
-def lifted(plant: Plant, loop: Loop, model: EstimatorModel) -> mr.LiftedLoop:
-    """The multirate loop of ``plant`` at ``loop``'s rates with the filter ``model``."""
+def lifted(plant: Plant, loop: Loop, model: EstimatorModel, integral: bool = False) -> mr.LiftedLoop:
+    """The multirate loop of ``plant`` at ``loop``'s rates with the filter ``model`` (and the
+    integrated error as a state when ``integral``)."""
+    if integral:
+        return mr.with_integrator(lifted(plant, loop, model))
     so = loop.second_order_plant or (plant.K_rad_per_nm, plant.f0_hz, plant.damping)
     return mr.lifted_loop(plant.K_rad_per_nm, plant.f0_hz, plant.damping, plant.actuation_delay_s(loop.t_s),
                           plant.pose_latency_s, loop.t_s, loop.t_pose_s, model, loop.process_noise(model),
@@ -157,16 +163,19 @@ def default_grid(loop: Loop, n: int = 2000) -> np.ndarray:
 
 
 def loop_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-             model: EstimatorModel) -> np.ndarray:
-    """Open-loop L(j2πf) (negative feedback): fundamental of the loop broken at the tick torque."""
-    ll = lifted(plant, loop, model)
-    return -mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, 0.0, "torque", "feedback")
+             model: EstimatorModel, ki_nm_per_rad_s: float = 0.0) -> np.ndarray:
+    """Open-loop L(j2πf) (negative feedback): fundamental of the loop broken at the tick torque
+    (with integral action when ``ki_nm_per_rad_s`` > 0)."""
+    ll = lifted(plant, loop, model, ki_nm_per_rad_s > 0.0)
+    return -mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, 0.0, "torque", "feedback",
+                                 ki_nm_per_rad_s)
 
 
 def tracking_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                 model: EstimatorModel) -> np.ndarray:
+                 model: EstimatorModel, ki_nm_per_rad_s: float = 0.0) -> np.ndarray:
     """Closed loop, reference → true angle (rad/rad): fundamental at the ticks."""
-    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad)
+    return mr.harmonic_response(lifted(plant, loop, model, ki_nm_per_rad_s > 0.0), freq_hz, kp_nm_per_rad,
+                                kd_nms_per_rad, ki=ki_nm_per_rad_s)
 
 
 # ------------------------------------------------------------------------------- the rule
@@ -189,24 +198,25 @@ class AttitudeDesign:
     gm_target_db: float
 
 
-def loop_margins(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float, model: EstimatorModel
-                 ) -> Margins:
+def loop_margins(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float, model: EstimatorModel,
+                 ki_nm_per_rad_s: float = 0.0) -> Margins:
     """Exact margins of the lifted loop; crossover: where |L| of the fundamental falls through 1."""
-    ll = lifted(plant, loop, model)
-    gm = mr.gain_margin_db(ll, kp_nm_per_rad, kd_nms_per_rad)
-    pm = mr.phase_margin_deg(ll, kp_nm_per_rad, kd_nms_per_rad)
+    ki = ki_nm_per_rad_s
+    ll = lifted(plant, loop, model, ki > 0.0)
+    gm = mr.gain_margin_db(ll, kp_nm_per_rad, kd_nms_per_rad, ki=ki)
+    pm = mr.phase_margin_deg(ll, kp_nm_per_rad, kd_nms_per_rad, ki)
     f = default_grid(loop, 600)
-    mag = np.abs(loop_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model))
+    mag = np.abs(loop_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model, ki))
     idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
     fc = None if idx.size == 0 else float(f[idx[-1]])
     return Margins(gm, pm, fc, None)
 
 
 def closed_loop_bandwidth_hz(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                             model: EstimatorModel) -> float:
+                             model: EstimatorModel, ki_nm_per_rad_s: float = 0.0) -> float:
     """−3 dB bandwidth of reference → true angle relative to its low-frequency value."""
     f = default_grid(loop, 600)
-    t = np.abs(tracking_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model))
+    t = np.abs(tracking_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model, ki_nm_per_rad_s))
     below = np.nonzero(t < t[0] / math.sqrt(2.0))[0]
     return float(f[-1]) if below.size == 0 else float(f[below[0]])
 
@@ -349,19 +359,21 @@ def q_response(freq_hz: np.ndarray, window: int, t_s: float) -> np.ndarray:
 
 
 def learning_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                 model: EstimatorModel) -> np.ndarray:
+                 model: EstimatorModel, ki_nm_per_rad_s: float = 0.0) -> np.ndarray:
     """T_rc: torque added at the tick → the estimate the tick uses (rad/(N m)), closed loop."""
-    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0,
-                                "torque", "estimate")
+    return mr.harmonic_response(lifted(plant, loop, model, ki_nm_per_rad_s > 0.0), freq_hz, kp_nm_per_rad,
+                                kd_nms_per_rad, 1.0, "torque", "estimate", ki_nm_per_rad_s)
 
 
 def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
                       model: EstimatorModel, rho_limit: float = 0.95, lead_ms: float | None = None,
-                      window: int | None = None) -> RepetitiveDesign:
+                      window: int | None = None, ki_nm_per_rad_s: float = 0.0) -> RepetitiveDesign:
     """Lead, Q-filter window and learning gain of the module docstring; a given ``lead_ms`` or
     ``window`` is kept and the rest designed around it."""
-    f = np.geomspace(0.05, 0.499 * loop.loop_rate_hz, 3000)
-    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model)
+    # with integral action T_rc(0) = 0: the learner's DC is neutral (ρ = 1, the integral owns it) and
+    # the learner is designed from its lowest fundamental, the learning band's 0.25 Hz
+    f = np.geomspace(0.25 if ki_nm_per_rad_s > 0.0 else 0.05, 0.499 * loop.loop_rate_hz, 3000)
+    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model, ki_nm_per_rad_s)
     w = 2.0 * np.pi * f
     band = (f >= 0.1) & (f <= 2.0)
     ph = np.unwrap(np.angle(t_rc))
@@ -408,24 +420,40 @@ def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per
 
 @dataclass(frozen=True)
 class ControllerDesign:
-    """The designed feedback and repetitive parameters for one plant and pose rate."""
+    """The designed feedback and repetitive parameters for one plant and pose rate.
+
+    ``attitude``: the feedback in force -- with integral action its k_p and margins are those of
+    the loop *with* the integral term (``control.controllers.integral``); ``integral``: that
+    term's design (None: off); ``p_only``: the P(D) rule's result before the integral lowered k_p.
+    """
 
     plant: Plant
     loop: Loop
     attitude: AttitudeDesign
     repetitive: RepetitiveDesign
+    integral: IntegralDesign | None = None
+    p_only: AttitudeDesign | None = None
+
+    @property
+    def ki_nm_per_rad_s(self) -> float:
+        return 0.0 if self.integral is None else self.integral.ki_nm_per_rad_s
 
     def as_dict(self) -> dict:
+        from control.controllers.integral import integral_design_dict
+
         return {"plant": asdict(self.plant), "loop": asdict(self.loop), "attitude": asdict(self.attitude),
-                "repetitive": asdict(self.repetitive)}
+                "repetitive": asdict(self.repetitive),
+                "integral": None if self.integral is None else integral_design_dict(self.integral)}
 
     def config_overlay(self) -> dict:
         """The ``controllers:`` / ``estimator:`` overlay that applies this design."""
-        a, r = self.attitude, self.repetitive
+        a, r, i = self.attitude, self.repetitive, self.integral
         return {
             "controllers": {
                 "attitude": {"kp_nm_per_rad": float(f"{a.kp_nm_per_rad:.4g}"),
                              "kd_nms_per_rad": float(f"{a.kd_nms_per_rad:.4g}")},
+                "integral": ({"enabled": False} if i is None else
+                             {"enabled": True, "ki_nm_per_rad_s": float(f"{i.ki_nm_per_rad_s:.4g}")}),
                 "repetitive": {"gain": round(r.gain, 3), "lead_ms": round(r.lead_ms, 1), "window": r.window},
             },
             "estimator": {"model": a.estimator_model, **({
@@ -434,8 +462,18 @@ class ControllerDesign:
         }
 
 
-def design_controller(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: float = 6.0) -> ControllerDesign:
-    """``design_attitude`` then ``design_repetitive`` on its gains."""
-    att = design_attitude(plant, loop, pm_deg, gm_db)
-    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model)
-    return ControllerDesign(plant, loop, att, rc)
+def design_controller(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: float = 6.0,
+                      integral_time_constant_s: float | None = 1.0) -> ControllerDesign:
+    """``design_attitude``, then (unless ``integral_time_constant_s`` is None) the integral term
+    with it (``control.controllers.integral.design_integral``), then ``design_repetitive`` on the
+    feedback in force."""
+    from control.controllers.integral import with_integral
+
+    p_only = design_attitude(plant, loop, pm_deg, gm_db)
+    att, integ = p_only, None
+    if integral_time_constant_s is not None:
+        att, integ = with_integral(p_only, plant, loop, integral_time_constant_s)
+    ki = 0.0 if integ is None else integ.ki_nm_per_rad_s
+    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model,
+                           ki_nm_per_rad_s=ki)
+    return ControllerDesign(plant, loop, att, rc, integ, p_only)

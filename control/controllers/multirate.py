@@ -14,10 +14,13 @@ ticks apart); nothing in it is averaged or approximated in frequency:
   later; the steady-state Kalman filter of the configured model (``constant_velocity``,
   ``constant_acceleration`` or ``second_order``, the last driven by the commanded torque as
   ``control.estimation`` drives it) fuses it at its capture time;
-- each tick computes ``u = g·(−k_p φ̂ − k_d φ̂̇) + k_p r + u_add`` from the prediction of the
-  newest *delivered* frame to the tick (chains ``c_i``: the filter's prediction from the i-th
+- each tick computes ``u = g·(−k_p φ̂ − k_d φ̂̇ + k_i z) + k_p r + u_add`` from the prediction of
+  the newest *delivered* frame to the tick (chains ``c_i``: the filter's prediction from the i-th
   newest capture; a late frame is fused at its capture time and predicted across, as the
-  delay-aware filter does) and holds it for ``T_s``.
+  delay-aware filter does) and holds it for ``T_s``;
+- with integral action (``with_integrator``) the state carries ``z = T_s Σ_{j<k} (r_j − φ̂_j)``
+  (rad s, forward Euler: the tick uses the sum up to the previous tick, then adds its own
+  error), the law of ``control.controllers.integral``; without it ``k_i`` is 0 and there is no z.
 
 ``g`` is a scalar (complex allowed) in the loop broken at the tick torque.  The loop is stable
 iff the monodromy matrix ``M(g)`` over one hyperperiod has spectral radius < 1.  Gain margin:
@@ -106,8 +109,9 @@ def _plant_step(k: float, f0: float, d: float, dt: float) -> tuple[np.ndarray, n
 @dataclass
 class LiftedLoop:
     """Per-tick factors of the hyperperiod: state before tick k's events ``X_k``,
-    ``X_{k+1} = (A_k + g b_k (k_p hp_k + k_d hd_k)ᵀ) X_k + b_k (k_p r_k + u_add,k)``;
-    ``est_k``, ``true_k`` read the estimate the tick uses and the true angle."""
+    ``X_{k+1} = (A_k + g b_k (k_p hp_k + k_d hd_k + k_i hi_k)ᵀ) X_k + (k_p b_k + ri_k) r_k + b_k u_add,k``;
+    ``est_k``, ``true_k`` read the estimate the tick uses and the true angle; ``hi``, ``ri`` are
+    zero without integral action (``with_integrator`` adds the state z they read and feed)."""
 
     timing: MultirateTiming
     a: np.ndarray          # (ticks, n, n)
@@ -117,10 +121,42 @@ class LiftedLoop:
     est: np.ndarray        # (ticks, n): φ̂ the tick uses
     true: np.ndarray       # (ticks, n): true φ at the tick
     t_s: float
+    hi: np.ndarray | None = None   # (ticks, n): z, the integrated error (rad s)
+    ri: np.ndarray | None = None   # (ticks, n): reference → z (T_s at z)
+
+    def __post_init__(self) -> None:
+        if self.hi is None:
+            self.hi = np.zeros_like(self.hp)
+        if self.ri is None:
+            self.ri = np.zeros_like(self.hp)
 
     @property
     def n(self) -> int:
         return self.a.shape[1]
+
+    @property
+    def integral(self) -> bool:
+        """The loop carries the integrated error z (``with_integrator``)."""
+        return bool(np.any(self.hi))
+
+
+def with_integrator(ll: LiftedLoop) -> LiftedLoop:
+    """``ll`` with the integrated error z as one more (last) state: ``z_{k+1} = z_k + T_s (r_k −
+    φ̂_k)``, read by the tick before its own error is added (``k_i z_k`` in the torque)."""
+    if ll.integral:
+        raise ValueError("the loop already has an integrator")
+    t, n = ll.timing.ticks, ll.n
+    a = np.zeros((t, n + 1, n + 1))
+    a[:, :n, :n] = ll.a
+    a[:, n, :n] = ll.t_s * ll.hp          # e_k = r_k − φ̂_k = r_k + hp_k · X_k
+    a[:, n, n] = 1.0
+
+    def pad(v: np.ndarray) -> np.ndarray:
+        return np.concatenate([v, np.zeros((t, 1))], axis=1)
+
+    hi, ri = np.zeros((t, n + 1)), np.zeros((t, n + 1))
+    hi[:, n], ri[:, n] = 1.0, ll.t_s
+    return LiftedLoop(ll.timing, a, pad(ll.b), pad(ll.hp), pad(ll.hd), pad(ll.est), pad(ll.true), ll.t_s, hi, ri)
 
 
 def lifted_loop(k_rad_per_nm: float, f0_hz: float, damping: float, actuation_delay_s: float, pose_latency_s: float,
@@ -204,72 +240,80 @@ def lifted_loop(k_rad_per_nm: float, f0_hz: float, damping: float, actuation_del
                       np.array(true_l), loop_period_s)
 
 
-def _factors(ll: LiftedLoop, g: np.ndarray, kp: float, kd: float) -> np.ndarray:
+def _feedback(ll: LiftedLoop, kp: float, kd: float, ki: float) -> np.ndarray:
+    """(ticks, n): the tick's feedback torque ``−k_p φ̂ − k_d φ̂̇ + k_i z`` per unit state."""
+    if ki != 0.0 and not ll.integral:
+        raise ValueError("k_i != 0 needs the loop with its integrator (with_integrator)")
+    return kp * ll.hp + kd * ll.hd + ki * ll.hi
+
+
+def _factors(ll: LiftedLoop, g: np.ndarray, kp: float, kd: float, ki: float = 0.0) -> np.ndarray:
     """(G, ticks, n, n) closed-loop factors for loop-gain factors ``g`` (G,)."""
-    h = kp * ll.hp + kd * ll.hd                                             # (ticks, n)
-    fb = np.einsum("ti,tj->tij", ll.b, h)                                   # (ticks, n, n)
+    fb = np.einsum("ti,tj->tij", ll.b, _feedback(ll, kp, kd, ki))          # (ticks, n, n)
     return ll.a[None] + np.asarray(g, dtype=complex)[:, None, None, None] * fb[None]
 
 
-def spectral_radius(ll: LiftedLoop, g: np.ndarray, kp: float, kd: float) -> np.ndarray:
+def spectral_radius(ll: LiftedLoop, g: np.ndarray, kp: float, kd: float, ki: float = 0.0) -> np.ndarray:
     """ρ(M(g)) for each loop-gain factor in ``g`` (complex allowed)."""
-    fac = _factors(ll, np.atleast_1d(g), kp, kd)
+    fac = _factors(ll, np.atleast_1d(g), kp, kd, ki)
     m = fac[:, 0]
     for k in range(1, ll.timing.ticks):
         m = fac[:, k] @ m
     return np.abs(np.linalg.eigvals(m)).max(axis=-1)
 
 
-def _first_unstable(ll: LiftedLoop, kp: float, kd: float, x: np.ndarray, to_g, steps: int) -> float:
+def _first_unstable(ll: LiftedLoop, kp: float, kd: float, ki: float, x: np.ndarray, to_g, steps: int) -> float:
     """The smallest ``x`` on the ascending grid (refined by bisection) whose loop-gain factor
     ``to_g(x)`` destabilises the loop: −inf if it is unstable as designed, inf if no ``x`` does."""
-    if spectral_radius(ll, np.array([1.0]), kp, kd)[0] >= 1.0:
+    if spectral_radius(ll, np.array([1.0]), kp, kd, ki)[0] >= 1.0:
         return -math.inf
-    bad = np.nonzero(spectral_radius(ll, to_g(x[1:]), kp, kd) >= 1.0)[0]
+    bad = np.nonzero(spectral_radius(ll, to_g(x[1:]), kp, kd, ki) >= 1.0)[0]
     if bad.size == 0:
         return math.inf
     lo, hi = float(x[bad[0]]), float(x[bad[0] + 1])
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if spectral_radius(ll, to_g(np.array([mid])), kp, kd)[0] < 1.0 else (lo, mid)
+        lo, hi = (mid, hi) if spectral_radius(ll, to_g(np.array([mid])), kp, kd, ki)[0] < 1.0 else (lo, mid)
     return lo
 
 
-def gain_margin_db(ll: LiftedLoop, kp: float, kd: float, gm_max_db: float = 60.0) -> float:
+def gain_margin_db(ll: LiftedLoop, kp: float, kd: float, gm_max_db: float = 60.0, ki: float = 0.0) -> float:
     """20 log10 of the smallest real g > 1 with ρ(M(g)) ≥ 1 (inf if none up to ``gm_max_db``;
     −inf if the loop is unstable as designed)."""
-    return _first_unstable(ll, kp, kd, np.linspace(0.0, gm_max_db, 121), lambda db: 10.0 ** (db / 20.0), 24)
+    return _first_unstable(ll, kp, kd, ki, np.linspace(0.0, gm_max_db, 121), lambda db: 10.0 ** (db / 20.0), 24)
 
 
-def phase_margin_deg(ll: LiftedLoop, kp: float, kd: float) -> float:
+def phase_margin_deg(ll: LiftedLoop, kp: float, kd: float, ki: float = 0.0) -> float:
     """The smallest phase φ (deg) with ρ(M(e^{−jφ})) ≥ 1 (inf if none: |L| < 1 throughout)."""
-    return _first_unstable(ll, kp, kd, np.linspace(0.0, 180.0, 181), lambda deg: np.exp(-1j * np.radians(deg)), 20)
+    return _first_unstable(ll, kp, kd, ki, np.linspace(0.0, 180.0, 181), lambda deg: np.exp(-1j * np.radians(deg)),
+                           20)
 
 
-def meets_margins(ll: LiftedLoop, kp: float, kd: float, pm_deg: float, gm_db: float) -> bool:
+def meets_margins(ll: LiftedLoop, kp: float, kd: float, pm_deg: float, gm_db: float, ki: float = 0.0) -> bool:
     """Stable for every real loop-gain factor in [1, 10^(gm/20)] and every phase in [0, pm]
     (each interval sampled at ≤ 1 dB / 5°)."""
     n_g = max(math.ceil(gm_db / 1.0), 1)
     n_p = max(math.ceil(pm_deg / 5.0), 1)
     ends = np.array([10.0 ** (gm_db / 20.0), np.exp(-1j * math.radians(pm_deg))])
-    if not np.all(spectral_radius(ll, ends, kp, kd) < 1.0):       # the usual failure, checked first
+    if not np.all(spectral_radius(ll, ends, kp, kd, ki) < 1.0):       # the usual failure, checked first
         return False
     g = np.concatenate([10.0 ** (np.linspace(0.0, gm_db, n_g + 1)[:-1] / 20.0),
                         np.exp(-1j * np.radians(np.linspace(0.0, pm_deg, n_p + 1)[1:-1]))])
-    return bool(np.all(spectral_radius(ll, g, kp, kd) < 1.0))
+    return bool(np.all(spectral_radius(ll, g, kp, kd, ki) < 1.0))
 
 
 def harmonic_response(ll: LiftedLoop, freq_hz: np.ndarray, kp: float, kd: float, g: float = 1.0,
                       inject: Literal["reference", "torque"] = "reference",
-                      output: Literal["true", "estimate", "feedback"] = "true") -> np.ndarray:
+                      output: Literal["true", "estimate", "feedback"] = "true", ki: float = 0.0) -> np.ndarray:
     """Fundamental of the periodic steady state, per unit input ``e^{jωt}`` at the ticks:
-    input the reference (rad, enters as k_p r) or a torque added at the tick (N m); output the
-    true angle, the filter's estimate the tick uses (rad), or the tick's feedback torque before
-    the factor g, ``−k_p φ̂ − k_d φ̂̇`` (N m; with ``g = 0`` the open loop: ``L = −feedback / torque``)."""
+    input the reference (rad: enters as k_p r, and into z with integral action) or a torque
+    added at the tick (N m); output the true angle, the filter's estimate the tick uses (rad), or
+    the tick's feedback torque before the factor g, ``−k_p φ̂ − k_d φ̂̇ + k_i z`` (N m; with
+    ``g = 0`` the open loop: ``L = −feedback / torque``)."""
     w = 2.0 * np.pi * np.asarray(freq_hz, dtype=float)
-    fac = _factors(ll, np.array([g]), kp, kd)[0]                       # (ticks, n, n)
-    b = ll.b * (kp if inject == "reference" else 1.0)
-    o = {"true": ll.true, "estimate": ll.est, "feedback": kp * ll.hp + kd * ll.hd}[output]
+    fac = _factors(ll, np.array([g]), kp, kd, ki)[0]                   # (ticks, n, n)
+    b = ll.b * kp + ll.ri if inject == "reference" else ll.b
+    o = {"true": ll.true, "estimate": ll.est, "feedback": _feedback(ll, kp, kd, ki)}[output]
     rot = np.exp(-1j * w * ll.t_s)                                        # (F,)
 
     def sweep(y0: np.ndarray, collect: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -290,4 +334,5 @@ def harmonic_response(ll: LiftedLoop, freq_hz: np.ndarray, kp: float, kd: float,
 
 
 __all__ = ["LiftedLoop", "MultirateTiming", "filter_model", "gain_margin_db", "harmonic_response", "lifted_loop",
-           "meets_margins", "multirate_timing", "phase_margin_deg", "spectral_radius", "steady_state_gain"]
+           "meets_margins", "multirate_timing", "phase_margin_deg", "spectral_radius", "steady_state_gain",
+           "with_integrator"]

@@ -1,16 +1,22 @@
 """Filling the configuration's ``null`` gains from the plant design (docs/architecture.md §2).
 
 ``resolve_design(cfg, preset)`` returns ``cfg`` with every gain the config leaves ``None``
-(``controllers.attitude.kp/kd``, ``controllers.repetitive.gain/lead_ms/window``,
-``estimator.model``; a designed ``second_order`` model gets the plant as ``estimator.plant_*``)
+(``controllers.attitude.kp/kd``, ``controllers.integral.ki`` when integral action is enabled,
+``controllers.repetitive.gain/lead_ms/window``, ``estimator.model``; a designed
+``second_order`` model gets the plant as ``estimator.plant_*``)
 set by ``control.controllers.design`` for the plant of the run (``controllers.plant``, else the
 twin preset in use) at the pose rate of the run.  A number in the config (or a trial spec's
 overlay) is kept: the rule never overrides an explicit gain, and the repetitive parameters are
-designed for whichever feedback gains are in force.
+designed for whichever feedback gains are in force.  With integral action (the default,
+``controllers.integral.enabled``) a designed k_p is the one the integral rule leaves
+(``control.controllers.integral``: k_p lowered until the loop with the integral holds the margins);
+a configured k_p is kept and only k_i designed for it.  Trial specs that reproduce a paper figure
+graded against the paper's P(D) law may turn it off (``controllers.integral.enabled: false``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 from control.controllers.design import (
@@ -22,6 +28,7 @@ from control.controllers.design import (
     design_attitude,
     design_repetitive,
 )
+from control.controllers.integral import with_integral
 
 if TYPE_CHECKING:
     from control.config import Config
@@ -80,8 +87,9 @@ def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
 
 
 def needs_design(cfg: Config) -> bool:
-    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
-    return None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
+    a, r, i = cfg.controllers.attitude, cfg.controllers.repetitive, cfg.controllers.integral
+    return (None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
+            or (i.enabled and i.ki_nm_per_rad_s is None))
 
 
 FLUOROSCOPY_MODELS: tuple[EstimatorModel, ...] = ("constant_acceleration", "second_order")
@@ -110,12 +118,20 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
     models = candidate_models(cfg)
     att = design_attitude(plant, loop, dc.phase_margin_deg, dc.gain_margin_db, models,
                           kd_nms_per_rad=a.kd_nms_per_rad)
-    kp = a.kp_nm_per_rad if a.kp_nm_per_rad is not None else att.kp_nm_per_rad
+    p_only = att
+    if a.kp_nm_per_rad is not None:
+        att = dataclasses.replace(att, kp_nm_per_rad=a.kp_nm_per_rad, loop_gain=a.kp_nm_per_rad * plant.K_rad_per_nm)
+    ic = cfg.controllers.integral
+    integ = None
+    if ic.enabled and ic.ki_nm_per_rad_s is None:
+        att, integ = with_integral(att, plant, loop, ic.time_constant_s, kp_fixed=a.kp_nm_per_rad is not None)
+    ki = (integ.ki_nm_per_rad_s if integ is not None           # designed, else configured (0: off)
+          else (ic.ki_nm_per_rad_s or 0.0) if ic.enabled else 0.0)
     kd = a.kd_nms_per_rad if a.kd_nms_per_rad is not None else att.kd_nms_per_rad
-    model = att.estimator_model
     r = cfg.controllers.repetitive
-    rc = design_repetitive(plant, loop, kp, kd, model, lead_ms=r.lead_ms, window=r.window)
-    return ControllerDesign(plant, loop, att, rc)
+    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, kd, att.estimator_model, lead_ms=r.lead_ms,
+                           window=r.window, ki_nm_per_rad_s=ki)
+    return ControllerDesign(plant, loop, att, rc, integ, p_only)
 
 
 def resolve_design(cfg: Config, preset: str | None = None) -> Config:
@@ -132,11 +148,13 @@ def resolve_design(cfg: Config, preset: str | None = None) -> Config:
         return cfg
 
     d = design_for(cfg, preset)
-    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
+    a, r, i = cfg.controllers.attitude, cfg.controllers.repetitive, cfg.controllers.integral
     data = cfg.model_dump(mode="json")
     ca, cr = data["controllers"]["attitude"], data["controllers"]["repetitive"]
     if a.kp_nm_per_rad is None:
         ca["kp_nm_per_rad"] = d.attitude.kp_nm_per_rad
+    if i.enabled and i.ki_nm_per_rad_s is None:     # 0: no integral gain keeps the margins
+        data["controllers"]["integral"]["ki_nm_per_rad_s"] = d.ki_nm_per_rad_s
     if a.kd_nms_per_rad is None:
         ca["kd_nms_per_rad"] = d.attitude.kd_nms_per_rad
     if r.gain is None:

@@ -3,7 +3,8 @@
 The loop keeps holding the pose it is at: the attitude controller in effect holds the present
 estimated angles with the torque that holds them now as a constant bias (so the feedback answers
 only deviations from the pose, and a P-only loop does not sag towards its steady-state error),
-repetitive learning is off (it would learn the periodic excitation away), and the multisine of
+repetitive learning and integral action are off (they would learn, resp. integrate, the slow lines
+of the excitation away; the bias already holds the pose), and the multisine of
 ``SysidConfig`` (every realisation for ``periods`` periods, ``control.sysid.experiment.excitation``)
 is added to the feedback torque about the identified axis (α ← τ_By, β ← τ_Bx).
 
@@ -81,7 +82,7 @@ class LiveIdentification(HookDefaults):
         if abs(1.0 / cfg.loop.rate_hz - self.cfg.dt_s) > 1e-9:
             raise ValueError(f"sysid dt_s {self.cfg.dt_s} s is not the loop period {1.0 / cfg.loop.rate_hz} s")
         self.state = "running"
-        return TrialOverrides(mode="attitude", repetitive_enabled=False)
+        return TrialOverrides(mode="attitude", repetitive_enabled=False, integral_enabled=False)
 
     def reference_rad(self, elapsed_s: float) -> tuple[float, float]:
         return self.hold_rad

@@ -64,6 +64,7 @@ class TuneProposal(StrictModel):
     crossover_hz: float | None
     closed_loop_bandwidth_hz: float
     repetitive: dict[str, Any]
+    integral: dict[str, Any] | None      # k_i, T_i, time constant (None: off); the margins include it
     overlay: dict[str, Any]
 
 

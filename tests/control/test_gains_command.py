@@ -39,6 +39,7 @@ def test_gains_apply_at_the_next_period_and_revert() -> None:
     frame = _steps(rt, 1)[0]
     g = rt.controllers.gains
     assert g == Gains(3.0e-5, 1.0e-8, 0.5, 20.0, 11, "constant_acceleration", "p1")
+    assert before.ki_nm_per_rad_s > 0.0 and not rt.controllers.integral.active   # NEW carries no integral gain
     assert frame.controller.kp_nm_per_rad == pytest.approx(3.0e-5)
     assert rt.controllers.repetitive.gain == 0.5 and rt.controllers.repetitive.learner.window == 11
     assert rt.controllers.repetitive.learner.lead_samples == 2
@@ -46,6 +47,7 @@ def test_gains_apply_at_the_next_period_and_revert() -> None:
     assert rt.submit(RevertGainsCommand(), source="server")["ok"]
     _steps(rt, 1)
     assert rt.controllers.gains == before
+    assert rt.controllers.integral.ki_nm_per_rad_s == before.ki_nm_per_rad_s
     assert rt.controllers.previous_gains.source == "p1"
 
 

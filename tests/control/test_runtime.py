@@ -261,7 +261,8 @@ def test_attitude_step_matches_the_linear_closed_loop() -> None:
     setpoint with the overshoot of the independent linear closed loop (G(s) with delay, scipy)."""
     kp = 1.0e-6
     # the ideal twin (truth = the controller's field model): the oracle knows the plant exactly
-    rt = _runtime({"controllers": {"repetitive": {"enabled": False}, "attitude": {"kp_nm_per_rad": kp}},
+    rt = _runtime({"controllers": {"repetitive": {"enabled": False}, "attitude": {"kp_nm_per_rad": kp},
+                                   "integral": {"enabled": False}},      # the paper's P law
                    "twin": {"truth_model_file": "navion/Navion_2_Calibration_24-02-2020.yaml"}},
                   preset="water", distance_m=0.30)
     hooks = _Setpoint("attitude")

@@ -22,6 +22,8 @@ def test_design_proposes_the_rule_s_gains(client):
     assert body["kp_nm_per_rad"] == pytest.approx(want.attitude.kp_nm_per_rad)
     assert body["gain_margin_db"] >= 6.0
     assert body["overlay"]["controllers"]["repetitive"]["window"] == want.repetitive.window
+    assert body["integral"]["ki_nm_per_rad_s"] == pytest.approx(want.integral.ki_nm_per_rad_s)
+    assert body["integral"]["time_constant_s"] == pytest.approx(1.0)
     # a proposal only: the server's configuration is untouched
     cfg = client.get("/api/config").json()
     assert cfg["controllers"]["attitude"]["kp_nm_per_rad"] is None

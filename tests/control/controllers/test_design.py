@@ -56,9 +56,11 @@ def _riccati_gain(model: str, q: float, r: float, dt: float) -> tuple[np.ndarray
     return f, k[:, 0]
 
 
-def discrete_loop(plant: Plant, kp: float, kd: float, model: str, loop: Loop) -> signal.StateSpace:
+def discrete_loop(plant: Plant, kp: float, kd: float, model: str, loop: Loop, ki: float = 0.0) -> signal.StateSpace:
     """Open loop u_in → u_out (= −(next control torque)), so that L = −(u_out / u_in) ... here
-    returned with the sign such that L(z) is the transfer u_in → −u_out."""
+    returned with the sign such that L(z) is the transfer u_in → −u_out.  With ``ki`` the
+    controller also integrates the error: u_k = −k_p φ̂_k − k_d φ̂̇_k + k_i z_k, z_{k+1} = z_k − T_s φ̂_k
+    (reference 0)."""
     w0 = 2 * math.pi * plant.f0_hz
     a = np.array([[0.0, 1.0], [-(w0**2), -2 * plant.damping * w0]])
     b = np.array([[0.0], [plant.K_rad_per_nm * w0**2]])
@@ -79,7 +81,8 @@ def discrete_loop(plant: Plant, kp: float, kd: float, model: str, loop: Loop) ->
     nk = f_kf.shape[0]
     nd = n_act + 1                 # u_{k−n_act}, and u_{k−n_act−1} for the fractional part
     ny = n_lat                     # measured-angle delay line
-    n = 2 + nd + ny + nk
+    nz = 1 if ki else 0
+    n = 2 + nd + ny + nk + nz
     A = np.zeros((n, n))
     B = np.zeros((n, 1))
     ix_p, ix_d, ix_y, ix_x = 0, 2, 2 + nd, 2 + nd + ny
@@ -118,6 +121,13 @@ def discrete_loop(plant: Plant, kp: float, kd: float, model: str, loop: Loop) ->
     gain[0], gain[1] = kp, kd
     C = np.zeros((1, n))
     C[0, ix_x:ix_x + nk] = gain @ kinematic_transition(model, plant.pose_latency_s)
+    if ki:
+        iz = n - 1
+        est = np.zeros(n)
+        est[ix_x:ix_x + nk] = kinematic_transition(model, plant.pose_latency_s)[0]
+        A[iz, :] = -T_S * est
+        A[iz, iz] = 1.0
+        C[0, iz] = -ki
     return signal.StateSpace(A, B, C, np.zeros((1, 1)), dt=T_S)
 
 

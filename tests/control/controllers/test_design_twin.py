@@ -15,40 +15,48 @@ from control.trials import TrialSpec, run_trial
 from tests.control.controllers.test_design import discrete_loop
 
 
-def _step_prediction(env: str, n: int) -> tuple[np.ndarray, float, float]:
-    """Model step response (true angle per unit reference, rad/rad) of the designed loop, plus
-    its final value and closed-loop bandwidth."""
-    cfg = resolve_design(load_config(), env)
-    d = design_for(load_config(), env)
+def _step_prediction(env: str, n: int, integral: bool) -> tuple[np.ndarray, float, float]:
+    """Model step response (true angle per unit reference, rad/rad) of the designed loop (the
+    exact discrete loop of test_design, with the integrator state when ``integral``: the
+    reference enters it as T_s r per tick), plus its final value and closed-loop bandwidth."""
+    over = {"controllers": {"integral": {"enabled": integral}}}
+    cfg = resolve_design(load_config(extra=over), env)
+    d = design_for(load_config(extra=over), env)
     a = cfg.controllers.attitude
-    ss = discrete_loop(d.plant, a.kp_nm_per_rad, a.kd_nms_per_rad, cfg.estimator.model, d.loop)
+    ki = cfg.controllers.integral.ki_nm_per_rad_s or 0.0
+    assert (ki > 0.0) == integral
+    ss = discrete_loop(d.plant, a.kp_nm_per_rad, a.kd_nms_per_rad, cfg.estimator.model, d.loop, ki=ki)
     x = np.zeros(ss.A.shape[0])
     y = np.empty(n)
     for k in range(n):
         y[k] = x[0]
         u = -(ss.C @ x)[0] + a.kp_nm_per_rad * 1.0
         x = ss.A @ x + ss.B[:, 0] * u
+        if ki:
+            x[-1] += d.loop.t_s * 1.0
     f = default_grid(d.loop)
     bw = closed_loop_bandwidth_hz(f, loop_frf(f, d.plant, d.loop, a.kp_nm_per_rad, a.kd_nms_per_rad,
-                                              cfg.estimator.model))
+                                              cfg.estimator.model, ki))
     return y, float(y[-1]), bw
 
 
-@pytest.mark.parametrize("env", ["water", "vessel"])
-def test_closed_loop_step_on_the_twin_matches_the_predicted_loop(env: str) -> None:
+@pytest.mark.parametrize("env,integral", [("water", False), ("vessel", False), ("vessel", True)])
+def test_closed_loop_step_on_the_twin_matches_the_predicted_loop(env: str, integral: bool) -> None:
     """Feedback alone (no learning): a 2° step in α.  The twin's true-angle response settles
-    where the model's does, and its 10–90 % rise time is that of the predicted bandwidth."""
+    where the model's does, and its 10–90 % rise time is that of the predicted loop (P(D) alone,
+    and with the integral term: then it ends at the set point, within 5 % of the step by 3 s)."""
     step_deg = 2.0
     spec = TrialSpec(name=f"step_{env}", environment=env, tip_distance_m=0.30, controller="attitude",
                      pose_source="twin_pose", pose_rate_hz=100,
                      reference={"axis": "alpha", "amplitude_deg": 0.0, "offset_deg": step_deg, "frequency_hz": 0.5},
-                     repetitive={"enabled": False}, duration_s=1.5, rmse_periods=1, seed=11)
+                     repetitive={"enabled": False}, integral={"enabled": integral},
+                     duration_s=4.0 if integral else 1.5, rmse_periods=1, seed=11)
     res = run_trial(spec, keep_rows=True)
     rows = res["rows"]
     alpha = np.array([r["alpha_true_deg"] for r in rows])
     y0 = alpha[0]
     resp = (alpha - y0) / step_deg
-    model, final, bw = _step_prediction(env, len(rows))
+    model, final, bw = _step_prediction(env, len(rows), integral)
     twin_final = float(np.mean(resp[-50:]))
     print(f"{env}: final value twin {twin_final:.3f}, model {final:.3f}; bandwidth {bw:.2f} Hz")
     assert twin_final == pytest.approx(final, rel=0.10)
@@ -60,7 +68,10 @@ def test_closed_loop_step_on_the_twin_matches_the_predicted_loop(env: str) -> No
 
     t_twin, t_model = rise(resp, twin_final), rise(model, final)
     print(f"{env}: rise time twin {t_twin * 1e3:.0f} ms, model {t_model * 1e3:.0f} ms")
-    assert t_twin == pytest.approx(t_model, abs=0.02)
+    # with the integral the 90 % point is the slow pole λ = k_i K/(1 + k_p K): 10 % for K's error at 300 mm
+    assert t_twin == pytest.approx(t_model, abs=0.02, rel=0.1 if integral else 0.0)
+    if integral:
+        assert abs(1.0 - float(np.mean(resp[290:310]))) < 0.05
 
 
 # Held-out cases: (environment, axis, amplitude °, distance m, pose rate Hz).  The specs use

@@ -33,8 +33,10 @@ from tests.control.controllers.test_design import PLANTS, T_S, _eig_gain_margin_
 
 
 def _simulate(plant: Plant, loop: Loop, kp: float, kd: float, model: str, g: float, duration_s: float,
-              alpha0_rad: float = 0.01) -> np.ndarray:
-    """True α (rad) at every tick of the closed loop started ``alpha0_rad`` off its set point."""
+              alpha0_rad: float = 0.01, ki: float = 0.0, ref_rad: float = 0.0, law=None) -> np.ndarray:
+    """True α (rad) at every tick of the closed loop started ``alpha0_rad`` off its set point
+    ``ref_rad``; with ``ki`` the tick torque integrates the error (z += T_s (r − α̂) after the tick
+    used k_i z); ``law(α̂, α̂̇) -> torque`` replaces the tick torque (g, k_p, k_d, k_i unused)."""
     w0 = 2 * math.pi * plant.f0_hz
     a = np.array([[0.0, 1.0, 0.0], [-(w0**2), -2 * plant.damping * w0, plant.K_rad_per_nm * w0**2], [0.0, 0.0, 0.0]])
     cache: dict[float, np.ndarray] = {}
@@ -53,7 +55,7 @@ def _simulate(plant: Plant, loop: Loop, kp: float, kd: float, model: str, g: flo
     t_act, t_lat, tp = plant.actuation_delay_s(loop.t_s), plant.pose_latency_s, loop.t_pose_s
     n_ticks = round(duration_s / loop.t_s)
     x = np.array([alpha0_rad, 0.0])
-    t, applied, u_prev, next_cap = 0.0, 0.0, 0.0, 0
+    t, applied, u_prev, next_cap, zi = 0.0, 0.0, 0.0, 0, 0.0
     out = np.empty(n_ticks)
     pending: list[tuple[float, float]] = []     # (capture time, measured α) not yet delivered
     scheduled: list[tuple[float, float]] = []   # (time the plant sees it, torque)
@@ -81,7 +83,11 @@ def _simulate(plant: Plant, loop: Loop, kp: float, kd: float, model: str, g: flo
         if kf.initialized:
             kf.predict_to(t_tick, u=np.array([u_prev, 0.0]))
             alpha, _b, rate, _br = kf.estimate(t_tick)
-            u = g * (-kp * alpha - kd * rate)
+            if law is not None:
+                u = law(alpha, rate)
+            else:
+                u = g * (kp * (ref_rad - alpha) - kd * rate + ki * zi)
+                zi += loop.t_s * (ref_rad - alpha)
         u_prev = u
         if t_act < 1e-12:
             applied = u

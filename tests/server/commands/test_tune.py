@@ -38,6 +38,13 @@ def test_tune_prints_the_design_and_writes_an_overlay(tmp_path, capsys):
     cfg = resolve_design(load_config([out]), "vessel")      # the overlay's plant wins over the preset
     assert cfg.controllers.attitude.kp_nm_per_rad == pytest.approx(want.attitude.kp_nm_per_rad, rel=1e-3)
     assert cfg.controllers.repetitive.window == want.repetitive.window
+    # the integral term, with the margins of the loop that has it
+    assert want.integral is not None
+    assert f"k_i = {want.integral.ki_nm_per_rad_s:.4g} N m/(rad s)" in text and "static error decays with 1 s" in text
+    assert overlay["controllers"]["integral"]["ki_nm_per_rad_s"] == pytest.approx(want.integral.ki_nm_per_rad_s,
+                                                                                   rel=1e-3)
+    assert cfg.controllers.integral.ki_nm_per_rad_s == pytest.approx(want.integral.ki_nm_per_rad_s, rel=1e-3)
+    assert f"gain margin {want.attitude.gain_margin_db:.2f} dB" in text
 
 
 def test_tune_at_15hz_designs_for_the_slower_pose(tmp_path, capsys):

@@ -1,0 +1,77 @@
+"""The live console's attitude step on the default configuration (issue: defaults that work).
+
+One ``emns serve`` on ``config/default.yaml`` as shipped (vessel preset, 100 Hz loop, image
+pose source: cameras rendered, tracked and triangulated) under the harness's loaded-machine
+timing overlay.  The operator claims, chooses attitude mode, holds the deadman and steps α from
+0 to 5°.  Graded on the twin's TRUE tip angle in telemetry (not the estimate) and on the loop's
+own clock (the frames' ``t``), so a loaded machine slows the test, not the control: within
+0.5° of 5° by 3 s after the step, and there for the following second.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.harness import Driver, Server, Telemetry, auth
+
+STEP_DEG = 5.0
+SETTLE_S = 3.0
+HOLD_S = 1.0
+TOL_DEG = 0.5
+
+
+@pytest.fixture(scope="module")
+def default_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """``emns serve`` with the default pose source (images), not the harness's twin pose."""
+    s = Server(tmp_path_factory.mktemp("step"), pose_source=None)
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+def _put(server: Server, path: str, body: dict, token: str) -> None:
+    r = server.http.put(path, json=body, headers=auth(token))
+    assert r.status_code == 200, r.text
+
+
+def test_attitude_step_settles_within_half_a_degree_in_3_s(default_server: Server, tmp_path: Path) -> None:
+    s = default_server
+    tel = Telemetry(s)
+    token = s.claim("stepper")
+    drv = None
+    try:
+        _put(s, "/api/mode", {"mode": "attitude"}, token)
+        _put(s, "/api/setpoint", {"alpha_deg": 0.0, "beta_deg": 0.0}, token)
+        drv = Driver(s, token).start()                      # the deadman held at ~40 Hz
+        f0 = s.wait_state(lambda f: f["state"] == "running" and f["mode"] == "attitude", timeout_s=60.0,
+                          what="attitude mode running")
+        tel.wait(lambda fr: fr and fr[-1]["t"] >= f0["t"] + 1.0, 120.0, "1 s at the zero set point")
+        _put(s, "/api/setpoint", {"alpha_deg": STEP_DEG, "beta_deg": 0.0}, token)
+        first = tel.wait(lambda fr: next((f for f in fr if abs(f["ref"]["alpha_deg"] - STEP_DEG) < 1e-9), None),
+                         60.0, "the step in telemetry")
+        t_step = first["t"]
+        end = t_step + SETTLE_S + HOLD_S
+        tel.wait(lambda fr: fr[-1]["t"] >= end + 0.05, 240.0, "telemetry 4 s after the step")
+        window = [f for f in tel.snapshot() if t_step + SETTLE_S <= f["t"] <= end]
+        assert not drv.errors, drv.errors
+        states = {f["state"] for f in window}
+        assert states == {"running"}, f"the deadman was not held through the window: {states}"
+        assert len(window) >= 20, f"only {len(window)} frames in the graded second"
+        err = [abs(f["truth"]["alpha_deg"] - STEP_DEG) for f in window]
+        after = [f for f in tel.snapshot() if t_step <= f["t"] <= end]
+        settled = next((f["t"] - t_step for i, f in enumerate(after)
+                        if all(abs(g["truth"]["alpha_deg"] - STEP_DEG) <= TOL_DEG for g in after[i:])), None)
+        print(f"step 0 -> {STEP_DEG} deg: max |true error| over [{SETTLE_S:g}, {SETTLE_S + HOLD_S:g}] s "
+              f"{max(err):.3f} deg, within {TOL_DEG} deg from {settled} s; estimate "
+              f"{window[-1]['tip']['alpha_deg']:.3f} deg at the end; k_p "
+              f"{window[-1]['controller']['kp_nm_per_rad']:.3g} N m/rad; {len(window)} frames")
+        assert max(err) <= TOL_DEG
+    finally:
+        if drv is not None:
+            drv.close()
+        tel.close()
+        s.release(token)
