@@ -68,9 +68,9 @@ class RepetitiveSpec(StrictModel):
 
 class IntegralSpec(StrictModel):
     """Integral action on the attitude error (``control.controllers.integral``).  ``None``: on,
-    except for a periodic reference learned by the paper's repetitive law (reference period):
-    there the learner's DC bin is the integral action (ρ(0) < 1 on the P loop) and the paper's
-    P(D) law is what its figures grade."""
+    except under repetitive control of a periodic reference (the paper's law: its DC bin is the
+    integral action, ρ(0) < 1 on the P loop, and the paper's figures grade P(D)) or of estimated
+    disturbance periods (those learners are designed on the P(D) loop)."""
 
     enabled: bool | None = None
 
@@ -179,8 +179,8 @@ class TrialSpec(StrictModel):
         """Integral action in this trial (``IntegralSpec``'s rule for ``None``)."""
         if self.integral.enabled is not None:
             return self.integral.enabled
-        learned = (self.repetitive.enabled and self.repetitive.period_source != "estimated"
-                   and self.reference.amplitude_deg > 0.0)
+        learned = self.repetitive.enabled and (self.repetitive.period_source == "estimated"
+                                               or self.reference.amplitude_deg > 0.0)
         return not learned
 
     def tip_position_w(self) -> np.ndarray | None:

@@ -10,7 +10,8 @@ overlay) is kept: the rule never overrides an explicit gain, and the repetitive 
 designed for whichever feedback gains are in force.  With integral action (the default,
 ``controllers.integral.enabled``) a designed k_p is the one the integral rule leaves
 (``control.controllers.integral``: k_p lowered until the loop with the integral holds the margins);
-a configured k_p is kept and only k_i designed for it.  Trial specs that reproduce a paper figure
+a configured k_p is kept and only k_i designed for it.  Under repetitive control on estimated
+periods it stays off (``integral_designed``).  Trial specs that reproduce a paper figure
 graded against the paper's P(D) law may turn it off (``controllers.integral.enabled: false``).
 """
 
@@ -86,10 +87,18 @@ def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
                 e.jerk_noise_psd_rad2_per_s5, measurement_noise_rad(cfg), so)
 
 
+def integral_designed(cfg: Config) -> bool:
+    """The integral gain is the rule's: integral action enabled, no k_i configured, and not under
+    repetitive control on estimated periods (its learners, ``control.controllers.learning_loop``,
+    are designed on the P(D) loop: there the integral stays off)."""
+    i, r = cfg.controllers.integral, cfg.controllers.repetitive
+    return i.enabled and i.ki_nm_per_rad_s is None and not (r.enabled and r.period_source == "estimated")
+
+
 def needs_design(cfg: Config) -> bool:
-    a, r, i = cfg.controllers.attitude, cfg.controllers.repetitive, cfg.controllers.integral
+    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
     return (None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
-            or (i.enabled and i.ki_nm_per_rad_s is None))
+            or integral_designed(cfg))
 
 
 FLUOROSCOPY_MODELS: tuple[EstimatorModel, ...] = ("constant_acceleration", "second_order")
@@ -123,7 +132,7 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
         att = dataclasses.replace(att, kp_nm_per_rad=a.kp_nm_per_rad, loop_gain=a.kp_nm_per_rad * plant.K_rad_per_nm)
     ic = cfg.controllers.integral
     integ = None
-    if ic.enabled and ic.ki_nm_per_rad_s is None:
+    if integral_designed(cfg):
         att, integ = with_integral(att, plant, loop, ic.time_constant_s, kp_fixed=a.kp_nm_per_rad is not None)
     ki = (integ.ki_nm_per_rad_s if integ is not None           # designed, else configured (0: off)
           else (ic.ki_nm_per_rad_s or 0.0) if ic.enabled else 0.0)
@@ -148,12 +157,12 @@ def resolve_design(cfg: Config, preset: str | None = None) -> Config:
         return cfg
 
     d = design_for(cfg, preset)
-    a, r, i = cfg.controllers.attitude, cfg.controllers.repetitive, cfg.controllers.integral
+    a, r = cfg.controllers.attitude, cfg.controllers.repetitive
     data = cfg.model_dump(mode="json")
     ca, cr = data["controllers"]["attitude"], data["controllers"]["repetitive"]
     if a.kp_nm_per_rad is None:
         ca["kp_nm_per_rad"] = d.attitude.kp_nm_per_rad
-    if i.enabled and i.ki_nm_per_rad_s is None:     # 0: no integral gain keeps the margins
+    if integral_designed(cfg):     # 0: no integral gain keeps the margins
         data["controllers"]["integral"]["ki_nm_per_rad_s"] = d.ki_nm_per_rad_s
     if a.kd_nms_per_rad is None:
         ca["kd_nms_per_rad"] = d.attitude.kd_nms_per_rad

@@ -221,6 +221,10 @@ def test_resolve_designs_the_integral_with_kp_and_keeps_explicit_gains() -> None
     off = resolve_design(load_config(extra={"controllers": {"integral": {"enabled": False}}}), "vessel")
     assert off.controllers.integral.ki_nm_per_rad_s is None
     assert off.controllers.attitude.kp_nm_per_rad == pytest.approx(d.p_only.kp_nm_per_rad)   # the paper's P law
+    est = resolve_design(load_config(extra={"controllers": {"repetitive": {"period_source": "estimated"}}}),
+                         "vessel")
+    assert est.controllers.integral.ki_nm_per_rad_s is None                  # off under the estimated learners
+    assert est.controllers.attitude.kp_nm_per_rad == pytest.approx(d.p_only.kp_nm_per_rad)
     pinned = resolve_design(load_config(extra={"controllers": {"attitude": {"kp_nm_per_rad": 3e-6}}}), "vessel")
     k = d.plant.K_rad_per_nm
     ki = pinned.controllers.integral.ki_nm_per_rad_s
@@ -236,5 +240,6 @@ def test_trials_keep_the_paper_law_where_repetitive_control_learns_a_periodic_re
     assert periodic.config_overlay()["controllers"]["integral"] == {"enabled": False}
     assert TrialSpec(name="s", reference={"amplitude_deg": 0.0, "offset_deg": 3.0}).integral_enabled()
     assert TrialSpec(name="n", repetitive={"enabled": False}).integral_enabled()
-    assert TrialSpec(name="e", repetitive={"period_source": "estimated"}).integral_enabled()
+    assert not TrialSpec(name="e", reference={"amplitude_deg": 0.0},
+                         repetitive={"period_source": "estimated"}).integral_enabled()
     assert TrialSpec(name="f", integral={"enabled": True}).integral_enabled()
