@@ -318,12 +318,14 @@ def beyond_lines(run: ReportRun) -> list[str]:
         lines += ["![physio_rejection](figures/physio_rejection.png)", ""]
     lines += ["### Fluoroscopy pose feedback", "",
               "Dose–accuracy of the biplane reconstruction against the rendered pose "
-              "(`control/fluoroscopy/accuracy.py`):", "",
+              "(`control/fluoroscopy/accuracy.py`), and the per-axis noise the Kalman filter and the gain design "
+              "assume at that dose (measured the same way):", "",
               "| dose (nGy/frame) | position median (mm) | position p95 (mm) | direction median (°) | "
-              "direction p95 (°) |", "|---|---|---|---|---|"]
+              "direction p95 (°) | filter noise (°/axis) |", "|---|---|---|---|---|---|"]
     for d in run.beyond.get("dose", []):
         lines.append(f"| {d['dose_ngy_per_frame']:g} | {d['position_mm_median']:.3f} | {d['position_mm_p95']:.3f} | "
-                     f"{d['direction_deg_median']:.3f} | {d['direction_deg_p95']:.3f} |")
+                     f"{d['direction_deg_median']:.3f} | {d['direction_deg_p95']:.3f} | "
+                     f"{d.get('filter_noise_deg', math.nan):.3f} |")
     m = run.beyond.get("fluoro", {})
     lines += ["", f"Closed loop through the fluoroscopy pose (`config/trials/{FLUORO_SPEC}.yaml`: α 5° at 0.75 Hz, "
               f"437 mm, 15 frames/s, designed gains): RMSE α {_metric(m, 'rmse_true_deg', 'alpha')}°, "

@@ -53,13 +53,16 @@ def pose_errors(cfg: FluoroscopyConfig, n_poses: int = 30, seed: int = 0, magnet
 
 def dose_table(doses_ngy: tuple[float, ...] = (3.0, 10.0, 30.0, 100.0), n_poses: int = 30,
                seed: int = 0) -> list[dict[str, float]]:
-    """Median and 95th-percentile errors per dose (nGy per frame at the detector)."""
+    """Median and 95th-percentile errors per dose (nGy per frame at the detector), and the
+    per-axis noise the filter assumes at that dose (``filter_noise_deg``, ``direction_noise_rad``)."""
     rows = []
     for dose in doses_ngy:
-        pos, ang = pose_errors(FluoroscopyConfig(dose_ngy_per_frame=dose), n_poses, seed)
+        cfg = FluoroscopyConfig(dose_ngy_per_frame=dose)
+        pos, ang = pose_errors(cfg, n_poses, seed)
         rows.append({"dose_ngy_per_frame": dose, "position_mm_median": float(np.median(pos)),
                      "position_mm_p95": float(np.percentile(pos, 95)), "direction_deg_median": float(np.median(ang)),
-                     "direction_deg_p95": float(np.percentile(ang, 95))})
+                     "direction_deg_p95": float(np.percentile(ang, 95)),
+                     "filter_noise_deg": math.degrees(direction_noise_rad(cfg))})
     return rows
 
 
