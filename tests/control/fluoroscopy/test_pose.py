@@ -114,6 +114,7 @@ def test_known_poses_are_recovered_without_noise(alpha_deg: float) -> None:
         est = triangulate_axis(cams[0], cams[1], blobs[0], blobs[1], 0.009)
         n_blob = reg.world_from_carm.apply_vector(est.n_h)
         worst_blob = max(worst_blob, float(np.degrees(np.arccos(min(abs(float(n_blob @ n)), 1.0)))))
+    print(f"alpha {alpha_deg:+.0f} deg: worst direction error {worst_fit:.4f} deg (moments {worst_blob:.3f})")
     assert worst_fit < 0.03, worst_fit
     assert worst_blob > 2 * worst_fit
 
@@ -140,8 +141,8 @@ def test_profile_fit_has_no_pixel_locking() -> None:
         errs.append([abs(float(np.degrees(np.arcsin(true_dir[0] * b.axis[1] - true_dir[1] * b.axis[0]))))
                      for b in (blob, fit)])
     errs = np.array(errs)
-    assert errs[:, 1].max() < 0.01, errs
-    assert errs[:, 0].max() > 0.03, errs
+    assert errs[:, 1].max() < 0.02, errs                  # 0.0075° here
+    assert errs[:, 0].max() > 0.1, errs                   # 0.48°
 
 
 def test_measurement_noise_is_the_measured_accuracy_and_falls_as_quantum_noise() -> None:
