@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from control.config import ConfigError, config_from_dict, load_config_dict
-from control.fluoroscopy.accuracy import direction_noise_rad, measured_direction_noise_rad, pose_errors
+from control.fluoroscopy.accuracy import angle_sweep, direction_noise_rad, measured_direction_noise_rad, pose_errors
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
 from control.fluoroscopy.reconstruct import fit_axis_profile, reconstruct, register_from_exposure, segment_magnet
@@ -188,3 +188,12 @@ def test_fluoroscopy_design_keeps_the_less_biased_filter() -> None:
     bias = {m: estimate_bias(lifted(plant, loop, m), a.kp_nm_per_rad, a.kd_nms_per_rad)
             for m, a in ((att.estimator_model, att), ("constant_velocity", cv))}
     assert bias["constant_velocity"] > 1.2 * bias[att.estimator_model], bias
+
+
+def test_angle_sweep_reports_no_bias_over_the_workspace() -> None:
+    """The error-vs-angle table of docs/fluoroscopy.md: noise-free, every (α, β) comes back with
+    signed per-axis errors ≪ 0.1° (a wrong angle convention would show 2 × the angle)."""
+    grid = (-10.0, 0.0, 10.0)
+    r = angle_sweep(FluoroscopyConfig(), grid, grid, noisy=False)
+    assert np.nanmax(np.abs(r["alpha_deg"])) < 0.03 and np.nanmax(np.abs(r["beta_deg"])) < 0.03, r
+    assert np.nanmax(r["position_mm"]) < 0.2 and not np.isnan(r["direction_rms_deg"]).any()
