@@ -46,6 +46,10 @@ class LoopState:
     advancer_cmd_mm_s: float = 0.0
     headroom: HeadroomTelemetry | None = None
     """The newest torque headroom (``HeadroomTelemetry``), recomputed at 20 Hz."""
+    events_key: tuple[int, int] = (0, 0)
+    """(count, identity of the newest) of the events ``events_frame`` was built from."""
+    events_frame: tuple = ()
+    """The frame's last five events (``control.runtime_frame._events``)."""
     headroom_due: tuple | None = None
     """A headroom to compute after the period (``control.runtime_frame.headroom_due``)."""
 

@@ -58,9 +58,16 @@ def _faults(rt: Runtime) -> tuple[FaultTelemetry, ...]:
 
 
 def _events(rt: Runtime) -> tuple[EventTelemetry, ...]:
-    ev = rt.events
+    """The last five events, rebuilt only when one was added (the deque keeps the newest alive,
+    so its identity marks a change)."""
+    ev, lp = rt.events, rt.loop
     n = len(ev)
-    return tuple(EventTelemetry(e["t"], e["code"], e["message"]) for e in (ev[k] for k in range(max(0, n - 5), n)))
+    key = (n, id(ev[-1]) if n else 0)
+    if key != lp.events_key:
+        lp.events_key = key
+        lp.events_frame = tuple(EventTelemetry(e["t"], e["code"], e["message"])
+                                for e in (ev[k] for k in range(max(0, n - 5), n)))
+    return lp.events_frame
 
 
 def _sig(v: list[float], digits: int = 6) -> tuple[float, ...]:
