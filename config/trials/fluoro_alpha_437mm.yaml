@@ -3,8 +3,10 @@
 # (40 s, seed 1): 15 frames/s at the default dose (30 nGy/frame), 60 ms from exposure to pose.
 # The gains and the repetitive lead, window and learning gain are the rule's for that pose rate
 # and latency, with the filter's measurement noise the reconstruction's measured accuracy at
-# the dose (control.fluoroscopy.accuracy: 0.053 deg per axis at 30 nGy).  The stereo spec's
-# hand-set lead 100 ms / window 17 diverge here (beta 3.8 deg true RMSE).
+# the dose (control.fluoroscopy.accuracy: 0.053 deg per axis at 30 nGy).  With the stereo spec's
+# hand-set lead 100 ms / window 17 instead of the rule's (10 ms, 25): alpha 0.481 deg, not 0.546;
+# kept designed: no spec hand-sets gains for the fluoroscopy delay (the 100 ms is the paper's 65 ms
+# plus half a camera frame).
 name: fluoro_alpha_437mm
 environment: vessel
 tip_distance_m: 0.437
