@@ -8,8 +8,8 @@ disturbance rejection and fluoroscopy pose feedback on the batch twin.
   attenuation at each cardiac harmonic k is the amplitude of the TRUE tip-angle error's line at
   k times the twin's TRUE cardiac phase (synchronous demodulation, so a drifting heart rate is
   followed exactly; Hann-weighted, so that one line does not leak into another), α and β
-  combined, over the last ``ANALYSIS_S`` of the run; the respiratory harmonics likewise at k
-  times the twin's (constant) breathing rate.
+  combined, over the last ``ANALYSIS_S`` of the run; the respiratory harmonics likewise by the
+  twin's true respiratory phase.
 - Fluoroscopy: the dose–accuracy table (``control/fluoroscopy/accuracy.py``) and the α trial at
   437 mm closed through the fluoroscopy pose (``config/trials/fluoro_alpha_437mm.yaml``).
 """
@@ -33,6 +33,7 @@ PHYSIO_CASES = {  # label: spec
     "constant heart rate": "physio_cerebral",
     "drifting heart rate (walk + HRV)": "physio_cerebral_drift",
     "heart rate ramp 70 → 100 bpm": "physio_tachycardia_ramp",
+    "drifting breathing rate (15 ± 2 /min)": "physio_breathing_drift",
 }
 PHYSIO_VARIANTS = {  # key: (label, repetitive on, respiratory learner on)
     "fb": ("feedback alone", False, False),
@@ -59,18 +60,26 @@ def _col(rows: list[dict], key: str) -> np.ndarray:
     return np.array([r[key] for r in rows], dtype=float)
 
 
+def _resp_phase(rows: list[dict], respiration_hz: float) -> np.ndarray:
+    """The twin's true respiratory phase (cycles) where the rows carry it, else ``f_r t``."""
+    if rows and np.isfinite(rows[0].get("respiratory_phase_true", np.nan)):
+        return _col(rows, "respiratory_phase_true")
+    return respiration_hz * _col(rows, "t_s")
+
+
 def harmonic_lines(rows: list[dict], analysis_s: float, respiration_hz: float) -> dict[str, float]:
     """Amplitudes (deg) of the true-angle error at the cardiac harmonics (``h1``, ``h2``, …, by the
-    twin's true cardiac phase) and at the respiratory ones (``r1``, ``r2``, at the twin's constant
-    breathing rate), α and β combined, and the RMS, over the last ``analysis_s`` of the rows
-    (module docstring)."""
+    twin's true cardiac phase) and at the respiratory ones (``r1``, ``r2``, by the twin's true
+    respiratory phase; rows without it: ``respiration_hz`` t), α and β combined, and the RMS, over
+    the last ``analysis_s`` of the rows (module docstring)."""
     t = _col(rows, "t_s")
     keep = t >= t[-1] - analysis_s
     ph = _col(rows, "cardiac_phase_true")[keep]
     out: dict[str, float] = {}
     errs = [(_col(rows, f"{ax}_true_deg") - _col(rows, f"{ax}_ref_deg"))[keep] for ax in ("alpha", "beta")]
     errs = [e - e.mean() for e in errs]
-    phases = [(f"h{k}", k * ph) for k in HARMONICS] + [(f"r{k}", k * respiration_hz * t[keep]) for k in RESP_HARMONICS]
+    ph_r = _resp_phase(rows, respiration_hz)[keep]
+    phases = [(f"h{k}", k * ph) for k in HARMONICS] + [(f"r{k}", k * ph_r) for k in RESP_HARMONICS]
     w = np.hanning(int(keep.sum()))      # Hann-weighted: a drifting line leaks < 0.1 % into the others
     for key, phase in phases:
         z = w * np.exp(-2j * math.pi * phase)
@@ -83,12 +92,13 @@ def lock_figures(rows: list[dict], respiration_hz: float | None = None) -> dict[
     """Lock time (s), fraction of the time after it with compensation engaged, and the median
     and largest |T̂ / T_true − 1| while engaged (T_true the twin's heart period then); with
     ``respiration_hz`` the same for the respiratory learner (keys prefixed ``resp_``, T_true
-    the twin's constant breathing period)."""
+    the twin's breathing period, from its true respiratory phase where the rows carry it)."""
     t = _col(rows, "t_s")
     out: dict[str, float | None] = {}
     chans = [("", "compensation_engaged", "disturbance_period_s", _col(rows, "heart_period_true_s"))]
     if respiration_hz is not None:
-        chans.append(("resp_", "respiratory_engaged", "respiratory_period_s", np.full(t.size, 1.0 / respiration_hz)))
+        true_r = 1.0 / np.maximum(np.gradient(_resp_phase(rows, respiration_hz), t), 1e-6)
+        chans.append(("resp_", "respiratory_engaged", "respiratory_period_s", true_r))
     for pre, eng_key, est_key, true_s in chans:
         eng = _col(rows, eng_key) > 0.5
         if not eng.any():

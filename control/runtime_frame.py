@@ -150,7 +150,8 @@ def build_frame_body(rt: Runtime, t: float, rd: Reading, tr: Track, es: Estimate
         ph = twin.physio_now
         truth = TruthTelemetry(tuple(tp.tolist()), tuple(tn.tolist()), ta * _DEG, tb * _DEG,
                                None if ph is None else ph.cardiac_phase,
-                               None if ph is None else 60.0 / ph.heart_rate_bpm)
+                               None if ph is None else 60.0 / ph.heart_rate_bpm,
+                               None if ph is None else ph.respiratory_phase)
     driven = res is not None and out is not None
     tau = ct.tau_body_nm.tolist()
     info = {} if out is None else {k: _info_value(v) for k, v in out.info.items()}

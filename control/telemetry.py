@@ -281,6 +281,8 @@ class TruthTelemetry:
     """The twin's true cardiac phase (cycles since start, cumulative), null without physiological motion."""
     heart_period_s: float | None = None
     """The twin's true instantaneous heart period 60 / HR (s), null without physiological motion."""
+    respiratory_phase: float | None = None
+    """The twin's true respiratory phase (cycles since start, cumulative), null without physiological motion."""
 
 
 @with_config(_DOCS)

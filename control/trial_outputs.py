@@ -21,7 +21,7 @@ TIMESERIES_COLUMNS = [
     "constraint_active", "pinv_violation", "pose_valid", "state",
     "field_dipole_deg", "force_moment_ratio", "alpha_true_deg", "beta_true_deg", "compute_ms",
     "disturbance_period_s", "compensation_engaged", "cardiac_phase_true", "heart_period_true_s",
-    "respiratory_period_s", "respiratory_engaged",
+    "respiratory_period_s", "respiratory_engaged", "respiratory_phase_true",
 ]
 
 

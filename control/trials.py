@@ -339,6 +339,7 @@ def frame_to_row(frame: TelemetryFrame, t0_s: float) -> dict:
         "respiratory_engaged": int(frame.controller.respiratory_engaged),
         "cardiac_phase_true": nan if truth is None or truth.cardiac_phase is None else truth.cardiac_phase,
         "heart_period_true_s": nan if truth is None or truth.heart_period_s is None else truth.heart_period_s,
+        "respiratory_phase_true": nan if truth is None or truth.respiratory_phase is None else truth.respiratory_phase,
     }
     for k in range(3):
         row[f"i{k}_a"] = cur.cmd_a[k]

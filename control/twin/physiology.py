@@ -9,7 +9,8 @@ Model (all pure functions of the two rhythm phases, in cycles):
   walk (stationary σ ``hr_walk_bpm``, correlation time ``hr_walk_correlation_s``); the cardiac
   phase ``φ_c = ∫ f_c dt`` advances on a fixed 1 ms grid (midpoint rule), so the realisation
   depends on the seed and time only, never on how the twin chunks its substeps;
-- respiration at a constant rate, ``φ_r = f_r t``;
+- respiration at ``f_r = (RR + A_rrv sin(2π t / T_rrv)) / 60`` Hz (constant unless the
+  respiratory-rate variability ``rrv_amplitude_per_min`` is set), its phase in closed form;
 - a rhythm's waveform ``s(φ) = Σ_k a_k sin(2π k φ + θ_k)`` (``a_1 = 1``: the configured
   amplitude is that of the fundamental, harmonic k has ``a_k`` times it);
 - vessel motion relative to the holder (frame H): the pivot translates by
@@ -43,7 +44,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from control.schema import StrictModel
 
@@ -109,12 +110,20 @@ class PhysiologyConfig(StrictModel):
     hr_min_bpm: float = Field(40.0, ge=20.0, le=200.0)
     hr_max_bpm: float = Field(150.0, ge=30.0, le=250.0)
     respiration_per_min: float = Field(15.0, ge=4.0, le=40.0)
+    rrv_amplitude_per_min: float = Field(0.0, ge=0.0, le=10.0)
+    rrv_period_s: float = Field(30.0, gt=1.0, le=600.0)
     cardiac: RhythmMotion = Field(default_factory=_cardiac_default)
     respiratory: RhythmMotion = Field(default_factory=_respiratory_default)
     flow_mean_m_s: float = Field(0.62, ge=0.0, le=3.0)
     flow_pulsatility_index: float = Field(0.79, ge=0.0, le=2.0)
     blood_density_kg_m3: float = Field(1060.0, gt=0.0, le=3000.0)
     drag_coefficient: float = Field(1.2, ge=0.0, le=5.0)
+
+    @model_validator(mode="after")
+    def _breathing(self) -> PhysiologyConfig:
+        if self.rrv_amplitude_per_min >= self.respiration_per_min:
+            raise ValueError("rrv_amplitude_per_min must be below respiration_per_min (the rate stays positive)")
+        return self
 
 
 # --- pure functions -------------------------------------------------------------------------------
@@ -147,6 +156,19 @@ def _waveform_scalar(phase: float, harmonics: list[float], phases_deg: list[floa
         th = math.radians(phases_deg[k - 1]) if k - 1 < len(phases_deg) else 0.0
         out += a * math.sin(2.0 * math.pi * k * phase + th)
     return out
+
+
+def respiratory_phase(t_s: float, cfg: PhysiologyConfig) -> float:
+    """``φ_r(t) = ∫ f_r dt`` (cycles) for ``f_r = (RR + A sin(2π t / P)) / 60``: closed form
+    ``(RR t + A P (1 − cos(2π t / P)) / 2π) / 60``."""
+    a, p = cfg.rrv_amplitude_per_min, cfg.rrv_period_s
+    return (cfg.respiration_per_min * t_s + a * p * (1.0 - math.cos(2.0 * math.pi * t_s / p)) / (2.0 * math.pi)) / 60.0
+
+
+def respiratory_period_s(t_s: float, cfg: PhysiologyConfig) -> float:
+    """The instantaneous breathing period ``1 / f_r`` (s)."""
+    rate = cfg.respiration_per_min + cfg.rrv_amplitude_per_min * math.sin(2.0 * math.pi * t_s / cfg.rrv_period_s)
+    return 60.0 / rate
 
 
 def heart_rate_bpm(t_s: float, cfg: PhysiologyConfig, walk_bpm: float = 0.0) -> float:
@@ -259,7 +281,7 @@ class PhysioClock:
         cfg = self.cfg
         t_k = k * GRID_S
         hr = heart_rate_bpm(t_k, cfg, float(self._walk[j]))
-        return motion_at(cfg, t_k, float(self._phase[j]), cfg.respiration_per_min / 60.0 * t_k, hr)
+        return motion_at(cfg, t_k, float(self._phase[j]), respiratory_phase(t_k, cfg), hr)
 
 
 def trajectory(cfg: PhysiologyConfig, seed: int, t_s: np.ndarray) -> list[PhysioSample]:
@@ -288,5 +310,6 @@ def chunk_disturbance(
 
 __all__ = [
     "GRID_S", "PhysioClock", "PhysioSample", "PhysiologyConfig", "RhythmMotion", "chunk_disturbance", "flow_torque_h",
-    "heart_rate_bpm", "motion_at", "rotate", "trajectory", "waveform", "waveform_range",
+    "heart_rate_bpm", "motion_at", "respiratory_period_s", "respiratory_phase", "rotate", "trajectory", "waveform",
+    "waveform_range",
 ]

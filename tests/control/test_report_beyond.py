@@ -80,3 +80,20 @@ def test_fluoroscopy_closed_loop_is_graded_against_the_stereo_run() -> None:
     bias = [float(x) for x in re.findall(r"estimate is ([0-9.]+) % off the true angle over 0.1–0.75 Hz against "
                                          r"([0-9.]+) %", text)[0]]
     assert bias[0] > bias[1] > 0.0          # the longer prediction leaves the larger estimate bias
+
+
+def test_respiratory_lines_follow_the_true_respiratory_phase() -> None:
+    """Breathing 15 ± 3 /min: the lines by the rows' true respiratory phase are the amplitudes
+    put in; the lock figures compare against the period that phase gives."""
+    t = np.arange(0, 60.0, 0.01)
+    ph_r = (15.0 * t + 3.0 * 30.0 * (1 - np.cos(2 * np.pi * t / 30.0)) / (2 * np.pi)) / 60.0
+    rows = _rows(t, t / 0.8, {}, 0.0, np.full(t.size, 0.8), np.full(t.size, np.nan), np.zeros(t.size),
+                 resp_est=np.full(t.size, 4.0))
+    for i, r in enumerate(rows):
+        r["alpha_true_deg"] = 2.0 + 0.2 * math.sin(2 * math.pi * ph_r[i]) + 0.05 * math.sin(4 * math.pi * ph_r[i])
+        r["beta_true_deg"] = 0.0
+        r["respiratory_phase_true"] = float(ph_r[i])
+    lines = harmonic_lines(rows, 30.0, 0.25)
+    assert lines["r1"] == pytest.approx(0.2, rel=5e-3) and lines["r2"] == pytest.approx(0.05, rel=5e-3)
+    lk = lock_figures(rows, 0.25)
+    assert lk["resp_period_err_max"] == pytest.approx(3.0 / 15.0, rel=0.01)   # 4 s against 60 / (15 ± 3)

@@ -29,7 +29,7 @@ WIRE_KEYS = {
     "thermal": {"i2t_frac"},
     "timing": {"period_ms", "compute_ms", "overruns", "sections_us", "period_error_ms"},
     "operator": {"seq", "enable", "cmd_age_ms"},
-    "truth": {"p", "n", "alpha_deg", "beta_deg", "cardiac_phase", "heart_period_s"},
+    "truth": {"p", "n", "alpha_deg", "beta_deg", "cardiac_phase", "heart_period_s", "respiratory_phase"},
 }
 
 

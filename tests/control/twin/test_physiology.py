@@ -107,6 +107,8 @@ def test_flow_torque_closed_form() -> None:
 def test_config_rejects_bad_input() -> None:
     with pytest.raises(ValueError):
         PhysiologyConfig(heart_rate_bpm=500)
+    with pytest.raises(ValueError, match="rrv_amplitude_per_min"):
+        PhysiologyConfig(respiration_per_min=6.0, rrv_amplitude_per_min=6.0)   # the rate would reach 0
     with pytest.raises(ValueError):
         RhythmMotion(harmonics=[0.5, 1.0])                      # the fundamental's weight is 1
     with pytest.raises(ValueError):
@@ -157,3 +159,20 @@ def test_twin_moves_the_holder_and_is_unchanged_when_off(config: Config) -> None
         z.append(twin.markers_w()[0, 2] - off.markers_w()[0, 2])
     assert _line(np.array(z), t, 0.25) == pytest.approx(2e-3, rel=0.02)
     assert off.physio_now is None and off.world_from_holder is off.world_from_holder
+
+
+def test_respiratory_rate_variability_phase_is_the_integral_of_the_rate() -> None:
+    """15 ± 3 /min over 30 s: the twin's respiratory phase against the trapezoid integral of the
+    configured rate, and the breathing periods it makes (12–18 /min)."""
+    from control.twin.physiology import respiratory_period_s
+
+    cfg = PhysiologyConfig(enabled=True, hr_walk_bpm=0.0, rrv_amplitude_per_min=3.0, rrv_period_s=30.0)
+    t = np.arange(0.0, 90.0, 0.01)
+    phase = np.array([s.respiratory_phase for s in trajectory(cfg, 0, t)])
+    rate_hz = (15.0 + 3.0 * np.sin(2 * np.pi * t / 30.0)) / 60.0
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (rate_hz[1:] + rate_hz[:-1]) * 0.01)])
+    assert np.max(np.abs(phase - integral)) < 1e-6
+    periods = np.array([respiratory_period_s(float(x), cfg) for x in t])
+    assert periods.min() == pytest.approx(60 / 18, rel=1e-3) and periods.max() == pytest.approx(60 / 12, rel=1e-3)
+    still = PhysiologyConfig(enabled=True, hr_walk_bpm=0.0)
+    assert trajectory(still, 0, np.array([40.0]))[0].respiratory_phase == pytest.approx(10.0, rel=1e-12)
