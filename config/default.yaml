@@ -186,8 +186,13 @@ controllers:
   attitude:                      # Eq. reduced_attitude_feedback: tau = -K_d w_B + k_p R (n x n_SP)
     kp_nm_per_rad: null          # null: designed from the plant
     kd_nms_per_rad: null
+  integral:                      # integral action on the angle error (beyond the paper; docs/architecture.md §2)
+    enabled: true                # applied while repetitive control is off (the two are not combined)
+    ki_nm_per_rad_s: null        # null: designed with k_p for the static error to decay with time_constant_s
+    time_constant_s: 1.0
   repetitive:                    # Sec. repetitive_control: u[(i-d) mod M] += gain * k_p * e[i]
-    enabled: true
+    enabled: false               # the live console's start (a held set point: the integral settles it);
+                                 # trial specs set their own (default on)
     gain: null                   # dimensionless (x k_p for torque, rad/rad for field alignment)
     lead_ms: null                # phase lead d*T_s (null: the closed loop's group delay)
     window: null                 # centred moving-average Q-filter, odd, wraparound

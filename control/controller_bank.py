@@ -8,12 +8,13 @@ The gains in effect (:class:`Gains`) start as the configuration's and change onl
 :meth:`ControllerBank.set_gains` / :meth:`ControllerBank.revert_gains` (a confirmed tune
 proposal, docs/architecture.md §7.3), which the runtime calls between two periods.
 
-In attitude mode the torque is the sum of the reduced-attitude P(D) term (with the repetitive
-correction when enabled), the integral term (``control.controllers.integral``, when its gain is
-> 0) and a trial's open-loop torque when it gives one (the excitation of an identification at
-the present pose, ``control.sysid.live``).  The integral's anti-windup hears from the runtime:
-``note_allocation`` after each allocation (torque not realised at the current bound), ``hold``
-every period nothing is driven (deadman/enable dropped, idle, fault: the integral is reset).
+In attitude mode the torque is the sum of the reduced-attitude P(D) term, either the repetitive
+correction (when enabled) or the integral term (``control.controllers.integral``, when its gain is
+> 0 and repetitive control is off: the two are never combined) and a trial's open-loop torque
+when it gives one (the excitation of an identification at the present pose,
+``control.sysid.live``).  The integral's anti-windup hears from the runtime: ``note_allocation``
+after each allocation (torque not realised at the current bound), ``hold`` every period nothing
+is driven (deadman/enable dropped, idle, fault: the integral is reset).
 """
 
 from __future__ import annotations
@@ -171,6 +172,7 @@ class ControllerBank:
     def set_repetitive(self, enabled: bool) -> None:
         self.repetitive_enabled = enabled
         self.repetitive.reset()
+        self.integral.reset()
 
     def disturbance_status(self) -> tuple[float | None, bool, float | None, bool]:
         """(estimated cardiac period s or None, its compensation engaged, the respiratory ones)
@@ -192,7 +194,7 @@ class ControllerBank:
             ctl = self.repetitive if self.repetitive_enabled else self.attitude
             out = ctl.step(cs, self.period_s)
             tau, info = out.tau_body_nm, out.info
-            if self.integral.active:
+            if self.integral.active and not self.repetitive_enabled:     # never combined with a learner
                 tau_i = self.integral.torque_nm()
                 self.integral.advance(cs.alpha_ref_rad - cs.alpha_rad, cs.beta_ref_rad - cs.beta_rad, self.period_s,
                                       cs.pose_valid)

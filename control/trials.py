@@ -67,10 +67,9 @@ class RepetitiveSpec(StrictModel):
 
 
 class IntegralSpec(StrictModel):
-    """Integral action on the attitude error (``control.controllers.integral``).  ``None``: on,
-    except under repetitive control of a periodic reference (the paper's law: its DC bin is the
-    integral action, ρ(0) < 1 on the P loop, and the paper's figures grade P(D)) or of estimated
-    disturbance periods (those learners are designed on the P(D) loop)."""
+    """Integral action on the attitude error (``control.controllers.integral``).  ``None``: on
+    exactly when repetitive control is off (the loop never combines them: under a learner its DC
+    bin is the integral action, ρ(0) < 1 on the P loop, and the paper's figures grade P(D))."""
 
     enabled: bool | None = None
 
@@ -179,9 +178,7 @@ class TrialSpec(StrictModel):
         """Integral action in this trial (``IntegralSpec``'s rule for ``None``)."""
         if self.integral.enabled is not None:
             return self.integral.enabled
-        learned = self.repetitive.enabled and (self.repetitive.period_source == "estimated"
-                                               or self.reference.amplitude_deg > 0.0)
-        return not learned
+        return not self.repetitive.enabled
 
     def tip_position_w(self) -> np.ndarray | None:
         if self.tip_position_m is not None:

@@ -12,8 +12,7 @@ reference: {axis: alpha, amplitude_deg: 5.0, offset_deg: 0.0, frequency_hz: 0.75
 # 7.9e-8, constant velocity); the paper's lead (d T_s ~ 65 ms) and N_q = 17 are kept.  On the twin
 # (twin pose, 20 s, true angle) 0.070 deg against 0.152 with the former gain 0.5 / second_order.
 repetitive: {enabled: true, lead_ms: 65, window: 17}
-# integral action on (the paper's law is P(D)): it does better here, true RMSE 0.066 deg against 0.077,
-# and the first 10 cycles fall 25x against 22.8x (docs/architecture.md §2, Integral action)
-integral: {enabled: true}
+# integral action off (as under every learner): the paper's P(D) law; with both on, 0.066 deg
+# against 0.077 here, but the combination fails elsewhere (docs/architecture.md §2)
 duration_s: 20
 seed: 4

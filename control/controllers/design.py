@@ -466,14 +466,13 @@ def design_controller(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: flo
                       integral_time_constant_s: float | None = 1.0) -> ControllerDesign:
     """``design_attitude``, then (unless ``integral_time_constant_s`` is None) the integral term
     with it (``control.controllers.integral.design_integral``), then ``design_repetitive`` on the
-    feedback in force."""
+    P(D) loop with the k_p in force (the loop applies either the learner or the integral)."""
     from control.controllers.integral import with_integral
 
     p_only = design_attitude(plant, loop, pm_deg, gm_db)
     att, integ = p_only, None
     if integral_time_constant_s is not None:
         att, integ = with_integral(p_only, plant, loop, integral_time_constant_s)
-    ki = 0.0 if integ is None else integ.ki_nm_per_rad_s
-    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model,
-                           ki_nm_per_rad_s=ki)
+    # the loop never runs the learner with the integral on: it is designed on the P(D) loop
+    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model)
     return ControllerDesign(plant, loop, att, rc, integ, p_only)

@@ -10,8 +10,9 @@ overlay) is kept: the rule never overrides an explicit gain, and the repetitive 
 designed for whichever feedback gains are in force.  With integral action (the default,
 ``controllers.integral.enabled``) a designed k_p is the one the integral rule leaves
 (``control.controllers.integral``: k_p lowered until the loop with the integral holds the margins);
-a configured k_p is kept and only k_i designed for it.  Under repetitive control on estimated
-periods it stays off (``integral_designed``).  Trial specs that reproduce a paper figure
+a configured k_p is kept and only k_i designed for it.  The loop applies the integral only while
+repetitive control is off (``control.controller_bank``), so the repetitive parameters are designed
+on the P(D) loop with the k_p in force.  Trial specs that reproduce a paper figure
 graded against the paper's P(D) law may turn it off (``controllers.integral.enabled: false``).
 """
 
@@ -88,11 +89,9 @@ def loop_of(cfg: Config, pose_rate: float | None = None) -> Loop:
 
 
 def integral_designed(cfg: Config) -> bool:
-    """The integral gain is the rule's: integral action enabled, no k_i configured, and not under
-    repetitive control on estimated periods (its learners, ``control.controllers.learning_loop``,
-    are designed on the P(D) loop: there the integral stays off)."""
-    i, r = cfg.controllers.integral, cfg.controllers.repetitive
-    return i.enabled and i.ki_nm_per_rad_s is None and not (r.enabled and r.period_source == "estimated")
+    """The integral gain is the rule's: integral action enabled and no k_i configured."""
+    i = cfg.controllers.integral
+    return i.enabled and i.ki_nm_per_rad_s is None
 
 
 def needs_design(cfg: Config) -> bool:
@@ -134,12 +133,11 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
     integ = None
     if integral_designed(cfg):
         att, integ = with_integral(att, plant, loop, ic.time_constant_s, kp_fixed=a.kp_nm_per_rad is not None)
-    ki = (integ.ki_nm_per_rad_s if integ is not None           # designed, else configured (0: off)
-          else (ic.ki_nm_per_rad_s or 0.0) if ic.enabled else 0.0)
     kd = a.kd_nms_per_rad if a.kd_nms_per_rad is not None else att.kd_nms_per_rad
     r = cfg.controllers.repetitive
+    # the learner runs only with the integral off: designed on the P(D) loop with the k_p in force
     rc = design_repetitive(plant, loop, att.kp_nm_per_rad, kd, att.estimator_model, lead_ms=r.lead_ms,
-                           window=r.window, ki_nm_per_rad_s=ki)
+                           window=r.window)
     return ControllerDesign(plant, loop, att, rc, integ, p_only)
 
 

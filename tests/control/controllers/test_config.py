@@ -16,8 +16,10 @@ def test_default_sections(config):
     assert c.manual.max_torque_nm == 1.0e-5
     # the gains are designed from the plant (control/controllers/design.py) unless set
     assert c.attitude.kp_nm_per_rad is None and c.attitude.kd_nms_per_rad is None
+    # the live console starts with the integral term, not the learner (never both: docs/architecture.md §2)
     assert (c.repetitive.enabled, c.repetitive.gain, c.repetitive.lead_ms, c.repetitive.window) == (
-        True, None, None, None)
+        False, None, None, None)
+    assert (c.integral.enabled, c.integral.ki_nm_per_rad_s, c.integral.time_constant_s) == (True, None, 1.0)
     assert config.estimator.model is None
     assert set(c.plants) == {"air", "water", "vessel"}
     assert c.field_alignment.field_mt == 3.0
@@ -62,7 +64,8 @@ def test_build_controller(config):
 
     with pytest.raises(ValueError, match="resolve_design"):
         build_controller("attitude", config.controllers, dt_s=0.01, m_abs_am2=config.tip.m_abs_am2)
-    cfg = resolve_design(load_config(extra={"controllers": {"repetitive": {"lead_ms": 65.0}}}), "water").controllers
+    cfg = resolve_design(load_config(extra={"controllers": {"repetitive": {"lead_ms": 65.0, "enabled": True}}}),
+                         "water").controllers
     m = config.tip.m_abs_am2
     assert isinstance(build_controller("manual", cfg, dt_s=0.01, m_abs_am2=m), ManualTorqueController)
     plain = build_controller("attitude", cfg, dt_s=0.01, m_abs_am2=m)

@@ -101,3 +101,31 @@ def test_default_gains_track_held_out_cases(env: str, axis: str, amp: float, dis
     print(f"{env} {axis} {amp}° {dist * 1e3:.0f} mm {rate} Hz: true RMSE {rmse_true:.3f}°, estimate "
           f"{m['rmse_deg'][axis]:.3f}°, max |i| {m['max_abs_current_a']:.1f} A")
     assert rmse_true <= 0.3
+
+
+# Held-out set points with the integral term (on by default with repetitive control off): a 5°
+# step from rest at distances no spec uses, both pose rates, every preset.
+HELD_OUT_STEPS = [
+    ("vessel", "alpha", 0.41, 100),
+    ("vessel", "beta", 0.50, 15),
+    ("water", "alpha", 0.38, 100),
+    ("water", "beta", 0.34, 15),
+    ("air", "alpha", 0.33, 100),      # 0.42 deg over 3-4 s: the closest to the 0.5 deg target
+    ("air", "alpha", 0.33, 15),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env,axis,dist,rate", HELD_OUT_STEPS)
+def test_default_gains_settle_a_held_out_step(env: str, axis: str, dist: float, rate: int) -> None:
+    spec = TrialSpec(name=f"held_out_step_{env}_{axis}", environment=env, tip_distance_m=dist, controller="attitude",
+                     pose_source="twin_pose", pose_rate_hz=rate,
+                     reference={"axis": axis, "amplitude_deg": 0.0, "offset_deg": 5.0, "frequency_hz": 0.75},
+                     repetitive={"enabled": False}, duration_s=4.5, seed=5)
+    assert spec.integral_enabled()
+    rows = run_trial(spec, keep_rows=True)["rows"]
+    t = np.array([r["t_s"] for r in rows])
+    err = np.abs(np.array([r[f"{axis}_true_deg"] for r in rows]) - 5.0)
+    window = err[(t >= 3.0) & (t <= 4.0)]
+    print(f"{env} {axis} {dist * 1e3:.0f} mm {rate} Hz: 5 deg step, max true error over 3-4 s {window.max():.3f} deg")
+    assert window.max() <= 0.5

@@ -131,7 +131,7 @@ def test_term_is_frozen_without_a_pose_and_only_unwinds_when_saturated() -> None
 
 @pytest.mark.parametrize("env", ["air", "water", "vessel"])
 @pytest.mark.parametrize("rate", [100.0, 15.0])
-def test_repetitive_design_on_the_pi_loop_contracts(env: str, rate: float) -> None:
+def test_repetitive_design_at_the_integral_s_kp_contracts(env: str, rate: float) -> None:
     d = design_controller(PLANTS[env], Loop(pose_rate_hz=rate))
     assert d.integral is not None
     assert d.repetitive.rho_max <= 0.95, (env, rate, d.repetitive)
@@ -221,10 +221,6 @@ def test_resolve_designs_the_integral_with_kp_and_keeps_explicit_gains() -> None
     off = resolve_design(load_config(extra={"controllers": {"integral": {"enabled": False}}}), "vessel")
     assert off.controllers.integral.ki_nm_per_rad_s is None
     assert off.controllers.attitude.kp_nm_per_rad == pytest.approx(d.p_only.kp_nm_per_rad)   # the paper's P law
-    est = resolve_design(load_config(extra={"controllers": {"repetitive": {"period_source": "estimated"}}}),
-                         "vessel")
-    assert est.controllers.integral.ki_nm_per_rad_s is None                  # off under the estimated learners
-    assert est.controllers.attitude.kp_nm_per_rad == pytest.approx(d.p_only.kp_nm_per_rad)
     pinned = resolve_design(load_config(extra={"controllers": {"attitude": {"kp_nm_per_rad": 3e-6}}}), "vessel")
     k = d.plant.K_rad_per_nm
     ki = pinned.controllers.integral.ki_nm_per_rad_s
@@ -232,14 +228,30 @@ def test_resolve_designs_the_integral_with_kp_and_keeps_explicit_gains() -> None
     assert (1 + 3e-6 * k) / (ki * k) == pytest.approx(1.0)                 # the 1 s time constant
 
 
-def test_trials_keep_the_paper_law_where_repetitive_control_learns_a_periodic_reference() -> None:
+def test_trials_keep_the_paper_law_under_repetitive_control() -> None:
     from control.trials import TrialSpec
 
     periodic = TrialSpec(name="p", reference={"amplitude_deg": 4.0})
     assert not periodic.integral_enabled()
     assert periodic.config_overlay()["controllers"]["integral"] == {"enabled": False}
-    assert TrialSpec(name="s", reference={"amplitude_deg": 0.0, "offset_deg": 3.0}).integral_enabled()
+    assert not TrialSpec(name="s", reference={"amplitude_deg": 0.0, "offset_deg": 3.0}).integral_enabled()
     assert TrialSpec(name="n", repetitive={"enabled": False}).integral_enabled()
-    assert not TrialSpec(name="e", reference={"amplitude_deg": 0.0},
-                         repetitive={"period_source": "estimated"}).integral_enabled()
     assert TrialSpec(name="f", integral={"enabled": True}).integral_enabled()
+
+
+def test_the_loop_never_combines_the_integral_with_a_learner() -> None:
+    """Toggling repetitive control on switches the integral term off (and resets it), off again
+    brings it back from zero."""
+    rt = _attitude_operator()
+    assert not rt.controllers.repetitive_enabled          # the live default: a held set point
+    _hold_deadman(rt, 20, 0)
+    rt.set_reference(math.radians(3.0), 0.0)
+    f = _hold_deadman(rt, 100, 20)[-1]
+    assert "tau_i_nm" in f.controller.info and "tau_rc_nm" not in f.controller.info
+    rt.controllers.set_repetitive(True)
+    f = _hold_deadman(rt, 20, 120)[-1]
+    assert "tau_i_nm" not in f.controller.info and "tau_rc_nm" in f.controller.info
+    assert not rt.controllers.integral.z_rad_s.any()
+    rt.controllers.set_repetitive(False)
+    f = _hold_deadman(rt, 1, 140)[-1]
+    np.testing.assert_allclose(f.controller.info["tau_i_nm"], 0.0)
