@@ -3,14 +3,14 @@
 A real ``emns serve`` with ``pose_source: fluoroscopy`` (``tests/harness.py``), measured in two
 phases of ``duration_s`` each (20 s; 6 s with ``--quick``):
 
-1. **before**: nobody watches the images (the loop renders and reconstructs both views per
-   exposure, as it must for the pose);
+1. **before**: nobody watches the images (the exposure worker renders and reconstructs both
+   views per exposure, as it must for the pose, and sends the exposure back with it);
 2. **after**: a console client fetches every exposure as ``web/js/fluoro.js`` does
    (``GET /api/fluoro/frame?after=k`` back to back): the loop's command thread copies the two
    ROI images, the server encodes them as PNG.
 
 From the server's live recording (every period): loop compute p50/p99/max, period error,
-overruns and the ``track`` section (where the exposure is rendered); the client's frames/s and
+overruns and the ``track`` section (where the worker's exposure is taken); the client's frames/s and
 the server's encode time; CPU of the server and the loop process.  Figures depend on the
 machine's load (printed); nothing is asserted.
 """

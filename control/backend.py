@@ -79,10 +79,16 @@ def build_backend(cfg: Config, *, seed: int = 0, realtime: bool, preset: str | N
             pose = ImagePoseSource(cams, tracker, registration, mocap)
         closers = [mocap]
     elif cfg.loop.pose_source == "fluoroscopy":
-        from control.fluoroscopy.source import FluoroscopyPoseSource
+        fl, tip = cfg.fluoroscopy, cfg.tip
+        if realtime if fl.worker is None else fl.worker:
+            # real time: render and reconstruct in the exposure worker process (docs/architecture.md §5)
+            from control.fluoroscopy.source import worker_fluoroscopy_source
 
-        pose = FluoroscopyPoseSource(cfg.fluoroscopy, twin, cfg.tip.magnet_length_m, cfg.tip.magnet_diameter_m,
-                                     seed=seed)
+            pose = worker_fluoroscopy_source(fl, twin, tip.magnet_length_m, tip.magnet_diameter_m, seed=seed)
+        else:
+            from control.fluoroscopy.source import FluoroscopyPoseSource
+
+            pose = FluoroscopyPoseSource(fl, twin, tip.magnet_length_m, tip.magnet_diameter_m, seed=seed)
         closers = []
     else:
         from control.twin.pose_sensor import TwinPoseSensor

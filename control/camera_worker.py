@@ -19,6 +19,12 @@ priority below the loop, so it preempts the web server but never the loop.
 
 Frames are rendered and tracked by the same code as the in-loop path (``ImagePoseSource``: the
 deterministic batch path), frame for frame: same renderer, seed and frame index.
+
+The mechanism is generic: a *setup* (picklable, sent first) builds the worker's *job*, whose
+``answer`` turns one exposure request into one answer.  Here the job is the stereo cameras and
+the tracker; ``control.fluoroscopy.source`` hosts the biplane C-arm the same way (render both
+X-ray views and reconstruct).  ``WorkerPoseSource`` is the loop side both share: the exposure
+schedule, the delivery at ``capture + latency`` and the counters.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from control.pose_source import PoseMeasurement, RegisteredPoseSource
+from control.pose_source import PoseMeasurement, PoseSource, RegisteredPoseSource
 
 #: exposures in flight at most; more are dropped (as a camera drops frames the host cannot take)
 MAX_IN_FLIGHT = 3
@@ -55,6 +61,10 @@ class WorkerSetup:
     latency_s: float
     phase_s: float
     rt_priority: int | None     # SCHED_FIFO priority for the worker; None: normal scheduling
+
+    def build(self) -> _StereoJob:
+        """In the worker: the cameras and the tracker."""
+        return _StereoJob(self)
 
 
 @dataclass(frozen=True)
@@ -82,7 +92,6 @@ class TrackedFrame:
     reason: str
     reprojection_px: float
     processing_s: float
-    consumed: int               # requests this answer retires (itself and the stale ones skipped)
 
 
 def _own_scheduling(rt_priority: int | None) -> None:
@@ -104,26 +113,49 @@ def _own_scheduling(rt_priority: int | None) -> None:
         pass
 
 
+class _StereoJob:
+    """The worker's stereo cameras and tracker (built in the worker process)."""
+
+    def __init__(self, setup: WorkerSetup) -> None:
+        import cv2
+
+        from control.tracking.camera_model import StereoCalibration
+        from control.tracking.tracker import StereoTracker
+        from control.twin.cameras import TwinStereoCamera
+        from control.twin.faults import FaultKnobs
+
+        cv2.setNumThreads(1)
+        self.faults = FaultKnobs()
+        self.cams = TwinStereoCamera(setup.cameras_cfg, setup.render_cfg, lambda t: (np.zeros(3), _E_Z), self.faults,
+                                     setup.seed, setup.rate_hz, setup.latency_s, setup.phase_s)
+        self.cams.connect()
+        self.tracker = StereoTracker(StereoCalibration.from_config(setup.cameras_cfg), setup.tracking_cfg)
+        self.tracker.set_background(*self.cams.background())
+
+    def info(self) -> None:
+        return None
+
+    def answer(self, ex: Exposure) -> TrackedFrame:
+        w0 = time.perf_counter()
+        f = self.faults
+        f.camera_freeze = ex.freeze
+        f.pose_outlier_prob, f.pose_outlier_offset_m = ex.outlier_prob, ex.outlier_offset_m
+        frame = self.cams.capture(ex.k, np.asarray(ex.p_h_m), np.asarray(ex.n_h))
+        m = self.tracker.track(frame)
+        self.cams.set_windows(self.tracker.next_windows())
+        return TrackedFrame(ex.k, ex.t_capture_s, tuple(float(x) for x in m.p_h_m), tuple(float(x) for x in m.n_h),
+                            bool(m.valid), m.reason, float(m.reprojection_px), time.perf_counter() - w0)
+
+
 def serve(req: Connection, res: Connection) -> None:
-    """The worker's main loop: set up from the first message, then answer exposures until the
-    pipe closes (or a None arrives).  Only the newest pending exposure is rendered."""
-    setup: WorkerSetup = req.recv()
+    """The worker's main loop: build the job from the first message (its ``build()``), answer
+    ``("ready", job.info())``, then answer exposures as ``(consumed, answer)`` until the pipe
+    closes (or a None arrives).  Only the newest pending exposure is answered; ``consumed``
+    counts the requests the answer retires (itself and the stale ones skipped)."""
+    setup = req.recv()
     _own_scheduling(setup.rt_priority)
-    import cv2
-
-    from control.tracking.camera_model import StereoCalibration
-    from control.tracking.tracker import StereoTracker
-    from control.twin.cameras import TwinStereoCamera
-    from control.twin.faults import FaultKnobs
-
-    cv2.setNumThreads(1)
-    faults = FaultKnobs()
-    cams = TwinStereoCamera(setup.cameras_cfg, setup.render_cfg, lambda t: (np.zeros(3), _E_Z), faults, setup.seed,
-                            setup.rate_hz, setup.latency_s, setup.phase_s)
-    cams.connect()
-    tracker = StereoTracker(StereoCalibration.from_config(setup.cameras_cfg), setup.tracking_cfg)
-    tracker.set_background(*cams.background())
-    res.send("ready")
+    job = setup.build()
+    res.send(("ready", job.info()))
     while True:
         try:
             ex = req.recv()
@@ -134,24 +166,18 @@ def serve(req: Connection, res: Connection) -> None:
             return
         if ex is None:
             return
-        w0 = time.perf_counter()
-        faults.camera_freeze = ex.freeze
-        faults.pose_outlier_prob, faults.pose_outlier_offset_m = ex.outlier_prob, ex.outlier_offset_m
-        frame = cams.capture(ex.k, np.asarray(ex.p_h_m), np.asarray(ex.n_h))
-        m = tracker.track(frame)
-        cams.set_windows(tracker.next_windows())
-        out = TrackedFrame(ex.k, ex.t_capture_s, tuple(float(x) for x in m.p_h_m), tuple(float(x) for x in m.n_h),
-                           bool(m.valid), m.reason, float(m.reprojection_px), time.perf_counter() - w0, consumed)
+        out = job.answer(ex)
         try:
-            res.send(out)
+            res.send((consumed, out))
         except (BrokenPipeError, OSError):
             return
 
 
-class CameraWorker:
-    """The loop side of the worker process: ``expose`` and ``results`` never block."""
+class ExposureWorker:
+    """The loop side of the worker process: ``expose`` and ``results`` never block.  ``info`` is
+    what the job told at start-up (e.g. the C-arm's registration)."""
 
-    def __init__(self, setup: WorkerSetup, ready_timeout_s: float = 45.0) -> None:
+    def __init__(self, setup: Any, ready_timeout_s: float = 45.0) -> None:
         # (below the loop process's 60 s start timeout, server/loop_process.py: a clear error first)
         req_r, req_w = os.pipe()
         res_r, res_w = os.pipe()
@@ -165,9 +191,11 @@ class CameraWorker:
         self.in_flight = 0
         self.dropped = 0
         self._req.send(setup)
-        if not self._res.poll(ready_timeout_s) or self._res.recv() != "ready":
+        hello = self._res.recv() if self._res.poll(ready_timeout_s) else None
+        if not isinstance(hello, tuple) or hello[0] != "ready":
             self.close()
-            raise RuntimeError(f"camera worker did not start within {ready_timeout_s:.0f} s")
+            raise RuntimeError(f"exposure worker did not start within {ready_timeout_s:.0f} s")
+        self.info: Any = hello[1]
 
     def expose(self, ex: Exposure) -> bool:
         """Send an exposure unless too many are in flight (then it is dropped: False)."""
@@ -178,20 +206,20 @@ class CameraWorker:
         self.in_flight += 1
         return True
 
-    def results(self) -> list[TrackedFrame]:
+    def results(self) -> list[Any]:
         """Every answer that has arrived (non-blocking)."""
         out = []
         try:
             while self._res.poll():
-                r = self._res.recv()
-                self.in_flight -= r.consumed
-                self.dropped += r.consumed - 1
+                consumed, r = self._res.recv()
+                self.in_flight -= consumed
+                self.dropped += consumed - 1
                 out.append(r)
         except (EOFError, OSError):
             pass
         return out
 
-    def wait_answers(self, timeout_s: float) -> list[TrackedFrame]:
+    def wait_answers(self, timeout_s: float) -> list[Any]:
         """Block until every exposure in flight is answered (batch runs that want the worker's
         answers at the tick, deterministically; never called by the real-time loop)."""
         out = self.results()
@@ -199,7 +227,7 @@ class CameraWorker:
         while self.in_flight > 0 and self.alive:
             left = deadline - time.monotonic()
             if left <= 0 or not self._res.poll(left):
-                raise TimeoutError(f"camera worker: {self.in_flight} exposures unanswered after {timeout_s:.0f} s")
+                raise TimeoutError(f"exposure worker: {self.in_flight} exposures unanswered after {timeout_s:.0f} s")
             out.extend(self.results())
         return out
 
@@ -233,28 +261,35 @@ def parent_rt_priority() -> int | None:
     return None
 
 
-class WorkerImagePoseSource(RegisteredPoseSource):
-    """Image pose feedback with the cameras and the tracker in a worker process (the live
-    console's default); see the module docstring.  ``prepare`` (after each period's write)
-    exposes the newest frame captured by the next tick; ``poll`` delivers the newest answer whose
-    ``capture + latency`` has passed, registered to W by the motion capture."""
+class WorkerPoseSource(PoseSource):
+    """The loop side of a pose source whose exposures a worker answers (see the module
+    docstring).  ``prepare`` (after each period's write) exposes the newest frame captured by the
+    next tick; ``poll`` delivers the newest answer whose ``capture + latency`` has passed.  A
+    subclass says what one exposure request holds (``request``) and what an answer means to the
+    loop (``measurement``)."""
 
-    def __init__(self, twin: Any, worker: CameraWorker, registration: Any, mocap: Any = None,
-                 mocap_period_s: float = 0.1) -> None:
-        super().__init__(registration, mocap, mocap_period_s)
+    def __init__(self, twin: Any, worker: ExposureWorker, rate_hz: float, latency_s: float, phase_s: float) -> None:
         self.twin = twin
         self.worker = worker
-        self.rate_hz = float(twin.camera_rate_hz)
-        self.latency_s = float(twin.delays.camera_latency_s)
-        self.phase_s = float(twin.camera_phase_s)
+        self.rate_hz = float(rate_hz)
+        self.latency_s = float(latency_s)
+        self.phase_s = float(phase_s)
         self._next_k = 0
-        self._pending: deque[TrackedFrame] = deque(maxlen=8)
+        self._pending: deque[Any] = deque(maxlen=8)
         self._period_s = 0.0
         self.late = 0          # answers that arrived after the tick their delivery time fell on
         self.delivered = 0
 
     def capture_time(self, k: int) -> float:
         return k / self.rate_hz + self.phase_s
+
+    def request(self, k: int, t_capture_s: float) -> Any:
+        """The exposure request of frame ``k`` (the twin's TRUE state at ``t_capture_s``)."""
+        raise NotImplementedError
+
+    def measurement(self, answer: Any) -> PoseMeasurement:
+        """The worker's answer as the loop's measurement (W)."""
+        raise NotImplementedError
 
     def prepare(self, t_s: float, period_s: float) -> None:
         """Expose the newest frame captured by the next tick (older unexposed ones are lost)."""
@@ -264,21 +299,17 @@ class WorkerImagePoseSource(RegisteredPoseSource):
         if k < self._next_k:
             return
         self._next_k = k + 1
-        f = self.twin.faults
-        if f.camera_dropout:
+        if self.twin.faults.camera_dropout:
             return
         t_cap = self.capture_time(k)
         self.twin.sync(max(t_cap, 0.0))
-        p, n = self.twin.true_tip_pose_holder(max(t_cap, 0.0))
-        self.worker.expose(Exposure(k, t_cap, tuple(p.tolist()), tuple(n.tolist()), bool(f.camera_freeze),
-                                    float(f.pose_outlier_prob), float(f.pose_outlier_offset_m)))
+        self.worker.expose(self.request(k, t_cap))
 
     def settle(self, timeout_s: float = 60.0) -> None:
         """Wait for the worker's answers to the exposures made so far (deterministic batch use)."""
         self._pending.extend(self.worker.wait_answers(timeout_s))
 
     def poll(self, t_s: float) -> PoseMeasurement | None:
-        self._refresh_registration(t_s)
         for r in self.worker.results():
             if r.t_capture_s + self.latency_s < t_s - self._period_s + 1e-9:
                 self.late += 1     # due at an earlier tick: the worker was slower than the camera
@@ -289,16 +320,41 @@ class WorkerImagePoseSource(RegisteredPoseSource):
         if m is None:
             return None
         self.delivered += 1
-        return self._in_world(np.asarray(m.p_h_m), np.asarray(m.n_h), m.t_capture_s, m.valid, m.reason,
-                              m.reprojection_px)
+        return self.measurement(m)
 
     def stats(self) -> dict[str, Any]:
         """Frames delivered to the loop, answers later than their tick, exposures dropped."""
-        return {"camera_worker": True, "delivered": self.delivered, "late": self.late, "dropped": self.worker.dropped,
-                "in_flight": self.worker.in_flight, "alive": self.worker.alive}
+        return {"camera_worker": True, "worker_pid": self.worker.proc.pid, "delivered": self.delivered,
+                "late": self.late, "dropped": self.worker.dropped, "in_flight": self.worker.in_flight,
+                "alive": self.worker.alive}
 
     def close(self) -> None:
         self.worker.close()
+
+
+class WorkerImagePoseSource(WorkerPoseSource, RegisteredPoseSource):
+    """Image pose feedback with the cameras and the tracker in a worker process (the live
+    console's default), registered to W by the motion capture."""
+
+    def __init__(self, twin: Any, worker: ExposureWorker, registration: Any, mocap: Any = None,
+                 mocap_period_s: float = 0.1) -> None:
+        RegisteredPoseSource.__init__(self, registration, mocap, mocap_period_s)
+        WorkerPoseSource.__init__(self, twin, worker, twin.camera_rate_hz, twin.delays.camera_latency_s,
+                                  twin.camera_phase_s)
+
+    def request(self, k: int, t_capture_s: float) -> Exposure:
+        f = self.twin.faults
+        p, n = self.twin.true_tip_pose_holder(max(t_capture_s, 0.0))
+        return Exposure(k, t_capture_s, tuple(p.tolist()), tuple(n.tolist()), bool(f.camera_freeze),
+                        float(f.pose_outlier_prob), float(f.pose_outlier_offset_m))
+
+    def measurement(self, answer: TrackedFrame) -> PoseMeasurement:
+        return self._in_world(np.asarray(answer.p_h_m), np.asarray(answer.n_h), answer.t_capture_s, answer.valid,
+                              answer.reason, answer.reprojection_px)
+
+    def poll(self, t_s: float) -> PoseMeasurement | None:
+        self._refresh_registration(t_s)
+        return WorkerPoseSource.poll(self, t_s)
 
 
 def worker_pose_source(cfg: Any, twin: Any, registration: Any, mocap: Any) -> WorkerImagePoseSource:
@@ -308,4 +364,4 @@ def worker_pose_source(cfg: Any, twin: Any, registration: Any, mocap: Any) -> Wo
 
     setup = WorkerSetup(cfg.cameras, camera_render_config(twin), cfg.tracking, twin.camera_seed, twin.camera_rate_hz,
                         twin.delays.camera_latency_s, twin.camera_phase_s, parent_rt_priority())
-    return WorkerImagePoseSource(twin, CameraWorker(setup), registration, mocap)
+    return WorkerImagePoseSource(twin, ExposureWorker(setup), registration, mocap)

@@ -66,6 +66,10 @@ class FluoroscopyConfig(StrictModel):
     carm_placement_error_deg: float = Field(1.0, ge=0.0, le=10.0)
     """How far the real C-arm sits from its nominal placement (1σ, twin only): registration to
     the eMNS through the fiducials removes it."""
+    worker: bool | None = None
+    """Render and reconstruct in the exposure worker process (``control/camera_worker.py``);
+    None: in real time yes, in batch no (the in-period path is the deterministic one)."""
+
     def max_pose_age_ms(self) -> float:
         """The oldest a fluoroscopy pose gets before the next one arrives (ms); see
         ``control.pose_source.max_pose_age_ms``."""

@@ -9,7 +9,9 @@ radiopaque magnet dark, as on a fluoroscopy monitor.  Pixels (u right, v down) r
 ROI's top-left corner.
 
 ``display_frame`` runs in the loop process's command thread, never in the loop thread, and does
-no encoding: it copies two ROI-sized byte images; the server encodes them (PNG).
+no encoding: it copies two ROI-sized byte images; the server encodes them (PNG).  In the live
+loop the exposure (images, ROIs, fit) comes back from the exposure worker with its pose
+(``WorkerFluoroscopyPoseSource``); the display shows the newest one the loop has taken.
 """
 
 from __future__ import annotations
@@ -18,7 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from control.fluoroscopy.source import Exposure, FluoroscopyPoseSource
+from control.fluoroscopy.source import (
+    FLUOROSCOPY_SOURCES,
+    Exposure,
+    FluoroscopyPoseSource,
+    WorkerFluoroscopyPoseSource,
+)
 
 OPEN_GREY = 200.0
 """Grey level (0–255) of an unobstructed pixel's expected count."""
@@ -29,7 +36,8 @@ def radiograph_u8(log_attenuation: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(OPEN_GREY * np.exp(-np.asarray(log_attenuation, dtype=float))), 0, 255).astype(np.uint8)
 
 
-def overlay_px(source: FluoroscopyPoseSource, exposure: Exposure) -> list[dict[str, Any] | None]:
+def overlay_px(source: FluoroscopyPoseSource | WorkerFluoroscopyPoseSource,
+               exposure: Exposure) -> list[dict[str, Any] | None]:
     """Per view, the detected magnet's back and tip (front) ends in ROI pixels, or None when the
     reconstruction failed."""
     fit = exposure.fit
@@ -48,7 +56,7 @@ def overlay_px(source: FluoroscopyPoseSource, exposure: Exposure) -> list[dict[s
 def display_frame(source: Any, after: int = 0) -> dict[str, Any]:
     """The reply to the loop operation ``fluoro_frame``: the newest exposure when it is newer than
     ``after`` (``views`` null when it is not, so an unchanged frame costs no copy)."""
-    if not isinstance(source, FluoroscopyPoseSource):
+    if not isinstance(source, FLUOROSCOPY_SOURCES):
         return {"ok": False, "error": "the loop's pose source is not fluoroscopy"}
     ex = source.last_exposure
     base = {"ok": True, "error": None, "frame_rate_hz": source.rate_hz, "detector_px": source.cams[0].width}
