@@ -49,8 +49,11 @@ FLUORO_SPEC = "fluoro_alpha_437mm"
 def _physio_spec(name: str, variant: str, quick: bool) -> TrialSpec:
     spec = load_spec(CONFIG_DIR / "trials" / f"{name}.yaml")
     _, rc, resp = PHYSIO_VARIANTS[variant]
+    # every variant on the P(D) feedback the learners run on (with repetitive control off a spec
+    # would get integral action: the baseline would then not be what the learners add to)
     upd: dict = {"name": f"{name}_{variant}",
-                 "repetitive": spec.repetitive.model_copy(update={"enabled": rc, "respiratory": resp})}
+                 "repetitive": spec.repetitive.model_copy(update={"enabled": rc, "respiratory": resp}),
+                 "integral": spec.integral.model_copy(update={"enabled": False})}
     if quick:
         upd["duration_s"] = 8.0   # the cardiac estimator locks after ≈ 6.5 s: a smoke test of the pipeline
     return spec.model_copy(update=upd)

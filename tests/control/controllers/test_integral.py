@@ -237,6 +237,11 @@ def test_trials_keep_the_paper_law_under_repetitive_control() -> None:
     assert not TrialSpec(name="s", reference={"amplitude_deg": 0.0, "offset_deg": 3.0}).integral_enabled()
     assert TrialSpec(name="n", repetitive={"enabled": False}).integral_enabled()
     assert TrialSpec(name="f", integral={"enabled": True}).integral_enabled()
+    # the report's physiology baseline ("feedback alone") is the P(D) loop the learners run on
+    from control.report_beyond import PHYSIO_VARIANTS, _physio_spec
+
+    for v in PHYSIO_VARIANTS:
+        assert not _physio_spec("physio_cerebral", v, quick=True).integral_enabled()
 
 
 def test_the_loop_never_combines_the_integral_with_a_learner() -> None:
