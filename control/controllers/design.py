@@ -359,21 +359,20 @@ def q_response(freq_hz: np.ndarray, window: int, t_s: float) -> np.ndarray:
 
 
 def learning_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                 model: EstimatorModel, ki_nm_per_rad_s: float = 0.0) -> np.ndarray:
-    """T_rc: torque added at the tick → the estimate the tick uses (rad/(N m)), closed loop."""
-    return mr.harmonic_response(lifted(plant, loop, model, ki_nm_per_rad_s > 0.0), freq_hz, kp_nm_per_rad,
-                                kd_nms_per_rad, 1.0, "torque", "estimate", ki_nm_per_rad_s)
+                 model: EstimatorModel) -> np.ndarray:
+    """T_rc: torque added at the tick → the estimate the tick uses (rad/(N m)), closed loop (P(D):
+    the learner never runs with the integral term)."""
+    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0,
+                                "torque", "estimate")
 
 
 def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
                       model: EstimatorModel, rho_limit: float = 0.95, lead_ms: float | None = None,
-                      window: int | None = None, ki_nm_per_rad_s: float = 0.0) -> RepetitiveDesign:
+                      window: int | None = None) -> RepetitiveDesign:
     """Lead, Q-filter window and learning gain of the module docstring; a given ``lead_ms`` or
     ``window`` is kept and the rest designed around it."""
-    # with integral action T_rc(0) = 0: the learner's DC is neutral (ρ = 1, the integral owns it) and
-    # the learner is designed from its lowest fundamental, the learning band's 0.25 Hz
-    f = np.geomspace(0.25 if ki_nm_per_rad_s > 0.0 else 0.05, 0.499 * loop.loop_rate_hz, 3000)
-    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model, ki_nm_per_rad_s)
+    f = np.geomspace(0.05, 0.499 * loop.loop_rate_hz, 3000)
+    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model)
     w = 2.0 * np.pi * f
     band = (f >= 0.1) & (f <= 2.0)
     ph = np.unwrap(np.angle(t_rc))
