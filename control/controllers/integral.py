@@ -14,12 +14,10 @@ Law (per axis, the angle errors mapped as the P term maps them: α → τ_By, β
     τ_i[k] = k_i z[k],     z[k+1] = z[k] + T_s (φ_ref[k] − φ̂[k])        (forward Euler, rad s)
 
 Design (``design_integral``).  On a static plant a P + I loop has the slow pole
-``λ = k_i K / (1 + k_p K)``: the static error decays as ``e^{−λt}`` and ``|S(jω)| ≈ ω/λ`` below
-it.  A *fast* integral is not wanted: the repetitive learner works on the error left over
-0.25–2 Hz, and an integral faster than that band turns the learner's plant ``T_rc`` by up to
-+90° there (its contraction goes to 1).  So the integral is designed for a settling time, not for
-the largest gain: ``λ = 1/time_constant_s`` (default 1 s: a step's error falls to 5 % of the P
-loop's in 3 s, and the learner's band starts 1.6× above λ).  ``k_i = λ (1 + k_p K)/K``; ``k_p``
+``λ = k_i K/(1 + k_p K)``: the static error decays as ``e^{−λt}`` and ``|S(jω)| ≈ ω/λ`` below
+it.  The integral is designed for a settling time, not for the largest gain (a faster one costs
+phase margin for nothing a held set point needs): ``λ = 1/time_constant_s`` (default 1 s: a
+step's error falls to 5 % of the P loop's in 3 s).  ``k_i = λ (1 + k_p K)/K``; ``k_p``
 is the P design's, lowered on a grid (×1, 0.95, …, 0.05) to the first one whose loop *with the
 integral* holds PM ≥ 45° and GM ≥ 6 dB on the lifted multirate loop (``multirate.with_integrator``;
 the ``second_order`` filter also on its ×0.5/×1.5 gain loops).  When no k_p allows the target λ,
@@ -30,6 +28,10 @@ Anti-windup (``IntegralTerm``).  ``z`` is frozen while the pose is not valid, an
 allocation cannot realise the commanded torque (currents on the 45 A bound and a torque residual
 > 0.1 %), it may only move towards zero (a wound-up term unwinds, never winds further); it is
 reset when the deadman or enable drops, on a mode change and when the gains change.
+
+Never combined with repetitive control (``control.controller_bank``): under a learner its DC bin
+is the integral action, and the combination measured worse on the paper's specs and unstable on
+set-point steps (docs/architecture.md §2).
 """
 
 from __future__ import annotations
