@@ -223,6 +223,11 @@ class WorkerFluoroscopyPoseSource(WorkerPoseSource):
         self.last_exposure = answer
         return exposure_pose(answer, self.twin.world_from_holder)
 
+    def stats(self) -> dict[str, Any]:
+        """The worker's counters and the newest exposure's compute time in the worker (ms)."""
+        ex = self.last_exposure
+        return {**super().stats(), "exposure_ms": round(ex.compute_s * 1e3, 3) if ex is not None else None}
+
 
 def worker_fluoroscopy_source(cfg: FluoroscopyConfig, twin: Any, magnet_length_m: float, magnet_diameter_m: float,
                               seed: int = 0) -> WorkerFluoroscopyPoseSource:

@@ -110,3 +110,53 @@ def test_display_reads_the_worker_exposure(runs) -> None:
     assert ex.t_capture_s == worker[-1][1] and ex.compute_s > 0.0
     for view, roi in zip(rep["views"], ex.rois, strict=True):
         assert view["shape"] == [roi.size, roi.size] and view["overlay"] is not None
+
+
+def test_real_time_loop_takes_worker_exposures_at_capture_plus_latency(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Real time (``emns serve``'s path): the worker is the default there, the loop process never
+    renders, and each exposure is taken at a tick at least ``latency_s`` after its capture, with
+    a capture time on the 15 Hz frame grid."""
+    import threading
+    import time
+
+    from control.runners import RealTimeRunner
+
+    def not_in_the_loop(*_a, **_k):
+        raise AssertionError("the loop process rendered or reconstructed an exposure")
+
+    monkeypatch.setattr(fluoro_source, "render", not_in_the_loop)
+    monkeypatch.setattr(fluoro_source, "reconstruct", not_in_the_loop)
+    cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "fluoroscopy"},
+                                                           "safety": {"pose_loss_ms": 200.0}}))
+    rt = build_runtime(cfg, seed=0, realtime=True, preset="water")
+    taken: dict[float, float] = {}                      # capture time -> the first tick that had it
+    stop = threading.Event()
+
+    def on_frame(frame) -> None:
+        m = rt.pose.last_valid
+        if m is not None:
+            taken.setdefault(m.t_capture_s, frame.t_s)
+        if len(taken) >= 6:
+            stop.set()
+
+    try:
+        src = rt.backend.pose
+        assert isinstance(src, WorkerFluoroscopyPoseSource)
+        runner = RealTimeRunner(rt, on_frame=on_frame)
+        th = threading.Thread(target=runner.run, args=(stop,), daemon=True)
+        th.start()
+        deadline = time.monotonic() + 120.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            stop.wait(0.5)
+        stop.set()
+        th.join(30.0)
+        assert len(taken) >= 6, (taken, src.stats())
+        for cap, tick in taken.items():
+            assert cap * src.rate_hz == pytest.approx(round(cap * src.rate_hz), abs=1e-6)
+            assert tick - cap >= cfg.fluoroscopy.latency_s - 1e-9, (cap, tick)
+        st = runner.stats()["pose_source"]
+        assert st["alive"] and st["worker_pid"] != os.getpid() and st["delivered"] == src.delivered
+        print(f"real time: {st}")
+        assert st["exposure_ms"] > 0.0
+    finally:
+        rt.close()
