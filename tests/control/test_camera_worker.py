@@ -93,13 +93,30 @@ def test_camera_dropout_reaches_the_worker() -> None:
     assert src.worker.proc.poll() is not None      # closed with the runtime
 
 
-def test_real_time_loop_takes_worker_frames_never_early() -> None:
-    """Real time (the live loop's path): the worker is the default there, the loop never waits
-    for it, and a frame is taken at a tick at least the configured latency after its capture."""
+def run_real_time(rt, on_frame, stop, timeout_s: float = 120.0):
+    """Run ``rt``'s real-time runner in a thread until ``on_frame`` sets ``stop`` (or ``timeout_s``
+    passes); the runner, stopped."""
     import threading
     import time
 
     from control.runners import RealTimeRunner
+
+    runner = RealTimeRunner(rt, on_frame=on_frame)
+    th = threading.Thread(target=runner.run, args=(stop,), daemon=True)
+    th.start()
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        stop.wait(0.5)
+    stop.set()
+    th.join(30.0)
+    return runner
+
+
+def test_real_time_loop_takes_worker_frames_never_early() -> None:
+    """Real time (the live loop's path): the worker is the default there, the loop never waits
+    for it, and a frame is taken at a tick at least the configured latency after its capture."""
+    import threading
+
 
     cfg = config_from_dict(deep_merge(load_config_dict(), {"loop": {"pose_source": "images"}}))
     rt = build_runtime(cfg, seed=0, realtime=True, preset="water")
@@ -116,14 +133,7 @@ def test_real_time_loop_takes_worker_frames_never_early() -> None:
 
     try:
         assert isinstance(rt.backend.pose, WorkerImagePoseSource)
-        runner = RealTimeRunner(rt, on_frame=on_frame)
-        th = threading.Thread(target=runner.run, args=(stop,), daemon=True)
-        th.start()
-        deadline = time.monotonic() + 120.0
-        while not stop.is_set() and time.monotonic() < deadline:
-            stop.wait(0.5)
-        stop.set()
-        th.join(30.0)
+        runner = run_real_time(rt, on_frame, stop)
         src = rt.backend.pose
         assert src.delivered >= 20, (src.delivered, src.worker.dropped)
         assert min(ages) >= latency - 1e-9

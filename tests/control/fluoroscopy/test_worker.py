@@ -117,9 +117,8 @@ def test_real_time_loop_takes_worker_exposures_at_capture_plus_latency(monkeypat
     renders, and each exposure is taken at a tick at least ``latency_s`` after its capture, with
     a capture time on the 15 Hz frame grid."""
     import threading
-    import time
 
-    from control.runners import RealTimeRunner
+    from tests.control.test_camera_worker import run_real_time
 
     def not_in_the_loop(*_a, **_k):
         raise AssertionError("the loop process rendered or reconstructed an exposure")
@@ -142,14 +141,7 @@ def test_real_time_loop_takes_worker_exposures_at_capture_plus_latency(monkeypat
     try:
         src = rt.backend.pose
         assert isinstance(src, WorkerFluoroscopyPoseSource)
-        runner = RealTimeRunner(rt, on_frame=on_frame)
-        th = threading.Thread(target=runner.run, args=(stop,), daemon=True)
-        th.start()
-        deadline = time.monotonic() + 120.0
-        while not stop.is_set() and time.monotonic() < deadline:
-            stop.wait(0.5)
-        stop.set()
-        th.join(30.0)
+        runner = run_real_time(rt, on_frame, stop)
         assert len(taken) >= 6, (taken, src.stats())
         for cap, tick in taken.items():
             assert cap * src.rate_hz == pytest.approx(round(cap * src.rate_hz), abs=1e-6)
