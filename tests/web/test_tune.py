@@ -47,6 +47,14 @@ def test_identify_and_tune_from_the_console(console: Console, server: Server) ->
     apply_btn.click()
     dialog = page.locator("#tune-confirm")
     assert dialog.is_visible()
+    # the dialog names every gain that "Apply now" puts into effect, the integral gain included
+    shown = dict(zip(dialog.locator("dt").all_inner_texts(), dialog.locator("dd").all_inner_texts(), strict=True))
+    ki = (pr["integral"] or {}).get("ki_nm_per_rad_s", 0.0)
+    assert set(shown) >= {"k_p", "k_d", "k_i", "estimator", "repetitive"}, shown
+    if ki:
+        assert float(shown["k_i"].split()[0].rstrip(",")) == pytest.approx(ki, rel=2e-3), shown["k_i"]
+    else:
+        assert shown["k_i"] == "off", shown["k_i"]
     SHOTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SHOTS / "console_tune_1920x1080.png"), timeout=120_000)
     page.get_by_role("button", name="Cancel").click()
@@ -57,6 +65,7 @@ def test_identify_and_tune_from_the_console(console: Console, server: Server) ->
     page.wait_for_function(f"document.getElementById('tune-gains').dataset.source === {pr['id']!r}", timeout=20_000)
     after = _gains(server)
     assert after["source"] == pr["id"] and after["kp_nm_per_rad"] == pytest.approx(pr["kp_nm_per_rad"])
+    assert after["ki_nm_per_rad_s"] == pytest.approx(ki)
     server.wait_state(lambda f: f["controller"]["kp_nm_per_rad"] == pytest.approx(pr["kp_nm_per_rad"]), 10.0,
                       "telemetry shows the applied k_p")
     page.locator("#tune").screenshot(path=str(SHOTS / "console_tune_panel.png"))

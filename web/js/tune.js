@@ -22,6 +22,13 @@ const num = (v, p = 3) => (v == null || !Number.isFinite(v) ? "—" : Math.abs(v
   ? v.toExponential(p - 1) : String(Number(v.toPrecision(p))));
 
 /** Magnitude (dB) and unwrapped phase (deg) of complex samples given as re/im arrays. */
+// integral action: 0 / null is off (the loop runs the repetitive learner instead, or the config turned it off)
+const integralText = (ki) => (ki ? `${num(ki, 4)} N m/(rad s)` : "off");
+function proposalIntegral(pr) {
+  const i = pr.integral;
+  return i ? `${integralText(i.ki_nm_per_rad_s)}, T_i ${num(i.integral_time_s)} s, error decays in ${num(i.time_constant_s)} s` : "off";
+}
+
 export function bode(re, im) {
   const mag = re.map((r, i) => 20 * Math.log10(Math.max(Math.hypot(r, im[i]), 1e-300)));
   const ph = [];
@@ -198,6 +205,7 @@ export class Tune {
       this.gains = await this.api.get("/api/tune/gains");
       const g = this.gains.in_effect;
       $("tune-gains").textContent = `gains in effect (${g.source}): k_p ${num(g.kp_nm_per_rad, 4)} N m/rad, k_d ${num(g.kd_nms_per_rad)} N m s/rad, ` +
+        `k_i ${integralText(g.ki_nm_per_rad_s)}, ` +
         `repetitive ${num(g.repetitive_gain)} / ${num(g.repetitive_lead_ms)} ms / ${g.repetitive_window}, ${g.estimator_model}`;
       $("tune-gains").dataset.source = g.source;
     } catch { /* the loop restarting: next time */ }
@@ -252,7 +260,8 @@ export class Tune {
   showProposal(pr) {
     const r = pr.repetitive ?? {};
     const rows = pr.kp_nm_per_rad == null ? [] : [
-      ["k_p", `${num(pr.kp_nm_per_rad, 4)} N m/rad`], ["k_d", `${num(pr.kd_nms_per_rad)} N m s/rad`], ["estimator", pr.estimator_model],
+      ["k_p", `${num(pr.kp_nm_per_rad, 4)} N m/rad`], ["k_d", `${num(pr.kd_nms_per_rad)} N m s/rad`],
+      ["k_i", proposalIntegral(pr)], ["estimator", pr.estimator_model],
       ["repetitive", `gain ${num(r.gain)}, lead ${num(r.lead_ms)} ms, Q ${r.window}`],
       ["GM / PM", `${pr.gain_margin_db == null ? "∞" : num(pr.gain_margin_db)} dB / ${pr.phase_margin_deg == null ? "∞ (no crossover)" : `${num(pr.phase_margin_deg)}°`}`],
       ["bandwidth", `${num(pr.closed_loop_bandwidth_hz)} Hz closed loop`]];
@@ -268,7 +277,7 @@ export class Tune {
     if (!pr?.acceptable) return;
     const r = pr.repetitive;
     $("tune-confirm-body").replaceChildren(...[["k_p", `${num(pr.kp_nm_per_rad, 4)} N m/rad`], ["k_d", `${num(pr.kd_nms_per_rad)} N m s/rad`],
-      ["estimator", pr.estimator_model], ["repetitive", `${num(r.gain)} / ${num(r.lead_ms)} ms / ${r.window}`]]
+      ["k_i", proposalIntegral(pr)], ["estimator", pr.estimator_model], ["repetitive", `${num(r.gain)} / ${num(r.lead_ms)} ms / ${r.window}`]]
       .flatMap(([k, v]) => [el("dt", { text: k }), el("dd", { text: v })]));
     $("tune-confirm").showModal();
   }
