@@ -1,6 +1,7 @@
 """The live console's attitude step on the default controllers (issue: defaults that work).
 
-One ``emns serve`` on ``config/default.yaml`` (vessel preset, 100 Hz loop, designed gains with
+The server tests' ``emns serve`` (``tests/server/conftest.py``) on ``config/default.yaml``
+(vessel preset, 100 Hz loop, designed gains with
 integral action) under the harness's loaded-machine timing overlay, with the twin's pose
 (``twin_pose``: the true pose delayed by the configured 4 ms camera latency and with the cameras'
 noise, on the loop's clock) like every other live suite.  The image pose source is not used here:
@@ -15,11 +16,6 @@ after the step, and there for the following second.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from pathlib import Path
-
-import pytest
-
 from tests.harness import Driver, Server, Telemetry, auth
 
 STEP_DEG = 5.0
@@ -28,23 +24,13 @@ HOLD_S = 1.0
 TOL_DEG = 0.5
 
 
-@pytest.fixture(scope="module")
-def default_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """``emns serve`` on the default configuration with the harness's twin pose."""
-    s = Server(tmp_path_factory.mktemp("step"), pose_source="twin_pose")
-    try:
-        yield s
-    finally:
-        s.stop()
-
-
 def _put(server: Server, path: str, body: dict, token: str) -> None:
     r = server.http.put(path, json=body, headers=auth(token))
     assert r.status_code == 200, r.text
 
 
-def test_attitude_step_settles_within_half_a_degree_in_3_s(default_server: Server, tmp_path: Path) -> None:
-    s = default_server
+def test_attitude_step_settles_within_half_a_degree_in_3_s(server: Server) -> None:
+    s = server
     tel = Telemetry(s)
     token = s.claim("stepper")
     drv = None
