@@ -49,7 +49,7 @@ const S = {
   lastCmd: { enable: false, torque_norm: [0, 0], advancer_norm: 0, stick: [0, 0, 0] },
   lastWire: { enable: false, torque_body_nm: [0, 0], advancer_mm_s: 0 },
   sending: false,      // the last command we sent had enable: true
-  pendingMode: null,
+  pendingMode: null,   // { mode, until }: a switch in flight; the radios ignore older frames until it shows
   setpoint: [0, 0],
   settings: loadSettings(),
   telCount: 0,
@@ -265,7 +265,11 @@ function renderStatus(f) {
     S.setpointSynced = true;
     setSetpoint(f.ref.alpha_deg, f.ref.beta_deg, false);
   }
-  // mode radios follow the server (unless a switch is in flight)
+  // mode radios follow the server, except while a switch is in flight: until a frame shows the
+  // requested mode (or 3 s pass), frames from before the switch must not undo the operator's click
+  if (S.pendingMode && (f.mode === S.pendingMode.mode || performance.now() > S.pendingMode.until)) {
+    S.pendingMode = null;
+  }
   if (!S.pendingMode && f.mode) {
     const r = document.querySelector(`input[name=mode][value="${f.mode}"]`);
     if (r && !r.checked) { r.checked = true; showModePanels(f.mode); }
@@ -386,20 +390,19 @@ function showModePanels(mode) {
 }
 
 async function setMode(mode) {
-  S.pendingMode = mode;
+  const pending = { mode, until: performance.now() + 3000 };
+  S.pendingMode = pending;
   showModePanels(mode);
   try {
     await api.put("/api/mode", { mode });
     if (mode === "attitude" || mode === "field_alignment") sendSetpoint(true);
   } catch (e) {
     fail(`mode ${mode}`)(e);
-    if (S.frame) {
+    if (S.pendingMode === pending) S.pendingMode = null;   // refused: show the server's mode again
+    if (S.frame && !S.pendingMode) {
       const r = document.querySelector(`input[name=mode][value="${S.frame.mode}"]`);
       if (r) { r.checked = true; showModePanels(S.frame.mode); }
     }
-  } finally {
-    // let the next telemetry frame confirm it
-    setTimeout(() => { S.pendingMode = null; }, 300);
   }
 }
 

@@ -262,6 +262,41 @@ def test_modes_and_setpoint_reach_the_server(console: Console, server: Server) -
     assert console.token() is None
 
 
+def test_mode_switch_in_flight_is_not_undone_by_older_frames(console: Console, server: Server) -> None:
+    """Manual, then Attitude at once, with the Attitude request held back for 1 s: the frames that
+    still say manual (the server has not seen the switch) must not move the radio back, and the
+    radio ends where the server ends."""
+    page = console.page
+    console.claim()
+
+    held = []
+
+    def hold_attitude(route) -> None:
+        if route.request.method == "PUT" and "attitude" in (route.request.post_data or ""):
+            held.append(route)   # released below
+        else:
+            route.continue_()
+
+    page.route("**/api/mode", hold_attitude)
+    try:
+        page.get_by_role("radio", name="Manual").check()
+        server.wait_state(lambda f: f["mode"] == "manual", what="mode manual")
+        page.get_by_role("radio", name="Attitude").check()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:   # frames of the manual mode keep arriving meanwhile
+            assert page.get_by_role("radio", name="Attitude").is_checked()
+            page.wait_for_timeout(50)
+        assert len(held) == 1 and server.state()["mode"] == "manual"
+        held[0].continue_()
+        server.wait_state(lambda f: f["mode"] == "attitude", what="mode attitude")
+        page.wait_for_function("document.getElementById('mode-now').textContent === 'attitude'")
+        assert page.get_by_role("radio", name="Attitude").is_checked()
+    finally:
+        page.unroute("**/api/mode")
+        page.get_by_role("radio", name="Idle").check()
+        server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
+
+
 def test_plots_update_and_running_screenshots(console: Console, server: Server, browser) -> None:
     page = console.page
     console.screenshot("console_idle")
