@@ -96,15 +96,11 @@ def _realtime(overlays, pose_source: str, seconds: float) -> dict:
         runner.run(stop)
     finally:
         timer.cancel()
-        src = rt.backend.pose
-        worker = getattr(src, "worker", None)
         latency_ms = rt.backend.twin.delays.camera_latency_s * 1e3
         rt.close()
     out = runner.stats()
     out["pose_age_when_first_used_ms"] = _pct(ages_ms)
     out["camera_latency_ms"] = latency_ms
-    if worker is not None:
-        out["camera_worker"] = {"delivered": src.delivered, "late": src.late, "dropped": worker.dropped}
     return out
 
 
@@ -173,8 +169,8 @@ def summary(out: dict[str, Any]) -> list[str]:
         if ps == "images":
             a = r["pose_age_when_first_used_ms"]
             lines.append(f"[images] pose age when first used p50/p99/max {a['p50']:.3f}/{a['p99']:.3f}/{a['max']:.3f}"
-                         f" ms (configured camera latency {r['camera_latency_ms']:g} ms); camera worker"
-                         f" {r.get('camera_worker')}")
+                         f" ms (configured camera latency {r['camera_latency_ms']:g} ms); pose worker"
+                         f" {r.get('pose_source')}")
         s = out[f"trial_speed_{ps}"]
         tx = t["trial_speed_x_realtime"][ps]
         lines.append(f"[{ps}] emns trial run {s['duration_s']:g} s: {s['wall_s']:.2f} s wall incl. start-up ="

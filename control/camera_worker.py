@@ -38,7 +38,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -266,7 +266,10 @@ class WorkerPoseSource(PoseSource):
     docstring).  ``prepare`` (after each period's write) exposes the newest frame captured by the
     next tick; ``poll`` delivers the newest answer whose ``capture + latency`` has passed.  A
     subclass says what one exposure request holds (``request``) and what an answer means to the
-    loop (``measurement``)."""
+    loop (``measurement``); ``pose_worker`` names what the worker does (the stats' key)."""
+
+    pose_worker: ClassVar[str] = ""
+    """``"cameras"`` (stereo render + tracking) or ``"fluoroscopy"`` (C-arm exposure + fit)."""
 
     def __init__(self, twin: Any, worker: ExposureWorker, rate_hz: float, latency_s: float, phase_s: float) -> None:
         self.twin = twin
@@ -323,8 +326,9 @@ class WorkerPoseSource(PoseSource):
         return self.measurement(m)
 
     def stats(self) -> dict[str, Any]:
-        """Frames delivered to the loop, answers later than their tick, exposures dropped."""
-        return {"camera_worker": True, "worker_pid": self.worker.proc.pid, "delivered": self.delivered,
+        """What the worker does (``pose_worker``), frames delivered to the loop, answers later
+        than their tick, exposures dropped."""
+        return {"pose_worker": self.pose_worker, "worker_pid": self.worker.proc.pid, "delivered": self.delivered,
                 "late": self.late, "dropped": self.worker.dropped, "in_flight": self.worker.in_flight,
                 "alive": self.worker.alive}
 
@@ -335,6 +339,8 @@ class WorkerPoseSource(PoseSource):
 class WorkerImagePoseSource(WorkerPoseSource, RegisteredPoseSource):
     """Image pose feedback with the cameras and the tracker in a worker process (the live
     console's default), registered to W by the motion capture."""
+
+    pose_worker = "cameras"
 
     def __init__(self, twin: Any, worker: ExposureWorker, registration: Any, mocap: Any = None,
                  mocap_period_s: float = 0.1) -> None:

@@ -103,9 +103,9 @@ class RealTimeRunner:
         out = loop_stats(self.period_errors_ms, self.compute_ms, self.rt.overruns, self.periods, self.skipped)
         out["sections_us"] = self.rt.timer.summary()
         out["gc"] = {"managed": self.manage_gc, "collections": self.gc_runs, "max_ms": round(self.gc_max_ms, 3)}
+        # ``pose_worker``: "cameras" | "fluoroscopy" (a worker process answers the exposures) or None
         pose_stats = getattr(self.rt.backend.pose, "stats", None)
-        if pose_stats is not None:
-            out["pose_source"] = pose_stats()
+        out["pose_source"] = {"pose_worker": None, **(pose_stats() if pose_stats is not None else {})}
         return out
 
 

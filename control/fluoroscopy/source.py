@@ -200,6 +200,8 @@ class WorkerFluoroscopyPoseSource(WorkerPoseSource):
     """Biplane fluoroscopy with the C-arm in the exposure worker (the live loop); see the module
     docstring.  The loop only builds each shot's scene and takes the answer when it is due."""
 
+    pose_worker = "fluoroscopy"
+
     def __init__(self, cfg: FluoroscopyConfig, twin: Any, magnet_length_m: float, magnet_diameter_m: float,
                  worker: ExposureWorker) -> None:
         super().__init__(twin, worker, cfg.frame_rate_hz, cfg.latency_s, 0.0)

@@ -10,7 +10,8 @@ def _rt(compute_p99: float, period_p99: float, overruns: int) -> dict:
             "period_error_ms": {"p50": 0.01, "p99": period_p99, "max": 1.0},
             "sections_us": {"read": {"p50": 101.0, "p99": 202.0}},
             "pose_age_when_first_used_ms": {"p50": 4.0, "p99": 4.1, "max": 14.0, "n": 400},
-            "camera_latency_ms": 4.0, "camera_worker": {"delivered": 400, "late": 1, "dropped": 0}}
+            "camera_latency_ms": 4.0, "pose_source": {"pose_worker": "cameras", "delivered": 400, "late": 1,
+                                                                "dropped": 0}}
 
 
 def _where(start_up_s: float, loop_us: float) -> dict:
@@ -32,6 +33,7 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
     assert "(target p99 ≤ 2.0 ms: FAIL), overruns 3 (target 0: FAIL)" in text
     assert "floor p99 0.700 (target ≤ 0.5 ms: FLOOR)" in text        # the empty loop misses 0.5 ms itself
     assert "period error p99 0.300 ms, floor p99 0.700 (target ≤ 0.5 ms: PASS)" in text
+    assert "pose worker {'pose_worker': 'cameras', 'delivered': 400" in text
     assert "configured camera latency 4 ms" in text and "read 101/202" in text and "read 88/240" in text
     assert "10.0x real time (target ≥ 100x: FAIL)" in text and "6.7x real time (target ≥ 5x: PASS)" in text
     assert ("[twin_pose] where it goes (s): interpreter_and_imports 0.60, start_up 0.40, loop 1.00, outputs 0.30;"

@@ -138,6 +138,6 @@ def test_real_time_loop_takes_worker_frames_never_early() -> None:
         assert src.delivered >= 20, (src.delivered, src.worker.dropped)
         assert min(ages) >= latency - 1e-9
         st = runner.stats()["pose_source"]
-        assert st["camera_worker"] and st["delivered"] == src.delivered and st["alive"]
+        assert st["pose_worker"] == "cameras" and st["delivered"] == src.delivered and st["alive"]
     finally:
         rt.close()

@@ -48,4 +48,5 @@ def test_realtime_runner_keeps_gc_out_of_the_period() -> None:
     st = runner.stats()
     assert st["periods"] == 60 and st["gc"]["collections"] >= 1  # collected in slack time instead
     assert set(st["sections_us"]) == set(SECTIONS)
+    assert st["pose_source"]["pose_worker"] is None            # the twin pose: no worker process
     assert runner.rt.last_frame is not None and runner.rt.last_frame.timing.period_error_ms is not None

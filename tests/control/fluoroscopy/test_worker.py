@@ -147,6 +147,7 @@ def test_real_time_loop_takes_worker_exposures_at_capture_plus_latency(monkeypat
             assert cap * src.rate_hz == pytest.approx(round(cap * src.rate_hz), abs=1e-6)
             assert tick - cap >= cfg.fluoroscopy.latency_s - 1e-9, (cap, tick)
         st = runner.stats()["pose_source"]
+        assert st["pose_worker"] == "fluoroscopy"
         assert st["alive"] and st["worker_pid"] != os.getpid() and st["delivered"] == src.delivered
         print(f"real time: {st}")
         assert st["exposure_ms"] > 0.0
