@@ -16,6 +16,11 @@ thread.  Exchanges:
   writer (the loop) never waits for a reader and overwrites the oldest slot, so nothing can
   back up; readers take the newest frame (newest wins) or, when they keep up, every frame
   since their last read (the recorder does).
+- **Stats** (``RealTimeRunner.stats``: timing percentiles, sections, the pose source) are pushed
+  by the loop every ``STATS_PERIOD_S`` on the reply pipe under ``STATS_REQ_ID`` (computed in
+  the loop thread after a period's frame, like any queued operation); the server keeps the
+  newest with its arrival time, so ``/api/health`` never waits on a busy loop and says how old
+  its figures are (``LoopProcess.latest_stats``).
 
 The loop process asks for real-time scheduling (``server.loop_priority``: SCHED_FIFO, else
 nice −10) before it starts any thread, so all its threads (loop, command pipe, replies) run
@@ -57,6 +62,11 @@ if TYPE_CHECKING:
     from control.telemetry import TelemetryFrame
 
 log = logging.getLogger("emns.loop")
+
+STATS_REQ_ID = -1
+"""Request id of the loop's unsolicited stats messages on the reply pipe (requests count from 1)."""
+STATS_PERIOD_S = 0.5
+"""How often the loop pushes its stats (s): 2 Hz."""
 
 class LoopDiedError(RuntimeError):
     """The loop process is not running (died or not started)."""
@@ -186,9 +196,15 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                 knobs.clear()
             knobs.set(**payload.get("set", {}))
             return {"ok": True, "error": None}
-        if op == "stats":
-            return {"ok": True, "error": None, "stats": {**_finite(runner.stats()), "scheduling": scheduling}}
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
+
+    next_stats = [time.monotonic()]
+
+    def publish_stats() -> None:
+        now = time.monotonic()
+        if now >= next_stats[0]:
+            next_stats[0] = now + STATS_PERIOD_S
+            replies.put((STATS_REQ_ID, {**_finite(runner.stats()), "scheduling": scheduling}))
 
     def on_frame(frame: TelemetryFrame) -> None:
         d = rt.trial
@@ -199,6 +215,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
             rt.end_trial()
             frame = dataclasses.replace(frame, trial=d.status())
         ring.write(encode_frame(frame))
+        publish_stats()
         while True:
             try:
                 req_id, op, payload = pending.get_nowait()
@@ -292,6 +309,7 @@ class LoopProcess:
         self.death_reason: str | None = None
         self._send_q: queue.Queue | None = None
         self._stopping = False
+        self._stats: tuple[float, dict] | None = None     # (monotonic arrival, stats) pushed by the loop
 
     # -- lifecycle --
     def start(self) -> None:
@@ -323,6 +341,7 @@ class LoopProcess:
         self.proc, self.ring = proc, ring
         self._stopping = False
         self.death_reason = None
+        self._stats = None
         self.starts += 1
         send_q: queue.Queue = queue.Queue(maxsize=256)
         self._send_q = send_q
@@ -349,6 +368,10 @@ class LoopProcess:
                 req_id, res = conn.recv()
             except (EOFError, OSError):
                 break
+            if req_id == STATS_REQ_ID:
+                if proc is self.proc:
+                    self._stats = (time.monotonic(), res)
+                continue
             with self._lock:
                 fut = self._pending.pop(req_id, None)
             if fut is not None and not fut.done():
@@ -378,6 +401,12 @@ class LoopProcess:
                 self.death_reason = f"loop process died (exit code {proc.exitcode})"
             return False
         return self.death_reason is None
+
+    def latest_stats(self) -> tuple[dict, float] | None:
+        """The newest stats the loop pushed and their age (s), or None before the first push
+        (never blocks: the loop pushes them every ``STATS_PERIOD_S``)."""
+        got = self._stats
+        return None if got is None else (got[1], time.monotonic() - got[0])
 
     @property
     def pid(self) -> int | None:

@@ -141,13 +141,15 @@ class TrialPreset(StrictModel):
 
 
 class LoopHealth(StrictResponse):
-    """The loop process: alive, its pid, how often it was started, and its timing statistics."""
+    """The loop process: alive, its pid, how often it was started, and its timing statistics
+    (the newest the loop pushed, ``stats_age_s`` old; None before the first)."""
 
     alive: bool
     pid: int | None
     starts: int
     heartbeat_age_s: float | None
     stats: dict[str, Any] | None = None
+    stats_age_s: float | None = None
 
 
 class Health(StrictResponse):

@@ -3,7 +3,6 @@ telemetry frame) and ``/api/config`` (the timeline, ``/api/events``, is ``server
 
 from __future__ import annotations
 
-import contextlib
 import time
 from typing import Any
 
@@ -17,10 +16,9 @@ router = APIRouter(prefix="/api", tags=["health"])
 
 @router.get("/health", response_model=Health)
 async def health(st: State) -> Health:
-    stats = None
-    if st.loop.alive:
-        with contextlib.suppress(HTTPException):
-            stats = (await st.call("stats", timeout_s=0.5)).get("stats")
+    # the newest stats the loop pushed (2 Hz, server/loop_process.py), never a round trip to a busy loop
+    got = st.loop.latest_stats() if st.loop.alive else None
+    stats, stats_age = got if got is not None else (None, None)
     state, reason = st.state_now()
     ring = st.loop.ring
     hb = None
@@ -32,7 +30,7 @@ async def health(st: State) -> Health:
         status="fault" if state == "fault" and reason else "ok", state=state, reason=reason,
         uptime_s=time.time() - st.t_start,
         loop=LoopHealth(alive=st.loop.alive, pid=st.loop.pid, starts=st.loop.starts, heartbeat_age_s=hb,
-                        stats=stats),
+                        stats=stats, stats_age_s=stats_age),
         operator={"claimed": c is not None, "name": c.name if c else None, "idle_s": st.claims.idle_s(),
                   "api_key_required": st.claims.api_key_required},
         clients={"telemetry": st.hub.n_clients, "operator": st.n_operator_ws},
