@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from control.fluoroscopy.packing import as_image
 from control.fluoroscopy.source import (
     FLUOROSCOPY_SOURCES,
     Exposure,
@@ -64,7 +65,7 @@ def display_frame(source: Any, after: int = 0) -> dict[str, Any]:
         return {**base, "index": ex.index if ex is not None else 0, "views": None}
     views = []
     for view, img, roi, ov in zip(source.cfg.views, ex.images, ex.rois, overlay_px(source, ex), strict=True):
-        u8 = radiograph_u8(img)
+        u8 = radiograph_u8(as_image(img))      # packed to 16 bits when the worker sent it
         views.append({"name": view.name, "roi": {"u0": roi.u0, "v0": roi.v0, "size": roi.size},
                       "shape": list(u8.shape), "pixels": u8.tobytes(), "overlay": ov})
     return {**base, "index": ex.index, "t_capture_s": ex.t_capture_s, "valid": bool(ex.fit.valid),

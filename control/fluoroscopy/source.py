@@ -21,6 +21,7 @@ Both keep the newest delivered exposure (images, ROIs, fit) for the console's di
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ import numpy as np
 from control.camera_worker import ExposureWorker, WorkerPoseSource, parent_rt_priority
 from control.fluoroscopy.config import FluoroscopyConfig
 from control.fluoroscopy.geometry import biplane, perturbed_placement
+from control.fluoroscopy.packing import PackedImage, pack_image
 from control.fluoroscopy.reconstruct import FluoroPose, Registration, reconstruct, register_from_exposure
 from control.fluoroscopy.render import SUPERSAMPLE, Roi, Scene, render, roi_around
 from control.frames import RigidTransform
@@ -48,7 +50,9 @@ class Exposure:
     """Exposures since the source started (1, 2, …)."""
     t_capture_s: float
     """Backend-clock time the exposure shows (s)."""
-    images: tuple[np.ndarray, np.ndarray]
+    images: tuple[np.ndarray, np.ndarray] | tuple[PackedImage, PackedImage]
+    """Both views' log-attenuation images; packed to 16 bits when they come from the worker
+    (``control.fluoroscopy.packing``: only the display reads them, ``as_image`` unpacks)."""
     rois: tuple[Roi, Roi]
     fit: FluoroPose
     compute_s: float = 0.0
@@ -193,7 +197,9 @@ class _BiplaneJob:
         return self.carm.registration, self.carm.true_world_from_carm
 
     def answer(self, shot: BiplaneShot) -> Exposure:
-        return self.carm.expose(shot.scene, shot.forward_w, shot.t_capture_s)
+        """The exposure, its images packed for the pipe (a quarter of float64's bytes)."""
+        ex = self.carm.expose(shot.scene, shot.forward_w, shot.t_capture_s)
+        return dataclasses.replace(ex, images=(pack_image(ex.images[0]), pack_image(ex.images[1])))
 
 
 class WorkerFluoroscopyPoseSource(WorkerPoseSource):
