@@ -17,12 +17,16 @@ messages of every Foxglove topic, so the live server and a recording show the sa
   time), ``/timing`` (compute, period error, overruns, section times);
 - ``/log`` (``foxglove.Log``): faults when they latch or clear, and runtime events.
 
+``encode_frame_messages`` builds and serialises one frame's messages once (``EncodedFrame``), so
+the live Foxglove server and the server's recordings share them (``server/foxglove_bridge.py``).
+
 Frames: W is the world frame at the coil cover (z into the workspace), H the holder, ``tip`` the
 body frame B of the magnet (z along n), all in metres (docs/architecture.md §2).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -73,6 +77,7 @@ JSON_TOPICS: dict[str, dict[str, Any]] = {
 """Plot topics: field → JSON type (every field's unit is in its name)."""
 
 
+@functools.cache
 def json_schema(topic: str) -> Schema:
     """The JSON Schema of one plot topic, as a Foxglove ``Schema``."""
     props = {k: {"type": [t, "null"]} if t != "array" else {"type": "array", "items": {"type": ["number", "null"]}}
@@ -275,6 +280,25 @@ def encoded(topic: str, msg: Any) -> list[tuple[Schema, str, bytes]]:
     return [(type(m).get_schema(), "protobuf", m.encode()) for m in items]
 
 
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One telemetry frame's Foxglove messages, built and serialised once for every consumer."""
+
+    seq: int
+    """The frame's ``seq``."""
+    t_ns: int
+    """Unix time (ns) the messages are stamped and logged with: the loop's publish time."""
+    topics: dict[str, list[tuple[Schema, str, bytes]]]
+    """Topic → (schema, message encoding, bytes) per message (``encoded``; ``/log`` may be empty)."""
+
+
+def encode_frame_messages(frame: dict[str, Any], static: SceneStatic, t_ns: int,
+                          diff: FrameDiff | None = None) -> EncodedFrame:
+    """``frame_messages`` at ``t_ns``, each topic's messages serialised (``encoded``)."""
+    msgs = frame_messages(frame, static, t_ns * 1e-9, diff)
+    return EncodedFrame(int(frame.get("seq", -1)), int(t_ns), {topic: encoded(topic, m) for topic, m in msgs.items()})
+
+
 def _clean(x: Any) -> Any:
     """Non-finite floats become null (JSON has no inf/nan)."""
     if isinstance(x, float):
@@ -286,5 +310,5 @@ def _clean(x: Any) -> Any:
     return x
 
 
-__all__ = ["JSON_TOPICS", "FrameDiff", "SceneStatic", "encoded", "frame_messages", "json_schema", "log_line",
-           "static_scene"]
+__all__ = ["JSON_TOPICS", "EncodedFrame", "FrameDiff", "SceneStatic", "encode_frame_messages", "encoded",
+           "frame_messages", "json_schema", "log_line", "static_scene"]

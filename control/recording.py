@@ -6,10 +6,12 @@ JSON Schema is derived from ``control.telemetry.TelemetryFrame``), ``/commands``
 trial state changes), ``/camera`` (optional, downsampled).  With ``foxglove=`` the recorder also
 writes Foxglove's well-known channels (``/tf``, ``/scene``, plots, ``/log``; see
 :mod:`control.foxglove_messages`) from the telemetry frames, so Foxglove's 3D and plot panels show
-a recording as they show the live server.  Chunks are finished and the file
-flushed at least every ``flush_interval_s`` (≤ 1 s), so a killed process leaves a file readable
-up to its last flush; :func:`read_messages` reads such a truncated file (no footer/summary) to
-its last complete chunk.  No web imports here: the batch trial runner records too.
+a recording as they show the live server: built here from ``/telemetry`` (batch trials), or, with
+``foxglove_shared``, taken already built from ``write_foxglove_frame`` (the live server builds each
+frame's messages once for its Foxglove server and its recordings, ``server/foxglove_bridge.py``).
+Chunks are finished and the file flushed at least every ``flush_interval_s`` (≤ 1 s), so a killed
+process leaves a file readable up to its last flush; :func:`read_messages` reads such a truncated
+file (no footer/summary) to its last complete chunk.  No web imports here: the batch trial runner records too.
 """
 
 from __future__ import annotations
@@ -30,7 +32,15 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from control.foxglove_messages import FrameDiff, SceneStatic, encoded, frame_messages, log_line, static_scene
+from control.foxglove_messages import (
+    EncodedFrame,
+    FrameDiff,
+    SceneStatic,
+    encode_frame_messages,
+    encoded,
+    log_line,
+    static_scene,
+)
 from control.telemetry import frame_json_schema
 
 _OBJECT = {"type": "object"}
@@ -67,7 +77,8 @@ class McapRecorder:
 
     def __init__(self, path: Path | str, flush_interval_s: float = 0.5, channels: tuple[str, ...] | None = None,
                  metadata: dict[str, str] | None = None, foxglove: SceneStatic | None = None,
-                 foxglove_hz: float = 20.0, schemas: dict[str, dict[str, Any]] | None = None) -> None:
+                 foxglove_hz: float = 20.0, schemas: dict[str, dict[str, Any]] | None = None,
+                 foxglove_shared: bool = False) -> None:
         if not 0.0 < flush_interval_s <= 1.0:
             raise ValueError(f"flush_interval_s must be in (0, 1] s, got {flush_interval_s}")
         self.path = Path(path)
@@ -89,14 +100,17 @@ class McapRecorder:
         self._closed = False
         self.messages_written = 0
         # Foxglove well-known channels beside the JSON ones (control.foxglove_messages), from the
-        # /telemetry frames at ≤ foxglove_hz (the JSON channel keeps every period).
+        # /telemetry frames at ≤ foxglove_hz (the JSON channel keeps every period), or as built by
+        # the caller (foxglove_shared: write_foxglove_frame, at the caller's rate).
         self._scene = foxglove
+        self._fg_shared = foxglove_shared
         self._fg_period_ns = int(1e9 / foxglove_hz)
         self._fg_next_ns = 0
         self._fg_diff = FrameDiff()
         self._fg_schemas: dict[str, int] = {}
         if foxglove is not None:
-            self._write_foxglove("/scene/static", static_scene(foxglove, time.time()), time.time_ns())
+            self._write_encoded("/scene/static", encoded("/scene/static", static_scene(foxglove, time.time())),
+                                time.time_ns())
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._flusher.start()
@@ -127,20 +141,27 @@ class McapRecorder:
             self.messages_written += 1
             if time.monotonic() - self._last_flush >= self._flush_interval_s:
                 self._flush_locked()
-        if self._scene is not None and channel == "/telemetry" and t_ns >= self._fg_next_ns:
+        if self._scene is not None and not self._fg_shared and channel == "/telemetry" and t_ns >= self._fg_next_ns:
             self._fg_next_ns = t_ns + self._fg_period_ns
             frame = obj if isinstance(obj, dict) else json.loads(data)
-            for topic, msg in frame_messages(frame, self._scene, t_ns * 1e-9, self._fg_diff).items():
-                self._write_foxglove(topic, msg, t_ns)
+            self.write_foxglove_frame(encode_frame_messages(frame, self._scene, t_ns, self._fg_diff))
+
+    def write_foxglove_frame(self, enc: EncodedFrame) -> None:
+        """One frame's Foxglove messages, already built and serialised (recorders with ``foxglove=``)."""
+        if self._scene is not None:
+            for topic, items in enc.topics.items():
+                self._write_encoded(topic, items, enc.t_ns)
 
     def write_log(self, t_unix_s: float, message: str, name: str, error: bool = False) -> None:
         """One line on the Foxglove ``/log`` channel (recorders with ``foxglove=`` only)."""
         if self._scene is not None:
-            self._write_foxglove("/log", [log_line(t_unix_s, message, name, error)], int(t_unix_s * 1e9))
+            line = log_line(t_unix_s, message, name, error)
+            self._write_encoded("/log", encoded("/log", [line]), int(t_unix_s * 1e9))
 
-    def _write_foxglove(self, topic: str, msg: Any, t_ns: int) -> None:
-        """One topic's Foxglove message(s), with its schema (protobuf or JSON Schema) registered once."""
-        for schema, encoding, data in encoded(topic, msg):
+    def _write_encoded(self, topic: str, items: list[tuple[Any, str, bytes]], t_ns: int) -> None:
+        """One topic's serialised Foxglove message(s) (``encoded``), with its schema (protobuf or
+        JSON Schema) registered once."""
+        for schema, encoding, data in items:
             with self._lock:
                 if self._closed:
                     return

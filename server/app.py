@@ -64,8 +64,9 @@ async def _start(st: ServerState) -> None:
     def foxglove() -> Any:
         from server.foxglove_bridge import FoxgloveBridge
 
-        return FoxgloveBridge(st.cfg, st.hub.latest_frame, host=s.host, port=s.foxglove_port,
-                              max_hz=s.foxglove_max_hz)
+        if st.foxglove_feed is None:                 # built whenever a Foxglove port is configured
+            raise RuntimeError("no Foxglove feed")
+        return FoxgloveBridge(st.foxglove_feed.static, host=s.host, port=s.foxglove_port)
 
     if st.start_loop and s.viser_enabled:          # the views follow the loop's frames: none without it
         st.viser = _start_view("viser view", viser)

@@ -23,6 +23,7 @@ from server.auth import ClaimManager, load_api_key
 from server.config import AppConfig
 from server.events import EventKind, EventLog, SessionEvent, TelemetryEvents, event_json_schema, event_to_wire
 from server.fluoro import FluoroFrames
+from server.foxglove_bridge import FoxgloveFeed
 from server.loop_process import LoopDiedError, LoopProcess
 from server.models import Ack
 from server.registry import TrialRegistry
@@ -51,7 +52,10 @@ class ServerState:
         self.registry = TrialRegistry(reg_path if reg_path.is_absolute() else self.record_dir / reg_path)
         self.recovered = self.registry.recover()
         self.recorder: McapRecorder | None = None
-        self.scene = SceneStatic.from_config(self.cfg) if s.record_foxglove else None
+        scene = SceneStatic.from_config(self.cfg) if s.record_foxglove or s.foxglove_port else None
+        self.scene = scene if s.record_foxglove else None          # what the recordings draw
+        # each frame's Foxglove messages built once, for the Foxglove server and the recordings
+        self.foxglove_feed = None if scene is None else FoxgloveFeed(scene, s.foxglove_max_hz, self._foxglove_sinks)
         self.trials = TrialManager(self.registry, self.cfg_dict, self.record_dir / "trials",
                                    workers=s.batch_trial_workers, on_event=self.event, scene=self.scene)
         self.fluoro = FluoroFrames()
@@ -91,7 +95,8 @@ class ServerState:
             self.recorder = McapRecorder(self.record_dir / "live" / time.strftime("session-%Y%m%d-%H%M%S.mcap"),
                                          flush_interval_s=s.recording_flush_s,
                                          metadata={"kind": "live", "config": json.dumps(self.cfg_dict)},
-                                         foxglove=self.scene, schemas={"/events": event_json_schema()})
+                                         foxglove=self.scene, foxglove_shared=True,
+                                         schemas={"/events": event_json_schema()})
 
     def record_command(self, source: str, command: dict, ack: dict) -> None:
         if self.recorder is not None:
@@ -102,9 +107,22 @@ class ServerState:
         events (every frame, so an episode's bounds are the loop's periods), realtime trials."""
         if self.recorder is not None:
             self.recorder.write("/telemetry", data, int(wall_t * 1e9))
+        if self.foxglove_feed is not None:
+            self.foxglove_feed.offer(wall_t, data)
         with contextlib.suppress(ValueError):
             self.telemetry_events.feed(json.loads(data), wall_t)
         self.trials.on_frame_bytes(wall_t, data)
+
+    def _foxglove_sinks(self) -> list:
+        """Who takes the built Foxglove messages now: the Foxglove server, the live recording, a
+        realtime trial's recording."""
+        sinks = [] if self.foxglove is None else [self.foxglove.publish]
+        if self.recorder is not None and self.scene is not None:
+            sinks.append(self.recorder.write_foxglove_frame)
+        trial = self.trials.foxglove_sink()
+        if trial is not None:
+            sinks.append(trial)
+        return sinks
 
     def on_frame(self, frame: dict) -> None:
         self.trials.on_frame(frame, self._fetch_trial_result)

@@ -211,7 +211,8 @@ class TrialManager:
         from control.recording import McapRecorder
 
         self._rt_recorder = McapRecorder(self.out_dir(tid) / "recording.mcap",
-                                         metadata={"kind": "realtime_trial", "trial_id": tid}, foxglove=self.scene)
+                                         metadata={"kind": "realtime_trial", "trial_id": tid}, foxglove=self.scene,
+                                         foxglove_shared=True)
         self._rt_after_seq = after_seq
         self.realtime_id = tid
         self._rt_last_progress = 0.0
@@ -221,6 +222,12 @@ class TrialManager:
         rec = self._rt_recorder
         if rec is not None and self.realtime_id is not None:
             rec.write("/telemetry", data, int(wall_t * 1e9))
+
+    def foxglove_sink(self) -> Any:
+        """The realtime trial recording's ``write_foxglove_frame`` while one runs (the server's
+        ``FoxgloveFeed`` builds the messages), else None."""
+        rec = self._rt_recorder
+        return rec.write_foxglove_frame if rec is not None and self.realtime_id is not None else None
 
     def _close_rt_recorder(self) -> str | None:
         rec, self._rt_recorder = self._rt_recorder, None
