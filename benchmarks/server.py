@@ -45,6 +45,14 @@ TARGETS = {
     "fresh_frame_latency_p95_ms": 30.0,
     "slow_client_frame_age_max_ms": 100.0,
 }
+#: issue 13's figures before the work (default config, images, ``emns serve`` idle with no client,
+#: 44 s, ``/api/health``; with 8 acking viewers compute p99 9.2 ms, 3 overruns in 11 s): printed
+#: beside the images run's sections and compute, so the bench gives before and after
+ISSUE13_BEFORE = {
+    "sections_us": {"track": 4497.0, "allocate": 428.0, "read": 352.0, "estimate": 259.0, "telemetry": 180.0},
+    "compute_ms": {"p50": 5.5, "p99": 8.6, "max": 12.8},
+    "overruns_per_min": round(11 / 44 * 60, 1),
+}
 BUDGET = LoadSpec(viewers=8, slow_viewer=False, operator=False, rest_hz=10.0)
 WEB_LOAD = LoadSpec(viewers=19, slow_viewer=True, operator=True, rest_hz=20.0)
 DEFAULT_STALL_PERIODS = 5.0        # config/default.yaml safety.stall_fault_periods
@@ -177,7 +185,7 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
     alloc = b["sections_us"].get("allocate", {"p99": float("nan")})
     con = b["constrained_solve_us"]
     lat, slow, rtt = w["fresh_frame_latency_ms"], w["slow_client_frame_age_ms"], w["operator_ack_rtt_ms"]
-    return [
+    return [*(_before_after(tag, b) if ps == "images" else []),
         f"{tag} budget phase: {b['viewers']} acking viewers, viser, REST {b['rest_hz']:g} Hz, {b['seconds']:.0f} s;"
         f" {b['periods']}/{b['expected_periods']} periods, loop {run['loop_scheduling']}, startup {run['startup_s']} s",
         f"{tag} loop compute p50/p99/max {_tri(b['compute_ms'])} ms (target p99 ≤ {tc} ms: "
@@ -205,6 +213,23 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
     ]
 
 
+def _before_after(tag: str, b: dict[str, Any]) -> list[str]:
+    """Every section of ``timing.sections_us`` and the compute beside issue 13's figures before the work."""
+    bef, secs = ISSUE13_BEFORE["sections_us"], b["sections_us"]
+
+    def one(k: str) -> str:
+        was = f"{bef[k]:.0f}" if k in bef else "?"
+        now = f"{secs[k]['p50']:.0f}/{secs[k]['p99']:.0f}" if k in secs else "?"
+        return f"{k} {was} -> {now}"
+
+    per = ", ".join(one(k) for k in dict.fromkeys([*bef, *secs]))
+    c, minutes = ISSUE13_BEFORE["compute_ms"], b["seconds"] / 60.0
+    return [f"{tag} before -> after, sections µs (issue 13, idle server -> this budget phase p50/p99): {per}",
+            f"{tag} before -> after, compute p50/p99/max {c['p50']}/{c['p99']}/{c['max']} ->"
+            f" {_tri(b['compute_ms'])} ms, overruns per minute {ISSUE13_BEFORE['overruns_per_min']} ->"
+            f" {b['overruns'] / max(minutes, 1e-9):.1f}"]
+
+
 def run(quick: bool = False, config_overlays: list | None = None, duration_s: float | None = None) -> dict[str, Any]:
     budget_s = duration_s or (8.0 if quick else 60.0)
     web_s = min(budget_s, 5.0 if quick else 15.0)
@@ -222,4 +247,6 @@ def run(quick: bool = False, config_overlays: list | None = None, duration_s: fl
     for r in runs.values():
         for line in summary(r, floor):
             print("[server] " + line, flush=True)
+    print(f"[server] load average after {out['load_average_after']} (figures on a loaded machine when it is"
+          f" above {os.cpu_count()})", flush=True)
     return out

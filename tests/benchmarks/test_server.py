@@ -94,6 +94,12 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
     assert "allocate p99" in text and "constrained solves 2" in text
     assert "read 104/109" in text                                                # section p50/p99 in µs
     assert "configured camera latency 4 ms" in text
+    assert "before -> after" not in text                                        # the before is the images run's
+    images = "\n".join(summary({**run, "pose_source": "images"}, {"period_error_ms": {"p50": 0.0, "p99": 0.05,
+                                                                                        "max": 0.1}}))
+    # every section, the issue's before beside this run's p50/p99 (a section the issue did not list: ?)
+    assert "track 4497 -> ?" in images and "read 352 -> 104/109" in images and "allocate 428 -> " in images
+    assert "compute p50/p99/max 5.5/8.6/12.8 -> " in images and "overruns per minute 15.0 -> 120.0" in images
 
 
 def test_find_repo(tmp_path: Path) -> None:
