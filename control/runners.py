@@ -143,18 +143,20 @@ class BatchRunner:
 
 def loop_stats(period_errors_ms, compute_ms, overruns: int, periods: int, skipped: int) -> dict:
     """Period error and compute time percentiles (ms) of a run."""
-    pe = np.asarray(period_errors_ms, dtype=float)
-    cm = np.asarray(compute_ms, dtype=float)
-
-    def pct(a: np.ndarray, q: float) -> float:
-        return round(float(np.percentile(a, q)), 4) if a.size else 0.0
+    def pct(samples) -> dict[str, float]:
+        # one partition per window (the loop process pushes these at 2 Hz from the loop thread)
+        a = np.fromiter(samples, dtype=float, count=len(samples))
+        if not a.size:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+        q = np.percentile(a, (50.0, 99.0, 100.0))
+        return {"p50": round(float(q[0]), 4), "p99": round(float(q[1]), 4), "max": round(float(q[2]), 4)}
 
     return {
         "periods": periods,
         "overruns": overruns,
         "skipped_periods": skipped,
-        "period_error_ms": {"p50": pct(pe, 50), "p99": pct(pe, 99), "max": pct(pe, 100)},
-        "compute_ms": {"p50": pct(cm, 50), "p99": pct(cm, 99), "max": pct(cm, 100)},
+        "period_error_ms": pct(period_errors_ms),
+        "compute_ms": pct(compute_ms),
     }
 
 
