@@ -478,8 +478,14 @@ ACK_TIMEOUT_S = 30.0   # a driver's wait for one ack before it gives up (and its
 
 
 class Driver:
-    """An operator that keeps the deadman pressed at ~40 Hz from its own thread (every ack kept,
-    with its round trip ``_rtt_ms``; a wrong ``seq`` is an error)."""
+    """An operator that keeps the deadman pressed at 40 Hz from its own thread, at a fixed
+    cadence as the console does (``web/app.js`` sends every 20 ms and never waits for a reply):
+    the heartbeat does not slow down when the acks' round trip grows (on a loaded machine it has
+    taken > 600 ms, and a driver that waited for each ack let the deadman lapse mid-test).  A
+    second thread reads the acks (every ack kept, with its round trip ``_rtt_ms``; an ack that
+    is not for the oldest unanswered command is an error)."""
+
+    PERIOD_S = 0.025
 
     def __init__(self, server: Server, token: str, torque_norm: tuple[float, float] = (0.0, 0.0)) -> None:
         self.ws = operator_ws(server, token)
@@ -487,37 +493,74 @@ class Driver:
         self.acks: list[dict] = []
         self.errors: list[str] = []
         self.seq = 1000
+        self._sent: dict[int, float] = {}      # unanswered commands: seq -> send time (perf_counter)
+        self._lock = threading.Lock()
         self._stop = threading.Event()
         self._t: threading.Thread | None = None
+        self._rx: threading.Thread | None = None
 
     def send(self, msg: dict) -> dict:
+        """One message and its reply (before ``start`` or after ``stop``)."""
         return ws_send(self.ws, msg)
 
     def start(self) -> Driver:
+        self._rx = threading.Thread(target=self._read, daemon=True)
         self._t = threading.Thread(target=self._run, daemon=True)
+        self._rx.start()
         self._t.start()
         return self
 
+    def _oldest_wait_s(self) -> float:
+        return time.perf_counter() - min(self._sent.values()) if self._sent else 0.0
+
     def _run(self) -> None:
+        t_next = time.perf_counter()
         while not self._stop.is_set():
-            self.seq += 1
-            t0 = time.perf_counter()
-            try:   # the ack's latency is not under test here: a loaded machine may take seconds
-                a = ws_send(self.ws, {"type": "command", "seq": self.seq, "enable": True,
-                                      "torque_norm": self.torque_norm}, timeout_s=ACK_TIMEOUT_S)
+            with self._lock:
+                if self._oldest_wait_s() > ACK_TIMEOUT_S:
+                    self.errors.append(f"no ack for command {min(self._sent)} in {ACK_TIMEOUT_S:.0f} s")
+                    return
+                self.seq += 1
+                self._sent[self.seq] = time.perf_counter()
+                msg = {"type": "command", "seq": self.seq, "enable": True, "torque_norm": list(self.torque_norm)}
+            try:
+                self.ws.send(json.dumps(msg))
             except Exception as exc:
                 self.errors.append(f"{type(exc).__name__}: {exc}")
                 return
-            a["_rtt_ms"] = (time.perf_counter() - t0) * 1e3
-            if a.get("seq") != self.seq:
-                self.errors.append(f"ack seq {a.get('seq')} for command {self.seq}")
-            self.acks.append(a)
-            time.sleep(0.025)
+            t_next = max(t_next + self.PERIOD_S, time.perf_counter())   # a late tick is not caught up in a burst
+            self._stop.wait(t_next - time.perf_counter())
+
+    def _read(self) -> None:
+        while True:
+            with self._lock:
+                sender_done = self._t is None or not self._t.is_alive()
+                if self._stop.is_set() and sender_done and (not self._sent or self._oldest_wait_s() > ACK_TIMEOUT_S):
+                    return
+            try:
+                a = json.loads(self.ws.recv(timeout=0.2))
+            except TimeoutError:
+                continue
+            except Exception as exc:
+                if not self._stop.is_set():
+                    self.errors.append(f"{type(exc).__name__}: {exc}")
+                return
+            with self._lock:
+                seq, oldest = a.get("seq"), min(self._sent) if self._sent else None
+                if seq != oldest:
+                    self.errors.append(f"ack seq {seq} while command {oldest} was the oldest unanswered")
+                t_sent = self._sent.pop(seq, None)
+                if t_sent is not None:
+                    a["_rtt_ms"] = (time.perf_counter() - t_sent) * 1e3
+                self.acks.append(a)
 
     def stop(self) -> None:
+        """Stop sending and wait for the acks of the commands in flight (the socket is quiet after)."""
         self._stop.set()
         if self._t is not None:
             self._t.join(3)
+        if self._rx is not None:
+            self._rx.join(ACK_TIMEOUT_S + 1)
 
     def close(self) -> None:
         self.stop()

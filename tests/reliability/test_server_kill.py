@@ -67,7 +67,8 @@ def test_server_sigkill_mid_recording(make_server) -> None:
     ring_shm = {line.split("/dev/shm/")[1].strip() for line in Path(f"/proc/{loop_pid}/maps").read_text().splitlines()
                 if "/dev/shm/" in line}
     assert ring_shm, "the loop maps no shared-memory ring"
-    acks_before = [(x["server_t"], x["seq"]) for x in list(drv.acks)]
+    # (an ack the server gave a command superseded by a newer one in its queue: never sent to the loop)
+    acks_before = [(x["server_t"], x["seq"]) for x in list(drv.acks) if not x.get("superseded")]
     t_kill = time.time()
     a.proc.send_signal(signal.SIGKILL)
     a.proc.wait(10)

@@ -1,27 +1,49 @@
-"""The live console's attitude step on the default controllers (issue: defaults that work).
+"""The live console's attitude step on the default configuration (issue: defaults that work).
 
-The server tests' ``emns serve`` (``tests/server/conftest.py``) on ``config/default.yaml``
-(vessel preset, 100 Hz loop, designed gains with
-integral action) under the harness's loaded-machine timing overlay, with the twin's pose
-(``twin_pose``: the true pose delayed by the configured 4 ms camera latency and with the cameras'
-noise, on the loop's clock) like every other live suite.  The image pose source is not used here:
-its frames come from the camera worker process, whose delivery time depends on what else the
-machine runs, and a fresh-clone run once saw the stepped tip oscillate at ~10 Hz there (the cause
-is open, see docs/architecture.md §5); this test grades the control and the server's path.  The
-operator claims, chooses attitude mode, holds the deadman and steps α from 0 to 5°.  Graded on
-the twin's TRUE tip angle in telemetry (not the estimate) and on the loop's own clock (the
-frames' ``t``), so a loaded machine slows the test, not the control: within 0.5° of 5° by 3 s
-after the step, and there for the following second.
+One ``emns serve`` on ``config/default.yaml`` as shipped (vessel preset, 100 Hz loop, designed
+gains with integral action; ``POSE_SOURCE``: the twin pose for now, see docs/architecture.md §5)
+under the harness's loaded-machine timing overlay.  The operator claims,
+chooses attitude mode, holds the deadman and steps α from 0 to 5°.  Graded on the twin's TRUE
+tip angle (not the estimate) in every frame the server recorded (its live MCAP: the telemetry
+socket may deliver a handful of frames per second on a loaded machine) and on the loop's own
+clock (the frames' ``t``), so a loaded machine slows the test, not the control: within 0.5° of
+5° by 3 s after the step, and there for the following second.
+
+The deadman must be held through the whole step, and it is checked in every frame from the step
+on: a lapse zeroes the torque and resets the integral term, the tip falls back and is 2-5° off a
+second later (what a fresh-clone run once showed and was taken for an oscillation of the image
+loop; docs/architecture.md §5).  Two things made lapses: the harness's operator waited for each
+ack before sending the next command (fixed: ``tests.harness.Driver`` keeps its cadence, as the
+console does), and on a loaded 2-core machine the server process, below the real-time loop and
+camera worker, can go without the CPU for longer than the 250 ms deadman.  This module's server
+therefore runs with ``DEADMAN_MS``; the deadman itself is tested at 250 ms in
+``tests/server/test_live.py`` and ``tests/reliability/test_faults.py``.
 """
 
 from __future__ import annotations
 
-from tests.harness import Driver, Server, Telemetry, auth
+from collections.abc import Iterator
+
+import pytest
+
+from tests.harness import Driver, Server, Telemetry, auth, recorded_frames, wait_for
 
 STEP_DEG = 5.0
 SETTLE_S = 3.0
 HOLD_S = 1.0
 TOL_DEG = 0.5
+DEADMAN_MS = 2000.0      # this module's deadman (see the module docstring); the default is 250 ms
+POSE_SOURCE = "twin_pose"   # None: the config's (images); see docs/architecture.md §5 for why not yet
+
+
+@pytest.fixture(scope="module")
+def images_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """``emns serve`` on the default configuration with ``POSE_SOURCE``, the deadman at ``DEADMAN_MS``."""
+    s = Server(tmp_path_factory.mktemp("step"), {"safety": {"deadman_ms": DEADMAN_MS}}, pose_source=POSE_SOURCE)
+    try:
+        yield s
+    finally:
+        s.stop()
 
 
 def _put(server: Server, path: str, body: dict, token: str) -> None:
@@ -29,42 +51,55 @@ def _put(server: Server, path: str, body: dict, token: str) -> None:
     assert r.status_code == 200, r.text
 
 
-def test_attitude_step_settles_within_half_a_degree_in_3_s(server: Server) -> None:
-    s = server
+def _recorded(server: Server, t_until: float) -> list[dict]:
+    """Every frame the server recorded, once the recording reaches loop time ``t_until``."""
+    path = server.health()["recording"]
+    assert path, "the server records no live session"
+    return wait_for(lambda: (fr := [m for _, m in recorded_frames(path)]) and fr[-1]["t"] >= t_until and fr,
+                    120.0, 0.5, "the recording past the graded second")
+
+
+def test_attitude_step_settles_within_half_a_degree_in_3_s(images_server: Server) -> None:
+    s = images_server
+    assert s.health()["loop"]["stats"]["pose_source"]["pose_worker"] == ("cameras" if POSE_SOURCE is None else None)
     tel = Telemetry(s)
     token = s.claim("stepper")
     drv = None
     try:
         _put(s, "/api/mode", {"mode": "attitude"}, token)
         _put(s, "/api/setpoint", {"alpha_deg": 0.0, "beta_deg": 0.0}, token)
-        drv = Driver(s, token).start()                      # the deadman held at ~40 Hz
+        drv = Driver(s, token).start()                      # the deadman held at 40 Hz
         f0 = s.wait_state(lambda f: f["state"] == "running" and f["mode"] == "attitude", timeout_s=60.0,
                           what="attitude mode running")
         tel.wait(lambda fr: fr and fr[-1]["t"] >= f0["t"] + 1.0, 120.0, "1 s at the zero set point")
         _put(s, "/api/setpoint", {"alpha_deg": STEP_DEG, "beta_deg": 0.0}, token)
-        first = tel.wait(lambda fr: next((f for f in fr if abs(f["ref"]["alpha_deg"] - STEP_DEG) < 1e-9), None),
-                         60.0, "the step in telemetry")
-        t_step = first["t"]
-        end = t_step + SETTLE_S + HOLD_S
-        tel.wait(lambda fr: fr[-1]["t"] >= end + 0.05, 240.0, "telemetry 4 s after the step")
-        window = [f for f in tel.snapshot() if t_step + SETTLE_S <= f["t"] <= end]
+        seen = tel.wait(lambda fr: next((f for f in fr if abs(f["ref"]["alpha_deg"] - STEP_DEG) < 1e-9), None),
+                        60.0, "the step in telemetry")
+        frames = _recorded(s, seen["t"] + SETTLE_S + HOLD_S + 0.05)
         assert not drv.errors, drv.errors
-        states = {f["state"] for f in window}
-        assert states == {"running"}, f"the deadman was not held through the window: {states}"
-        assert len(window) >= 20, f"only {len(window)} frames in the graded second"
-        err = [abs(f["truth"]["alpha_deg"] - STEP_DEG) for f in window]
-        after = [f for f in tel.snapshot() if t_step <= f["t"] <= end]
-        settled = next((f["t"] - t_step for i, f in enumerate(after)
-                        if all(abs(g["truth"]["alpha_deg"] - STEP_DEG) <= TOL_DEG for g in after[i:])), None)
-        ages = [f["tip"]["age_ms"] for f in after if f["tip"].get("age_ms") is not None]
-        print(f"step 0 -> {STEP_DEG} deg: max |true error| over [{SETTLE_S:g}, {SETTLE_S + HOLD_S:g}] s "
-              f"{max(err):.3f} deg, within {TOL_DEG} deg from {settled} s; estimate "
-              f"{window[-1]['tip']['alpha_deg']:.3f} deg at the end; k_p "
-              f"{window[-1]['controller']['kp_nm_per_rad']:.3g} N m/rad; {len(window)} frames; pose age max "
-              f"{max(ages, default=float('nan')):.1f} ms")
-        assert max(err) <= TOL_DEG
     finally:
         if drv is not None:
             drv.close()
         tel.close()
         s.release(token)
+    t_step = next(f["t"] for f in frames if abs(f["ref"]["alpha_deg"] - STEP_DEG) < 1e-9)
+    end = t_step + SETTLE_S + HOLD_S
+    after = [f for f in frames if t_step <= f["t"] <= end]
+    window = [f for f in after if f["t"] >= t_step + SETTLE_S]
+    lapses = [(round(f["t"] - t_step, 2), f["hold_reason"]) for f in after if f["state"] != "running"]
+    assert not lapses, f"the deadman was not held through the step (s after it, why): {lapses[:5]}"
+    # the recorder misses frames when the server process waits longer than the ring's 32 periods
+    assert len(window) >= 20, f"only {len(window)} frames recorded in the graded second"
+    err = [abs(f["truth"]["alpha_deg"] - STEP_DEG) for f in window]
+    settled = next((f["t"] - t_step for i, f in enumerate(after)
+                    if all(abs(g["truth"]["alpha_deg"] - STEP_DEG) <= TOL_DEG for g in after[i:])), None)
+    ages = [f["tip"]["age_ms"] for f in after if f["tip"].get("age_ms") is not None]
+    invalid = sum(1 for f in after if not f["tip"]["valid"])
+    print(f"step 0 -> {STEP_DEG} deg ({POSE_SOURCE or 'images'}): max |true error| over "
+          f"[{SETTLE_S:g}, {SETTLE_S + HOLD_S:g}] s "
+          f"{max(err):.3f} deg, within {TOL_DEG} deg from {settled} s; estimate "
+          f"{window[-1]['tip']['alpha_deg']:.3f} deg at the end; k_p "
+          f"{window[-1]['controller']['kp_nm_per_rad']:.3g} N m/rad; {len(after)} of ~400 frames recorded, "
+          f"{invalid} without a valid pose; pose age max {max(ages, default=float('nan')):.1f} ms; operator "
+          f"command age max {max(f['operator']['cmd_age_ms'] or 0.0 for f in after):.0f} ms")
+    assert max(err) <= TOL_DEG
