@@ -90,6 +90,9 @@ window.__emns = {
   get rumblePlays() { return haptics.plays; },
   get hapticUpdates() { return haptics.updates; },
   get padDrawMs() { return [...padDrawMs]; },
+  // a mode or setpoint request not yet answered (or the setpoint's waiting to be sent)
+  get modePending() { return modeUnanswered > 0; },
+  get setpointPending() { return spInFlight || spAgain || spTimer !== null; },
 };
 
 function loadSettings() {
@@ -362,8 +365,13 @@ async function claim() {
 
 async function release() {
   zeroOnce();
-  try { await api.post("/api/operator/release"); } catch (e) { if (e.status !== 401) fail("release")(e); }
+  // the seat first: a poll sent while the release is in flight would carry a token the server
+  // is about to end (and be refused)
+  const token = api.token;
   dropSeat();
+  try {
+    await api.call("POST", "/api/operator/release", undefined, { token });
+  } catch (e) { if (e.status !== 401) fail("release")(e); }
   say("operator seat released");
 }
 
@@ -389,12 +397,22 @@ function showModePanels(mode) {
   $("field-panel").hidden = mode !== "field_alignment";
 }
 
+// Mode PUTs go one after the other, in the order clicked: two in flight at once travel on two
+// connections and can reach the server in either order, leaving it in the mode clicked first.
+let modeChain = Promise.resolve();
+let modeUnanswered = 0;
 async function setMode(mode) {
   const pending = { mode, until: performance.now() + 3000 };
   S.pendingMode = pending;
   showModePanels(mode);
+  modeUnanswered++;
+  const put = modeChain.then(() => {
+    pending.until = performance.now() + 3000;   // the 3 s count from when it is sent
+    return api.put("/api/mode", { mode });
+  });
+  modeChain = put.catch(() => {});
   try {
-    await api.put("/api/mode", { mode });
+    await put;
     if (mode === "attitude" || mode === "field_alignment") sendSetpoint(true);
   } catch (e) {
     fail(`mode ${mode}`)(e);
@@ -403,21 +421,34 @@ async function setMode(mode) {
       const r = document.querySelector(`input[name=mode][value="${S.frame.mode}"]`);
       if (r) { r.checked = true; showModePanels(S.frame.mode); }
     }
+  } finally {
+    modeUnanswered--;
   }
 }
 
+// Setpoint PUTs: at most every 100 ms and one at a time, the newest value next.  Two in flight at
+// once (a drag, a slow round trip) can reach the server in either order and leave it at an older
+// setpoint than the one the page shows.
 let spTimer = null;
 let spLastSent = 0;
+let spInFlight = false;
+let spAgain = false;
 function sendSetpoint(now = false) {
   if (!S.isOperator) return;
-  const go = () => {
+  const go = async () => {
+    if (spInFlight) { spAgain = true; return; }
+    spInFlight = true;
     spLastSent = performance.now();
     const [a, b] = S.setpoint;
-    api.put("/api/setpoint", { alpha_deg: a, beta_deg: b }).catch(fail("setpoint"));
+    try {
+      await api.put("/api/setpoint", { alpha_deg: a, beta_deg: b });
+    } catch (e) { fail("setpoint")(e); } finally { spInFlight = false; }
+    if (spAgain) { spAgain = false; go(); }   // asked for meanwhile: the newest setpoint
   };
   clearTimeout(spTimer);
+  spTimer = null;
   const wait = 100 - (performance.now() - spLastSent);
-  if (now || wait <= 0) go(); else spTimer = setTimeout(go, wait);
+  if (now || wait <= 0) go(); else spTimer = setTimeout(() => { spTimer = null; go(); }, wait);
 }
 
 function setSetpoint(a, b, send = true) {
@@ -755,7 +786,8 @@ async function main() {
   startCommands();
   requestAnimationFrame(frameLoop);
   new Trials(api, { say, fail, isOperator: () => S.isOperator }).start();
-  const fluoro = new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode });
+  const fluoro = new FluoroPanel(api, { say, fail, isOperator: () => S.isOperator, mode: () => S.frame?.mode,
+    state: () => S.frame?.state });
   // the tune panel asks the loop for its gains only while the loop is up: not during a pose-source
   // switch this page asked for (the loop restarts), nor when telemetry has stopped
   new Tune(api, { say, fail, isOperator: () => S.isOperator,

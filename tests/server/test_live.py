@@ -88,6 +88,21 @@ def zero_torque(f: dict) -> bool:
     return all(x == 0 for x in f["torque"]["cmd_body_nm"])
 
 
+def drive(ws, tele: Telemetry, first_seq: int, min_count: int, applied, timeout_s: float = 60.0) -> int:
+    """Enabled ``TAU`` commands at ~50 Hz from ``first_seq`` on: at least ``min_count``, and on
+    until the loop's frames show ``applied(frame)``; the last seq sent.  A fixed count is not
+    enough: the acks come from the loop's pipe thread, so on a loaded machine the loop thread can
+    stall through a whole burst and then apply only its newest command (here the release)."""
+    seq, t_end = first_seq - 1, time.monotonic() + timeout_s
+    while seq < first_seq + min_count - 1 or not any(applied(g) for g in tele.snapshot()):
+        assert time.monotonic() < t_end, f"no period applied commands {first_seq}..{seq} within {timeout_s} s"
+        seq += 1
+        ack = send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
+        assert ack["ok"] and ack["seq"] == seq, ack
+        time.sleep(0.02)
+    return seq
+
+
 def test_manual_torque_deadman_and_enable_release(server: Server) -> None:
     tele = Telemetry(server)
     token = server.claim()
@@ -95,14 +110,11 @@ def test_manual_torque_deadman_and_enable_release(server: Server) -> None:
     try:
         ack = send(ws, {"type": "mode", "mode": "manual", "seq": 7})
         assert ack == {**ack, "type": "ack", "seq": 7, "ok": True}
-        for seq in range(1, 60):                           # ~50 Hz for ~1.2 s
-            ack = send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
-            assert ack["ok"] and ack["seq"] == seq, ack
-            time.sleep(0.02)
+        last = drive(ws, tele, 1, 59, lambda g: g["state"] == "running" and g["operator"]["seq"] >= 5)   # >= 1.2 s
         t_stop = time.time()
-        # wait (on the loop's own frames) for the deadman: a period that still applies command 59
-        # with its age past 250 ms
-        tele.wait(lambda fr: any(g["operator"]["seq"] == 59 and g["operator"]["cmd_age_ms"] > 250.0 for g in fr),
+        # wait (on the loop's own frames) for the deadman: a period that still applies the last
+        # command with its age past 250 ms
+        tele.wait(lambda fr: any(g["operator"]["seq"] == last and g["operator"]["cmd_age_ms"] > 250.0 for g in fr),
                   what="a frame past the deadman")
         frames = tele.snapshot()
         driving = [f for f in frames if f["state"] == "running" and f["operator"]["seq"] >= 5]
@@ -111,7 +123,7 @@ def test_manual_torque_deadman_and_enable_release(server: Server) -> None:
         assert f["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6)
         assert max(abs(x) for x in f["currents"]["cmd"]) > 0.1
         # deadman: after the last command, torque is zero once its age exceeds 250 ms (+ one period)
-        after = [g for g in frames if g["loop_wall_t"] >= t_stop - 0.05 and g["operator"]["seq"] == 59]
+        after = [g for g in frames if g["loop_wall_t"] >= t_stop - 0.05 and g["operator"]["seq"] == last]
         nonzero = [g for g in after if not zero_torque(g)]
         zero = [g for g in after if zero_torque(g)]
         assert zero, "torque never returned to zero after the commands stopped"
@@ -120,22 +132,29 @@ def test_manual_torque_deadman_and_enable_release(server: Server) -> None:
         assert all(g["operator"]["cmd_age_ms"] <= 250.0 + 1e-6 for g in nonzero)
         assert all(zero_torque(g) for g in after if g["operator"]["cmd_age_ms"] > 250)
         assert zero[0]["state"] in ("hold", "fault"), zero[0]["faults"]   # fault only on a stalled, overloaded machine
+        if server.state()["state"] == "fault":       # that stall's fault is latched: clear it, manual again
+            assert server.http.post("/api/reset", headers=auth(token)).status_code == 200
+            server.wait_state(lambda f: f["state"] != "fault", timeout_s=30.0, what="fault reset")
+            assert send(ws, {"type": "mode", "mode": "manual", "seq": 8})["ok"]
         # enable released: zero from the first period that applied that command
-        for seq in range(100, 120):
-            send(ws, {"type": "command", "seq": seq, "enable": True, "torque_body_nm": TAU})
-            time.sleep(0.02)
-        assert send(ws, {"type": "command", "seq": 120, "enable": False, "torque_body_nm": TAU})["ok"]
-        tele.wait(lambda fr: any(g["operator"]["seq"] == 120 for g in fr), what="a frame applying command 120")
+
+        first = max(100, last + 1)
+
+        def fresh(g: dict) -> bool:
+            return g["operator"]["seq"] >= first and g["operator"]["cmd_age_ms"] <= 250.0 and g["state"] == "running"
+
+        rel_seq = drive(ws, tele, first, 20, fresh) + 1
+        assert send(ws, {"type": "command", "seq": rel_seq, "enable": False, "torque_body_nm": TAU})["ok"]
+        tele.wait(lambda fr: any(g["operator"]["seq"] == rel_seq for g in fr), what=f"a frame applying {rel_seq}")
         frames = tele.snapshot()
-        i_rel = next(i for i, g in enumerate(frames) if g["operator"]["seq"] == 120)
+        i_rel = next(i for i, g in enumerate(frames) if g["operator"]["seq"] == rel_seq)
         rel = frames[i_rel]
         assert zero_torque(rel) and rel["operator"]["enable"] is False
         # the periods before it that applied a fresh enabled command drove the torque (the loop
         # applies the newest command, and the telemetry client may miss frames: which seq the last
-        # of them carried is not fixed, so any of 100..119 counts)
-        prev = [g for g in frames[:i_rel] if 100 <= g["operator"]["seq"] < 120
-                and g["operator"]["cmd_age_ms"] <= 250.0 and g["state"] == "running"]
-        assert prev, [(g["operator"], g["state"]) for g in frames[:i_rel] if g["operator"]["seq"] >= 100]
+        # of them carried is not fixed, so any from `first` on counts)
+        prev = [g for g in frames[:i_rel] if g["operator"]["seq"] < rel_seq and fresh(g)]
+        assert prev, [(g["operator"], g["state"]) for g in frames[:i_rel] if g["operator"]["seq"] >= first]
         assert all(g["torque"]["cmd_body_nm"] == pytest.approx(TAU, rel=1e-6) for g in prev)
     finally:
         ws.close()

@@ -6,11 +6,10 @@ Oracle: the loop's own telemetry (``operator.seq`` of the command each period ap
 from __future__ import annotations
 
 import json
-import time
 
 from websockets.sync.client import connect
 
-from tests.harness import Server
+from tests.harness import Server, wait_for
 
 
 def test_burst_of_commands_newest_wins(server: Server) -> None:
@@ -39,12 +38,15 @@ def test_burst_of_commands_newest_wins(server: Server) -> None:
     assert superseded and seqs[-1] not in superseded                      # the newest always reaches the loop
     assert f["operator"]["enable"] is True
     server.release(token)
-    time.sleep(1.0)                                       # the recorder flushes every 0.5 s
-    # no period ever applied a superseded command: read them back from the live recording
+    # no period ever applied a superseded command: read them back from the live recording once it
+    # holds the newest (the recorder flushes every 0.5 s: a fixed 1 s wait assumed it flushed on time)
     from control.recording import read_messages
 
-    applied = set()
-    for path in (server.record_dir / "live").glob("*.mcap"):
-        for _, _, frame in read_messages(path, {"/telemetry"}):
-            applied.add(frame["operator"]["seq"])
-    assert seqs[-1] in applied and not applied & superseded
+    def applied() -> set[int] | None:
+        seen = set()
+        for path in (server.record_dir / "live").glob("*.mcap"):
+            for _, _, frame in read_messages(path, {"/telemetry"}):
+                seen.add(frame["operator"]["seq"])
+        return seen if seqs[-1] in seen else None
+
+    assert not wait_for(applied, 30.0, 0.2, "the newest command in the live recording") & superseded

@@ -157,7 +157,8 @@ def open_console(browser, server: Server, width: int = 1920, height: int = 1080,
             if r.status >= 400 else None)
     page.on("console", lambda m: con.errors.append(f"console.error: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: con.errors.append(f"pageerror: {e}"))
-    page.goto(server.url + "/")
+    # the page's load is not under test: at load ~20 on 2 cores it has taken > 30 s (the default)
+    page.goto(server.url + "/", timeout=120_000)
     page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5", timeout=60_000)
     return ctx, con
 

@@ -69,7 +69,7 @@ def console(browser, vessel: Server) -> Iterator[Console]:
     con = Console(page, vessel)
     page.on("console", lambda m: con.errors.append(f"console.error: {m.text}") if m.type == "error" else None)
     page.on("pageerror", lambda e: con.errors.append(f"pageerror: {e}"))
-    page.goto(vessel.url + "/")
+    page.goto(vessel.url + "/", timeout=120_000)   # the load is not under test (conftest.open_console)
     page.wait_for_function("window.__emns !== undefined && window.__emns.frames > 5 && __emns.headroom !== null",
                            timeout=60_000)
     token = None

@@ -297,6 +297,142 @@ def test_mode_switch_in_flight_is_not_undone_by_older_frames(console: Console, s
         server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
 
 
+class HeldRequests:
+    """``page.route`` on one REST path: the first ``method`` request whose JSON body ``hold(body)``
+    picks is held back until :meth:`release_and_settle`; every request the page sends there is
+    counted, sent and done."""
+
+    def __init__(self, page, pattern: str, hold, method: str = "PUT") -> None:
+        self.page, self.pattern, self.hold, self.method = page, pattern, hold, method
+        self.held: list = []
+        self.bodies: list[dict] = []
+        self.done = 0
+        page.on("requestfinished", self._finished)
+        page.on("requestfailed", self._finished)
+        page.route(pattern, self._route)
+
+    def _route(self, route) -> None:
+        body = json.loads(route.request.post_data or "{}")
+        self.bodies.append(body)
+        if route.request.method == self.method and not self.held and self.hold(body):
+            self.held.append(route)
+        else:
+            route.continue_()
+
+    def _finished(self, req) -> None:
+        if req.url.endswith(self.pattern.removeprefix("**")):
+            self.done += 1
+
+    def pump(self, seconds: float) -> None:
+        """Let the page run (route handlers run only while Playwright waits)."""
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            self.page.wait_for_timeout(50)
+
+    def wait_held(self) -> None:
+        t_end = time.monotonic() + 30.0
+        while not self.held:
+            assert time.monotonic() < t_end, f"no request to hold came: {self.bodies}"
+            self.page.wait_for_timeout(20)
+
+    def release_and_settle(self, pending: str, server: Server) -> dict:
+        """Let the held request go; once the page has no such request left to send or answer
+        (``pending``: its flag, e.g. ``__emns.setpointPending``) and every one it sent here is
+        done, a frame ten periods later (it shows what the last of them did); that frame."""
+        self.held[0].continue_()
+        self.page.wait_for_function(f"!{pending}", timeout=60_000)
+        t_end = time.monotonic() + 30.0
+        while self.done < len(self.bodies):
+            assert time.monotonic() < t_end, f"{len(self.bodies) - self.done} requests never done: {self.bodies}"
+            self.page.wait_for_timeout(20)
+        seq0 = server.state()["seq"]
+        return server.wait_state(lambda f: f["seq"] > seq0 + 10, what="ten periods after the last request")
+
+    def close(self) -> None:
+        self.page.unroute(self.pattern)
+        self.page.remove_listener("requestfinished", self._finished)
+        self.page.remove_listener("requestfailed", self._finished)
+
+
+def test_mode_clicks_in_flight_reach_the_server_in_the_order_clicked(console: Console, server: Server) -> None:
+    """Manual, then Attitude while the Manual request is held back for 1 s: the server ends in
+    Attitude, the mode clicked last (a second PUT sent beside the held one would be answered
+    first and then undone by the late Manual)."""
+    page = console.page
+    console.claim()
+    reqs = HeldRequests(page, "**/api/mode", lambda b: b.get("mode") == "manual")
+    try:
+        page.get_by_role("radio", name="Manual").check()
+        reqs.wait_held()
+        page.get_by_role("radio", name="Attitude").check()
+        reqs.pump(1.0)
+        f = reqs.release_and_settle("__emns.modePending", server)
+        assert [b["mode"] for b in reqs.bodies] == ["manual", "attitude"], reqs.bodies
+        assert f["mode"] == "attitude", f"the server ended in {f['mode']}, not the mode clicked last"
+        page.wait_for_function("document.getElementById('mode-now').textContent === 'attitude'")
+        assert page.get_by_role("radio", name="Attitude").is_checked()
+    finally:
+        reqs.close()
+        page.get_by_role("radio", name="Idle").check()
+        server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
+
+
+def test_setpoint_changed_while_one_is_in_flight_ends_at_the_newest(console: Console, server: Server) -> None:
+    """α, then β while the α request is held back for 1 s: the server ends at the page's newest
+    setpoint (both sliders), not at the held one that arrived last."""
+    page = console.page
+    console.claim()
+    page.get_by_role("radio", name="Attitude").check()
+    server.wait_state(lambda f: f["mode"] == "attitude", what="mode attitude")
+    page.get_by_label("alpha setpoint (degrees)").fill("1")
+    page.get_by_label("beta setpoint (degrees)").fill("1")
+    server.wait_state(lambda f: abs(f["ref"]["alpha_deg"] - 1) < 1e-6 and abs(f["ref"]["beta_deg"] - 1) < 1e-6,
+                      what="setpoint (1, 1)")
+    reqs = HeldRequests(page, "**/api/setpoint", lambda b: b.get("alpha_deg") == 3.0)
+    try:
+        page.get_by_label("alpha setpoint (degrees)").fill("3")
+        reqs.wait_held()
+        page.get_by_label("beta setpoint (degrees)").fill("-2")
+        reqs.pump(1.0)
+        f = reqs.release_and_settle("__emns.setpointPending", server)
+        assert page.evaluate("__emns.setpoint") == [3, -2]
+        assert abs(f["ref"]["alpha_deg"] - 3) < 1e-6 and abs(f["ref"]["beta_deg"] + 2) < 1e-6, (f["ref"], reqs.bodies)
+    finally:
+        reqs.close()
+        page.get_by_role("radio", name="Idle").check()
+        server.wait_state(lambda f: f["mode"] == "idle", what="mode idle")
+
+
+def test_release_in_flight_sends_nothing_more_with_the_token(console: Console, server: Server) -> None:
+    """Release with the release request held back for 2.5 s (past the 2 s polls): the page sends
+    no other request with the seat's token meanwhile (the server is about to end it: such a
+    request, arriving after the release, is refused), and the seat ends released."""
+    page = console.page
+    token = console.claim()
+    sent_with_token: list[str] = []
+    released: list[bool] = []
+
+    def on_request(req) -> None:   # in the order the page sent them: those after the release request
+        if req.url.endswith("/api/operator/release"):
+            released.append(True)
+        elif released and req.headers.get("authorization") == f"Bearer {token}":
+            sent_with_token.append(f"{req.method} {req.url}")
+
+    reqs = HeldRequests(page, "**/api/operator/release", lambda b: True, method="POST")
+    try:
+        page.on("request", on_request)
+        page.get_by_role("button", name="Release").click()
+        reqs.wait_held()
+        reqs.pump(2.5)
+        reqs.held[0].continue_()
+        server.wait_state(lambda f: f["owner"] is None, what="no owner after Release")
+        assert console.token() is None
+        assert sent_with_token == [], sent_with_token
+    finally:
+        page.remove_listener("request", on_request)
+        reqs.close()
+
+
 def test_plots_update_and_running_screenshots(console: Console, server: Server, browser) -> None:
     page = console.page
     console.screenshot("console_idle")

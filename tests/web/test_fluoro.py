@@ -91,15 +91,35 @@ def test_select_fluoroscopy_and_see_both_views_update_with_the_overlay(console: 
         shots.mkdir(parents=True, exist_ok=True)
         page.locator("section.fluoro").screenshot(path=str(shots / "console_fluoroscopy.png"), timeout=120_000)
 
-        # and back from the console
+        # a latched e-stop or fault blocks the switch (the server restarts the loop only from state
+        # idle): the button is disabled and says why, not a doomed request; the page's Reset frees it.
+        # (A new loop's start-up stall on a loaded machine latches a fault the same way: the
+        # e-stop's reset clears that too.)
+        server.post("/api/estop", {"reason": "fluoroscopy browser test"})
+        server.wait_state(lambda f: f["state"] == "estop", what="e-stop latched")
         page.select_option("#pose-source", original)
+        page.wait_for_function("document.getElementById('pose-source-hint').textContent.includes('Reset')",
+                               timeout=30_000)
+        assert page.locator("#btn-pose-source").is_disabled()
+        page.get_by_role("button", name="Reset").click()
+        server.wait_state(lambda f: f["state"] == "idle" and not f["faults"], timeout_s=30.0, what="reset to idle")
+
+        # and back from the console
         page.wait_for_function("!document.getElementById('btn-pose-source').disabled", timeout=30_000)
         page.get_by_role("button", name="Switch").click()
         wait_for(lambda: pose_source(server) == original, SWITCH_TIMEOUT_S, 0.2, f"pose source {original}")
         page.locator("#fluoro-views").wait_for(state="hidden", timeout=30_000)
     finally:
         with contextlib.suppress(Exception):
-            if pose_source(server) != original:
+            if pose_source(server) != original:   # put the session's server back for the next tests
+                if server.state()["state"] in ("fault", "estop"):
+                    server.http.post("/api/reset", headers=auth(token))
                 server.http.put("/api/mode", json={"mode": "idle"}, headers=auth(token))
-                server.wait_state(lambda f: f["mode"] == "idle" and f["state"] == "idle", what="idle")
+                server.wait_state(lambda f: f["mode"] == "idle" and f["state"] == "idle", timeout_s=30.0, what="idle")
                 server.http.post("/api/pose_source", json={"pose_source": original}, headers=auth(token))
+        with contextlib.suppress(Exception):
+            # the restarted loop's first second: a start-up stall on a loaded machine latches a fault
+            # (a 0.9 s one did at load 30) that would refuse the next tests' commands
+            f = server.wait_state(lambda f: f["seq"] > 100, timeout_s=60.0, what="the restarted loop running")
+            if f["state"] in ("fault", "estop"):
+                server.http.post("/api/reset", headers=auth(token))

@@ -44,12 +44,13 @@ function drawView(canvas, img, view) {
 }
 
 export class FluoroPanel {
-  constructor(api, { say, fail, isOperator, mode }) {
+  constructor(api, { say, fail, isOperator, mode, state }) {
     this.api = api;
     this.say = say;
     this.fail = fail;
     this.isOperator = isOperator;
     this.mode = mode;                // () => the loop's mode from the newest telemetry frame
+    this.state = state;              // () => its state (a latched fault or e-stop is not idle)
     this.source = null;
     this.after = 0;
     this.running = false;
@@ -82,16 +83,18 @@ export class FluoroPanel {
     if (src === "fluoroscopy") this.pump();
   }
 
-  /** The switch button: the seat held, mode idle, a different source chosen. */
+  /** The switch button: the seat held, mode and state idle (the server's rule), a different source chosen. */
   renderControls() {
     const sel = $("pose-source").value;
-    const ok = this.isOperator() && this.mode() === "idle" && sel !== this.source && !this.switching;
+    const latched = ["fault", "estop"].includes(this.state());
+    const ok = this.isOperator() && this.mode() === "idle" && !latched && sel !== this.source && !this.switching;
     $("btn-pose-source").disabled = !ok;
     $("pose-source").disabled = !this.isOperator() || Boolean(this.switching);
     let hint = "Switching restarts the control loop: only in mode Idle, with the seat held.";
     if (this.switching) hint = `switching to ${this.switching.replace("_", " ")}… (the loop restarts)`;
     else if (!this.isOperator()) hint = "Claim the operator seat to switch the pose source.";
     else if (this.mode() !== "idle") hint = "Set the mode to Idle to switch the pose source (the loop restarts).";
+    else if (latched) hint = `Reset the latched ${this.state() === "estop" ? "E-stop" : "fault"} to switch the pose source.`;
     if ($("pose-source-hint").textContent !== hint) $("pose-source-hint").textContent = hint;
   }
 

@@ -30,10 +30,10 @@ export class Api {
     else sessionStorage.removeItem("emns.token");
   }
 
-  async call(method, path, body, { auth = true, raw = false } = {}) {
+  async call(method, path, body, { auth = true, raw = false, token = this.token } = {}) {
     const headers = {};
     if (body !== undefined) headers["Content-Type"] = "application/json";
-    if (auth && this.token) headers.Authorization = `Bearer ${this.token}`;
+    if (auth && token) headers.Authorization = `Bearer ${token}`;
     const res = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
     if (raw) return res;
     const text = await res.text();

@@ -145,6 +145,8 @@ export class Tune {
     this.job = null;
     this.proposal = null;
     this.gains = null;
+    this.gainsAsked = 0;     // GET /api/tune/gains sent, and the newest of them whose answer is shown:
+    this.gainsShown = 0;     // the 2 s poll's and Apply's can be in flight at once and answer out of order
     this.timer = null;
   }
 
@@ -201,8 +203,12 @@ export class Tune {
     // the loop answers for its gains; while it restarts (a pose-source switch) there is nobody to ask,
     // and a refused request would be logged in the page: wait for telemetry to flow again
     if (this.loopLive && !this.loopLive()) { this.updateButtons(); return; }
+    const asked = ++this.gainsAsked;
     try {
-      this.gains = await this.api.get("/api/tune/gains");
+      const gains = await this.api.get("/api/tune/gains");
+      if (asked < this.gainsShown) return;   // older than the gains shown (the buttons follow those)
+      this.gainsShown = asked;
+      this.gains = gains;
       const g = this.gains.in_effect;
       $("tune-gains").textContent = `gains in effect (${g.source}): k_p ${num(g.kp_nm_per_rad, 4)} N m/rad, k_d ${num(g.kd_nms_per_rad)} N m s/rad, ` +
         `k_i ${integralText(g.ki_nm_per_rad_s)}, ` +
