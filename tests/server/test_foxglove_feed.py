@@ -61,6 +61,8 @@ def test_each_frame_is_built_once_for_the_foxglove_server_and_the_recording(
     finally:
         st.foxglove.stop()
         st.recorder.close()
+        st.trials.close()
+        st.registry.close()
     # 1 s at 20 Hz: every 5th frame, built once and published once
     built = st.foxglove_feed.built
     assert built == 20 and len(builds) == built, (builds, built)

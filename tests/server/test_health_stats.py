@@ -50,3 +50,5 @@ def test_health_keeps_the_newest_stats_with_their_age_while_the_loop_is_stopped(
         assert h2.loop.stats is not None and h2.loop.stats["periods"] > stopped_at
     finally:
         st.loop.close()
+        st.trials.close()
+        st.registry.close()
