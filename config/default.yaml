@@ -196,6 +196,8 @@ controllers:
     gain: null                   # dimensionless (x k_p for torque, rad/rad for field alignment)
     lead_ms: null                # phase lead d*T_s (null: the closed loop's group delay)
     window: null                 # centred moving-average Q-filter, odd, wraparound
+    learn_lag_ms: null           # learn the error this long before the tick on the filter's smoothed
+                                 # estimate (0: its prediction; null: latency + one pose period)
   field_alignment:
     field_mt: 3.0                # prescribed |b|; matched torque gain k_p = |m| |b|
 

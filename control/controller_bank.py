@@ -102,7 +102,13 @@ class ControllerBank:
                 (p.K_rad_per_nm, p.f0_hz, p.damping, p.delay_s - p.pose_latency_s), rc.estimate, cfg.tip.lever_m,
                 resp)
         return RepetitiveController(self.attitude, ref_s, self.period_s, g.repetitive_gain,
-                                    g.repetitive_lead_ms * 1e-3, g.repetitive_window)
+                                    g.repetitive_lead_ms * 1e-3, g.repetitive_window, 1e-3 * (rc.learn_lag_ms or 0.0))
+
+    @property
+    def learn_lag_s(self) -> float:
+        """How long before the tick the repetitive learner wants the smoothed estimate (s; 0: none)."""
+        r = self.repetitive
+        return r.lag_s if isinstance(r, RepetitiveController) and self.repetitive_enabled else 0.0
 
     def set_gains(self, gains: Gains) -> None:
         """Make ``gains`` the gains in effect (the ones before become :attr:`previous_gains`).

@@ -336,6 +336,50 @@ class DelayAwareKalman:
             x = x @ f.T + u[:, None] * g
         return float(x[0, 0]), float(x[1, 0]), float(x[0, 1]), float(x[1, 1])
 
+    def smoothed(self, t_s: float) -> tuple[float, float, float, float]:
+        """(α, β, α̇, β̇) at a past ``t_s`` given every measurement fused so far (rad, rad/s): the
+        Rauch–Tung–Striebel smoother's mean over the history, backwards from the newest node
+        (``x_s,k = x_k + C_k (x_s,k+1 − x⁻_k+1)``, ``C_k = P_k Fᵀ (P⁻_k+1)⁻¹``); a ``t_s`` between
+        two nodes is smoothed as a node without a measurement there.  At or after the newest node
+        it is ``estimate`` (nothing newer to smooth with).  A fixed-lag smoother when called at
+        ``t_now − lag`` every period."""
+        if not self._nodes:
+            raise ValueError("smoothed: no measurement fused yet")
+        nodes = self._nodes
+        if t_s + _T_EPS_S >= nodes[-1].t_s:
+            return self.estimate(t_s)
+        if t_s < nodes[0].t_s - _T_EPS_S:
+            raise ValueError(f"smoothed: t_s = {t_s} precedes the history (oldest {nodes[0].t_s})")
+        # Backwards over the nodes that carry a measurement only: across nodes without one the
+        # smoother step composes exactly (the stored prior at the later node is the pure
+        # prediction from the earlier one, F(Δt) the product of the steps' transitions).
+        later = len(nodes) - 1
+        xs = nodes[later].x
+        i = later - 1
+        while nodes[i].t_s > t_s + _T_EPS_S:
+            if nodes[i].z:
+                xs = self._rts_step(nodes[i].x, nodes[i].p, nodes[later], nodes[later].t_s - nodes[i].t_s, xs)
+                later = i
+            i -= 1
+        node, nxt = nodes[i], nodes[later]
+        if t_s - node.t_s <= _T_EPS_S:
+            return self._out(self._rts_step(node.x, node.p, nxt, nxt.t_s - node.t_s, xs))
+        # inside (t_i, t_i+1): filtered there = predicted from t_i, then one smoother step
+        x_f, p_f = self._propagate(node.x, node.p, t_s - node.t_s, nodes[i + 1].u_in)
+        return self._out(self._rts_step(x_f, p_f, nxt, nxt.t_s - t_s, xs))
+
+    @staticmethod
+    def _out(x: np.ndarray) -> tuple[float, float, float, float]:
+        return float(x[0, 0]), float(x[1, 0]), float(x[0, 1]), float(x[1, 1])
+
+    def _rts_step(self, x: np.ndarray, p: np.ndarray, nxt: _Node, dt: float, xs_next: np.ndarray) -> np.ndarray:
+        """One smoother step: the smoothed mean at a time with filtered ``x``, ``p`` from the
+        smoothed mean ``xs_next`` of a node ``dt`` later and that node's prior (no measurement
+        between the two)."""
+        f = self._matrices(dt)[0]
+        c_t = np.linalg.solve(nxt.p_prior, np.einsum("ij,ajk->aik", f, p))     # Cᵀ = (P⁻)⁻¹ F P
+        return x + np.einsum("aji,aj->ai", c_t, xs_next - nxt.x_prior)
+
     def covariance(self, t_s: float) -> np.ndarray:
         """(2 axes, n, n) state covariance at ``t_s`` (as ``estimate``); states [φ, φ̇(, φ̈)]."""
         if not self._nodes:

@@ -339,11 +339,24 @@ class Runtime:
                                                        es.beta_rate_rad_s, self.pose.r_wh),
                 r_wh=self.pose.r_wh, p_w_m=es.p_w_m, alpha_ref_rad=lp.alpha_ref_rad, beta_ref_rad=lp.beta_ref_rad,
                 pose_valid=bool(meas is not None and meas.valid) or es.pose_age_s < 2 * self.period_s,
+                lagged_rad=self._lagged(t),
             )
             out = self.controllers.step(cs, self.operator.tau_body_nm, profile)
         tau = out.tau_body_nm if out is not None and out.tau_body_nm is not None else np.zeros(2)
         lp.tau_body_prev_nm = tau
         return Control(state, driving, out, tau)
+
+    def _lagged(self, t: float) -> tuple[float, float] | None:
+        """The filter's smoothed (α, β) at ``t`` − the repetitive learner's lag (None: it wants
+        none, or that time is outside the filter's history)."""
+        lag = self.controllers.learn_lag_s
+        if lag <= 0.0 or not self.estimator.initialized:
+            return None
+        try:
+            a, b, _, _ = self.estimator.smoothed(t - lag)
+        except ValueError:
+            return None
+        return (a, b)
 
     def _allocate(self, es: Estimate, ct: Control) -> Allocation:
         """Currents for the command, in the model's MPEM frame (no solve without a command, no

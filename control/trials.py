@@ -61,6 +61,7 @@ class RepetitiveSpec(StrictModel):
     gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: int | None = Field(None, ge=1, le=101)
+    learn_lag_ms: float | None = Field(None, ge=0.0, le=500.0)   # controllers.repetitive.learn_lag_ms
     period_source: Literal["reference", "estimated"] | None = None
     # the respiratory learner beside the cardiac one (period_source: estimated); None: the config's
     respiratory: bool | None = None

@@ -42,6 +42,8 @@ class ControlState:
     alpha_ref_rad: float
     beta_ref_rad: float
     pose_valid: bool
+    # the filter's smoothed (α, β) at t_s − lag for a learner that asks for it (rad; None: not asked)
+    lagged_rad: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_w", _vector("n_w", self.n_w, (3,)))

@@ -73,7 +73,10 @@ class RepetitiveConfig(StrictModel):
     """Repetitive control with phase lead and Q-filter (paper Sec. Repetitive Control).
 
     ``gain`` is dimensionless: torque mode learns ``u += gain · k_p · e`` (N m), field alignment
-    learns ``u += gain · e`` (rad).  ``None``: designed from the plant.
+    learns ``u += gain · e`` (rad).  ``None``: designed from the plant.  ``learn_lag_ms``: the
+    reference-period learner (attitude mode) learns from the error ``learn_lag_ms`` before the
+    tick on the filter's smoothed estimate (0: the prediction to the tick, the paper's);
+    ``lead_ms`` is counted from that error's time.
     ``period_source``: ``reference`` learns over the reference's period (the paper);
     ``estimated`` over the disturbance period estimated from the commanded torque
     (``control.controllers.adaptive_repetitive``, attitude mode; ``estimate`` configures it).
@@ -83,6 +86,9 @@ class RepetitiveConfig(StrictModel):
     gain: float | None = Field(None, ge=0.0, le=100.0)
     lead_ms: float | None = Field(None, ge=0.0, le=1000.0)
     window: OddWindow = Field(None, ge=1, le=101)
+    # the learner's error sample: 0 the filter's prediction to the tick, > 0 its smoothed
+    # estimate this long before the tick (``control.controllers.design.learning_lag_s``)
+    learn_lag_ms: float | None = Field(None, ge=0.0, le=500.0)
     period_source: Literal["reference", "estimated"] = "reference"
     estimate: PeriodEstimateConfig = PeriodEstimateConfig()
     respiratory: RespiratoryConfig = RespiratoryConfig()

@@ -42,6 +42,15 @@ frequency) minimise the worst error left after 10 cycles over the learning band 
 Q-filter leaves), all for the plant gain scaled by 0.5, 1 and 1.5 (robustness to torque lost at
 an active current limit and to model mismatch), with monotone learning at low frequency
 (``1.5 g k_p T_rc(0) ≤ 1``: no per-cycle overshoot to wind up).
+
+What the learner learns from (``learning_lag_s``): driving the filter's *prediction* across the
+pose latency to the reference leaves the prediction's closed-loop error on the true angle
+(``estimate_bias``: 8.8 % at 15 frames/s and 60 ms).  The reference-period learner therefore
+learns the error ``lag`` = latency + one pose period before the tick on the filter's *smoothed*
+estimate (frames on both sides: its error is the pose noise's), and stores it ``d`` = lag + lead
+before that tick's bin; for a periodic reference that is exact.  Its ``T_rc`` is then
+``e^{−jω lag}`` times the closed loop torque → true angle, and the same rule designs the lead
+(now counted from the error's time), N_q and g on it.
 """
 
 from __future__ import annotations
@@ -347,6 +356,7 @@ class RepetitiveDesign:
     window: int
     rho_max: float                  # worst per-cycle contraction over all frequencies
     rho_band: float                 # worst error left after 10 cycles over the learning band (0.25–2 Hz)
+    lag_ms: float = 0.0             # the error learned this long before the tick, smoothed (0: predicted)
 
 
 def q_response(freq_hz: np.ndarray, window: int, t_s: float) -> np.ndarray:
@@ -358,26 +368,41 @@ def q_response(freq_hz: np.ndarray, window: int, t_s: float) -> np.ndarray:
     return out
 
 
+def learning_lag_s(plant: Plant, loop: Loop) -> float:
+    """The smoothed learner's lag (s): the oldest the newest pose is at a tick, latency plus one
+    pose period, in whole ticks -- at ``t − lag`` the smoother has frames on both sides."""
+    return math.ceil((plant.pose_latency_s + loop.t_pose_s) / loop.t_s - 1e-6) * loop.t_s
+
+
 def learning_frf(freq_hz: np.ndarray, plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
-                 model: EstimatorModel) -> np.ndarray:
-    """T_rc: torque added at the tick → the estimate the tick uses (rad/(N m)), closed loop (P(D):
-    the learner never runs with the integral term)."""
-    return mr.harmonic_response(lifted(plant, loop, model), freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0,
-                                "torque", "estimate")
+                 model: EstimatorModel, lag_s: float = 0.0) -> np.ndarray:
+    """T_rc: torque added at the tick → the error sample the learner sees (rad/(N m)), closed loop
+    (P(D): the learner never runs with the integral term).  ``lag_s`` 0: the estimate the tick
+    uses (the filter's prediction across the latency); > 0: the smoothed estimate ``lag_s``
+    before the tick, modelled as the true angle then (``e^{−jω lag} T_true``: with frames on both
+    sides of it the smoother's error is the pose noise's, not the prediction's)."""
+    ll = lifted(plant, loop, model)
+    if lag_s <= 0.0:
+        return mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0, "torque", "estimate")
+    true = mr.harmonic_response(ll, freq_hz, kp_nm_per_rad, kd_nms_per_rad, 1.0, "torque", "true")
+    return true * np.exp(-2j * np.pi * np.asarray(freq_hz, dtype=float) * lag_s)
 
 
 def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per_rad: float,
                       model: EstimatorModel, rho_limit: float = 0.95, lead_ms: float | None = None,
-                      window: int | None = None) -> RepetitiveDesign:
-    """Lead, Q-filter window and learning gain of the module docstring; a given ``lead_ms`` or
-    ``window`` is kept and the rest designed around it."""
+                      window: int | None = None, lag_s: float = 0.0) -> RepetitiveDesign:
+    """Lead, Q-filter window and learning gain of the module docstring for the learner that
+    learns ``lag_s`` before the tick (``learning_frf``); a given ``lead_ms`` (counted from the
+    error's time) or ``window`` is kept and the rest designed around it."""
     f = np.geomspace(0.05, 0.499 * loop.loop_rate_hz, 3000)
-    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model)
+    t_rc = learning_frf(f, plant, loop, kp_nm_per_rad, kd_nms_per_rad, model, lag_s)
     w = 2.0 * np.pi * f
     band = (f >= 0.1) & (f <= 2.0)
     ph = np.unwrap(np.angle(t_rc))
     delay = float(-np.polyfit(w[band], ph[band] - ph[band][0], 1)[0])
-    d = max(round(delay / loop.t_s), 0) if lead_ms is None else round(lead_ms * 1e-3 / loop.t_s)
+    n_lag = round(lag_s / loop.t_s)
+    # d: the whole shift from the error's tick, lag included (the lead is counted after it)
+    d = max(round(delay / loop.t_s), n_lag) if lead_ms is None else round(lead_ms * 1e-3 / loop.t_s) + n_lag
     comp = kp_nm_per_rad * t_rc * np.exp(1j * w * d * loop.t_s)
     learn = (f >= 0.25) & (f <= 2.0)
     gains = np.geomspace(0.05, 100.0, 91)
@@ -402,7 +427,8 @@ def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per
         band_worst = np.where((worst <= rho_limit) & monotone, left_worst, np.inf)
         j = int(np.argmin(band_worst))
         if np.isfinite(band_worst[j]) and (best is None or band_worst[j] < best[4] - 1e-3):
-            best = (float(gains[j]), 1e3 * d * loop.t_s, n_q, float(worst[j]), float(band_worst[j]))
+            best = (float(gains[j]), 1e3 * (d - n_lag) * loop.t_s, n_q, float(worst[j]), float(band_worst[j]),
+                    1e3 * n_lag * loop.t_s)
     if best is not None:
         return RepetitiveDesign(*best)
     # Nothing contracts everywhere (e.g. a fixed window that passes a resonance): the least-bad
@@ -411,7 +437,8 @@ def design_repetitive(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_per
     q = np.abs(q_response(f, n_q, loop.t_s))
     rho = np.max([q[None, :] * np.abs(1.0 - sc * gains[:, None] * comp[None, :]) for sc in GAIN_SCALES], axis=0)
     j = int(np.argmin(rho.max(axis=1)))
-    return RepetitiveDesign(float(gains[j]), 1e3 * d * loop.t_s, n_q, float(rho[j].max()), float(rho[j, learn].max()))
+    return RepetitiveDesign(float(gains[j]), 1e3 * (d - n_lag) * loop.t_s, n_q, float(rho[j].max()),
+                            float(rho[j, learn].max()), 1e3 * n_lag * loop.t_s)
 
 
 # ------------------------------------------------------------------------------- both
@@ -453,7 +480,8 @@ class ControllerDesign:
                              "kd_nms_per_rad": float(f"{a.kd_nms_per_rad:.4g}")},
                 "integral": ({"enabled": False} if i is None else
                              {"enabled": True, "ki_nm_per_rad_s": float(f"{i.ki_nm_per_rad_s:.4g}")}),
-                "repetitive": {"gain": round(r.gain, 3), "lead_ms": round(r.lead_ms, 1), "window": r.window},
+                "repetitive": {"gain": round(r.gain, 3), "lead_ms": round(r.lead_ms, 1), "window": r.window,
+                               "learn_lag_ms": round(r.lag_ms, 1)},
             },
             "estimator": {"model": a.estimator_model, **({
                 "plant_static_gain_rad_per_nm": self.plant.K_rad_per_nm, "plant_natural_frequency_hz": self.plant.f0_hz,
@@ -465,7 +493,8 @@ def design_controller(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: flo
                       integral_time_constant_s: float | None = 1.0) -> ControllerDesign:
     """``design_attitude``, then (unless ``integral_time_constant_s`` is None) the integral term
     with it (``control.controllers.integral.design_integral``), then ``design_repetitive`` on the
-    P(D) loop with the k_p in force (the loop applies either the learner or the integral)."""
+    P(D) loop with the k_p in force (the loop applies either the learner or the integral), for
+    the learner at ``learning_lag_s``."""
     from control.controllers.integral import with_integral
 
     p_only = design_attitude(plant, loop, pm_deg, gm_db)
@@ -473,5 +502,6 @@ def design_controller(plant: Plant, loop: Loop, pm_deg: float = 45.0, gm_db: flo
     if integral_time_constant_s is not None:
         att, integ = with_integral(p_only, plant, loop, integral_time_constant_s)
     # the loop never runs the learner with the integral on: it is designed on the P(D) loop
-    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model)
+    rc = design_repetitive(plant, loop, att.kp_nm_per_rad, att.kd_nms_per_rad, att.estimator_model,
+                           lag_s=learning_lag_s(plant, loop))
     return ControllerDesign(plant, loop, att, rc, integ, p_only)

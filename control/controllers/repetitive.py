@@ -19,6 +19,8 @@ locked to the reference phase over many cycles; a bin may then be visited twice 
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from control.controllers.attitude import ReducedAttitudeController
@@ -116,18 +118,30 @@ class RepetitiveController(Controller):
     τ_By increases α, a positive τ_Bx increases β).  Units: ``gain`` is dimensionless relative to
     the inner k_p, i.e. ``u_rc[(i−d) mod M] += gain · k_p · e[i]`` with e in rad and u in N m.
     Learning pauses while ``pose_valid`` is false (the stored correction is still applied).
+
+    ``lag_s`` > 0: the error is learned at ``t − lag`` from the filter's smoothed estimate there
+    (``ControlState.lagged_rad``) against the reference then, and stored ``lead + lag`` before
+    that tick's bin: for a periodic reference the error one lag ago is the error one period
+    minus the lag ahead, so the lead keeps its meaning (counted from the error's time).
     """
 
     name = "repetitive"
 
     def __init__(self, inner: ReducedAttitudeController, period_s: float, dt_s: float, gain: float,
-                 lead_s: float = 0.065, window: int = 17) -> None:
+                 lead_s: float = 0.065, window: int = 17, lag_s: float = 0.0) -> None:
         self.inner = inner
         self.gain = learning_gain(gain)
-        self._lead_s = float(lead_s)
-        self._window = int(window)
         self._dt_s = float(dt_s)
-        self.learner = PeriodicLearner(2, period_s, dt_s, lead_s, window)
+        self.lag_samples = round(lead_seconds(lag_s) / self._dt_s)
+        self._lead_s = float(lead_s) + self.lag_samples * self._dt_s
+        self._window = int(window)
+        self._refs: deque[tuple[float, float]] = deque(maxlen=self.lag_samples + 1)
+        self.learner = PeriodicLearner(2, period_s, dt_s, self._lead_s, window)
+
+    @property
+    def lag_s(self) -> float:
+        """The error's lag behind the tick (s): 0 the prediction to the tick."""
+        return self.lag_samples * self._dt_s
 
     @property
     def cycle_index(self) -> int:
@@ -147,16 +161,31 @@ class RepetitiveController(Controller):
         if period_s is not None and period_s != self.learner.period_s:
             self.learner = PeriodicLearner(2, period_s, self._dt_s, self._lead_s, self._window)
         self.learner.reset(t0_s)
+        self._refs.clear()
         self.inner.reset()
 
     def reset(self) -> None:
         self.learner.reset()
+        self._refs.clear()
         self.inner.reset()
+
+    def _error(self, state: ControlState) -> np.ndarray | None:
+        """The error to learn from (rad): now on the prediction, or ``lag`` ago on the smoothed
+        estimate against the reference then (None until a lag of references is held)."""
+        if self.lag_samples == 0:
+            return np.array([state.alpha_ref_rad - state.alpha_rad, state.beta_ref_rad - state.beta_rad])
+        self._refs.append((state.alpha_ref_rad, state.beta_ref_rad))
+        if state.lagged_rad is None or len(self._refs) <= self.lag_samples:
+            return None
+        ref = self._refs[0]
+        return np.array([ref[0] - state.lagged_rad[0], ref[1] - state.lagged_rad[1]])
 
     def step(self, state: ControlState, dt_s: float) -> ControlOutput:
         tau_fb = self.inner.torque(state)
-        e = np.array([state.alpha_ref_rad - state.alpha_rad, state.beta_ref_rad - state.beta_rad])
-        u = self.learner.step(state.t_s, e, self.gain * self.inner.kp_nm_per_rad, learn=state.pose_valid)
+        e = self._error(state)
+        learn = state.pose_valid and e is not None
+        u = self.learner.step(state.t_s, e if e is not None else np.zeros(2), self.gain * self.inner.kp_nm_per_rad,
+                              learn=learn)
         tau_rc = np.array([u[1], u[0]])  # (τx, τy) = (β correction, α correction)
         return ControlOutput(
             tau_body_nm=tau_fb + tau_rc,

@@ -2,7 +2,7 @@
 
 ``resolve_design(cfg, preset)`` returns ``cfg`` with every gain the config leaves ``None``
 (``controllers.attitude.kp/kd``, ``controllers.integral.ki`` when integral action is enabled,
-``controllers.repetitive.gain/lead_ms/window``, ``estimator.model``; a designed
+``controllers.repetitive.gain/lead_ms/window/learn_lag_ms``, ``estimator.model``; a designed
 ``second_order`` model gets the plant as ``estimator.plant_*``)
 set by ``control.controllers.design`` for the plant of the run (``controllers.plant``, else the
 twin preset in use) at the pose rate of the run.  A number in the config (or a trial spec's
@@ -29,6 +29,7 @@ from control.controllers.design import (
     Plant,
     design_attitude,
     design_repetitive,
+    learning_lag_s,
 )
 from control.controllers.integral import with_integral
 
@@ -96,7 +97,8 @@ def integral_designed(cfg: Config) -> bool:
 
 def needs_design(cfg: Config) -> bool:
     a, r = cfg.controllers.attitude, cfg.controllers.repetitive
-    return (None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, cfg.estimator.model)
+    return (None in (a.kp_nm_per_rad, a.kd_nms_per_rad, r.gain, r.lead_ms, r.window, r.learn_lag_ms,
+                     cfg.estimator.model)
             or integral_designed(cfg))
 
 
@@ -118,6 +120,15 @@ def candidate_models(cfg: Config) -> tuple[EstimatorModel, ...]:
     return FLUOROSCOPY_MODELS if cfg.loop.pose_source == "fluoroscopy" else ESTIMATOR_MODELS
 
 
+def learn_lag_of(cfg: Config, plant: Plant, loop: Loop) -> float:
+    """The repetitive learner's lag (s): configured, else ``design.learning_lag_s`` for the
+    reference-period learner; the estimated-period learners learn on the prediction (0)."""
+    r = cfg.controllers.repetitive
+    if r.learn_lag_ms is not None:
+        return 1e-3 * r.learn_lag_ms
+    return 0.0 if r.period_source == "estimated" else learning_lag_s(plant, loop)
+
+
 def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None = None) -> ControllerDesign:
     """The design for the configured plant and pose rate, honouring the config's explicit gains."""
     plant, loop = plant_of(cfg, preset), loop_of(cfg, pose_rate)
@@ -135,9 +146,10 @@ def design_for(cfg: Config, preset: str | None = None, pose_rate: float | None =
         att, integ = with_integral(att, plant, loop, ic.time_constant_s, kp_fixed=a.kp_nm_per_rad is not None)
     kd = a.kd_nms_per_rad if a.kd_nms_per_rad is not None else att.kd_nms_per_rad
     r = cfg.controllers.repetitive
+    lag = learn_lag_of(cfg, plant, loop)
     # the learner runs only with the integral off: designed on the P(D) loop with the k_p in force
     rc = design_repetitive(plant, loop, att.kp_nm_per_rad, kd, att.estimator_model, lead_ms=r.lead_ms,
-                           window=r.window)
+                           window=r.window, lag_s=lag)
     return ControllerDesign(plant, loop, att, rc, integ, p_only)
 
 
@@ -170,6 +182,8 @@ def resolve_design(cfg: Config, preset: str | None = None) -> Config:
         cr["lead_ms"] = d.repetitive.lead_ms
     if r.window is None:
         cr["window"] = d.repetitive.window
+    if r.learn_lag_ms is None:
+        cr["learn_lag_ms"] = d.repetitive.lag_ms
     if cfg.estimator.model is None:
         data["estimator"]["model"] = d.attitude.estimator_model
         if d.attitude.estimator_model == "second_order":     # the filter's model is the identified plant

@@ -194,3 +194,81 @@ def test_closed_form_discretisation_equals_van_loan(n: int) -> None:
         np.testing.assert_allclose(f2, f1, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(q2, q1, rtol=1e-9, atol=1e-18)
         np.testing.assert_array_equal(g2, 0.0)
+
+
+def _batch_smoothed(model: str, q: float, r: float, times: np.ndarray, z_at: dict[int, float],
+                    m0: np.ndarray, p0: np.ndarray) -> np.ndarray:
+    """Oracle: the posterior mean of every state at ``times`` given every measurement, as the
+    solution of the whole linear-Gaussian problem's normal equations (Van Loan discretisation)."""
+    from control.estimation import _discretise
+
+    n = 3 if model == "constant_acceleration" else 2
+    a = np.diag(np.ones(n - 1), 1)
+    k = len(times)
+    rows, rhs, wts = [], [], []
+
+    def add(coeffs: dict[int, np.ndarray], target: np.ndarray, cov: np.ndarray) -> None:
+        info = np.linalg.inv(cov)
+        blk = np.zeros((cov.shape[0], n * k))
+        for i, c in coeffs.items():
+            blk[:, n * i:n * i + n] = c
+        rows.append(blk)
+        rhs.append(target)
+        wts.append(info)
+
+    add({0: np.eye(n)}, m0, p0)
+    for i in range(k - 1):
+        f, _, qd = _discretise(a, np.zeros(n), q, times[i + 1] - times[i])
+        add({i + 1: np.eye(n), i: -f}, np.zeros(n), qd)
+    for i, z in z_at.items():
+        add({i: np.eye(n)[:1]}, np.array([z]), np.array([[r]]))
+    # whitened rows solved by least squares (QR), not the normal equations: a few-ms interval's
+    # jerk noise is ~1e-14, which would square the condition number past double precision
+    white = [np.linalg.cholesky(w).T for w in wts]
+    lhs = np.vstack([c @ b for c, b in zip(white, rows, strict=True)])
+    vec = np.concatenate([c @ y for c, y in zip(white, rhs, strict=True)])
+    return np.linalg.lstsq(lhs, vec, rcond=None)[0].reshape(k, n)
+
+
+@pytest.mark.parametrize("model", ["constant_velocity", "constant_acceleration"])
+def test_smoothed_equals_batch_posterior(model: str) -> None:
+    """The fixed-lag smoother (15 Hz frames fused 60 ms after capture, 100 Hz ticks, the history
+    pruned to 0.5 s) against the posterior mean of the whole problem, at ticks, capture times and
+    between them."""
+    q, r_std = (3.0 if model == "constant_acceleration" else 20.0), 0.002
+    kf = DelayAwareKalman(q, r_std, 0.5, model)
+    rng = np.random.default_rng(4)
+    captures = np.arange(0.0, 1.2, 1.0 / 15.0) + 0.003
+    truth = lambda t: 0.05 * np.sin(2 * np.pi * 0.75 * t)  # noqa: E731
+    zs = {float(c): (truth(c) + r_std * rng.standard_normal(), -truth(c)) for c in captures}
+    pending = sorted(zs)
+    t_end = 1.3
+    for t in np.arange(0.0, t_end + 1e-9, 0.01):
+        while pending and pending[0] + 0.06 <= t + 1e-12:
+            c = pending.pop(0)
+            kf.update(zs[c][0], zs[c][1], c)
+        kf.predict_to(float(t), np.zeros(2))
+    t_now = kf.t_now_s
+    queries = [t_now - 0.14, t_now - 0.1234, float(captures[-1]), float(captures[-2]) + 0.021, t_now - 0.4]
+    node_t = sorted({round(float(t), 12) for t in np.arange(0.0, t_end + 1e-9, 0.01) if t >= captures[0]}
+                    | {round(c, 12) for c in zs} | {round(x, 12) for x in queries})
+    times = np.array(node_t)
+    idx = {round(c, 12): i for i, c in enumerate(node_t)}
+    n = 3 if model == "constant_acceleration" else 2
+    var0 = [1.0e4 * r_std**2, 1.0] + [100.0] * (n - 2)
+    for axis in (0, 1):
+        z_at = {idx[round(c, 12)]: zs[c][axis] for c in zs}
+        z0 = zs[float(captures[0])][axis]
+        m0 = np.zeros(n)
+        m0[0] = z0
+        oracle = _batch_smoothed(model, q, r_std**2, times, z_at, m0, np.diag(var0))
+        for tq in queries:
+            got = kf.smoothed(tq)
+            ang, rate = got[axis], got[2 + axis]
+            want = oracle[idx[round(tq, 12)]]
+            assert ang == pytest.approx(want[0], abs=1e-9), (tq, ang, want[0])
+            assert rate == pytest.approx(want[1], abs=1e-7), (tq, rate, want[1])
+    # at the newest node there is nothing newer: the smoothed estimate is the filtered one
+    assert kf.smoothed(t_now) == kf.estimate(t_now)
+    with pytest.raises(ValueError):
+        kf.smoothed(t_now - 1.0)

@@ -42,7 +42,10 @@ def test_gains_apply_at_the_next_period_and_revert() -> None:
     assert before.ki_nm_per_rad_s > 0.0 and not rt.controllers.integral.active   # NEW carries no integral gain
     assert frame.controller.kp_nm_per_rad == pytest.approx(3.0e-5)
     assert rt.controllers.repetitive.gain == 0.5 and rt.controllers.repetitive.learner.window == 11
-    assert rt.controllers.repetitive.learner.lead_samples == 2
+    # the lead counts from the learned error's time, which the learner's lag puts before the tick
+    lag_samples = rt.controllers.repetitive.lag_samples
+    assert lag_samples == round(rt.cfg.controllers.repetitive.learn_lag_ms / 10.0) > 0
+    assert rt.controllers.repetitive.learner.lead_samples == 2 + lag_samples
     assert any(e["code"] == "gains" and "p1" in e["message"] for e in rt.events)
     assert rt.submit(RevertGainsCommand(), source="server")["ok"]
     _steps(rt, 1)

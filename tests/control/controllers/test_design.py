@@ -15,11 +15,16 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from control.controllers import multirate as mr
 from control.controllers.design import (
+    GAIN_SCALES,
     Loop,
     Plant,
     design_attitude,
     design_controller,
+    design_repetitive,
+    learning_lag_s,
+    lifted,
     loop_frf,
     q_response,
 )
@@ -221,3 +226,33 @@ def test_plant_rejects_bad_numbers() -> None:
         Plant(1e5, 3.0, 0.4, float("nan"))
     with pytest.raises(ValueError, match="pose_rate_hz"):
         Loop(pose_rate_hz=200.0)
+
+
+def test_learning_lag_and_the_lagged_learner_design() -> None:
+    """The lag is the newest pose's oldest age in whole ticks (fluoroscopy 60 ms + 1/15 s → 130
+    ms; stereo 15 Hz 4 ms → 80 ms; 100 Hz → 20 ms), and the learner designed for it contracts on
+    ``e^{−jω lag}`` times the closed loop torque → TRUE angle (recomputed from the harmonic
+    response here: ρ ≤ 0.95 at every frequency and plant-gain scale), with its lead counted from
+    the error's time (shift d = lag + lead)."""
+    fluoro = Plant(4.03e4, 12.27, 0.517, 0.0134 - 0.004 + 0.06, 0.06, 15.0)
+    loop = Loop(15.0, 100.0, measurement_noise_rad=math.radians(0.053))
+    assert learning_lag_s(fluoro, loop) == pytest.approx(0.13)
+    stereo = Plant(4.03e4, 12.27, 0.517, 0.0134, 0.004)
+    assert learning_lag_s(stereo, Loop(15.0, 100.0)) == pytest.approx(0.08)
+    assert learning_lag_s(stereo, Loop(100.0, 100.0)) == pytest.approx(0.02)
+    a = design_attitude(fluoro, loop, models=("constant_acceleration",))
+    lag = learning_lag_s(fluoro, loop)
+    rc = design_repetitive(fluoro, loop, a.kp_nm_per_rad, a.kd_nms_per_rad, a.estimator_model, lag_s=lag)
+    assert rc.lag_ms == pytest.approx(130.0)
+    f = np.geomspace(0.05, 0.499 * loop.loop_rate_hz, 1500)
+    w = 2 * np.pi * f
+    true = mr.harmonic_response(lifted(fluoro, loop, "constant_acceleration"), f, a.kp_nm_per_rad, a.kd_nms_per_rad,
+                                1.0, "torque", "true")
+    d_s = 1e-3 * (rc.lead_ms + rc.lag_ms)
+    q = np.abs(q_response(f, rc.window, loop.t_s))
+    rho = max(float(np.max(q * np.abs(1 - s * rc.gain * a.kp_nm_per_rad * true * np.exp(1j * w * (d_s - lag)))))
+              for s in GAIN_SCALES)
+    print(f"lagged learner: g {rc.gain:.3f} lead {rc.lead_ms} ms N_q {rc.window}, rho {rho:.4f} "
+          f"(design {rc.rho_max:.4f})")
+    assert rho <= 0.95 + 1e-3
+    assert rho == pytest.approx(rc.rho_max, abs=5e-3)

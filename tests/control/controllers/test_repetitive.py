@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -129,3 +131,76 @@ def test_bad_parameters():
     rc.step(make_state(1.0, 0.0, 0.0, 0.0, 0.0), DT)
     with pytest.raises(ValueError):
         rc.step(make_state(0.5, 0.0, 0.0, 0.0, 0.0), DT)    # before the phase origin
+
+
+LAG_K, LAG_F0, LAG_D, LAG_TD = 4.03e4, 12.27, 0.517, 0.03    # the vessel tip model, 30 ms actuation delay
+LAG_KP = 0.5 / 4.03e4                                          # P feedback, loop gain k_p K = 0.5
+LAG_T, LAG_HARM = 0.8, ((1, 2.0), (2, 1.0), (3, 0.5))          # reference period (s), (k, amplitude deg)
+
+
+def _plant_frf(f_hz: np.ndarray, plant: AxisPlant) -> np.ndarray:
+    """G(e^{jωT}) = C (zI − A)⁻¹ B z^{−nd} of the discretised plant (its own state space)."""
+    out = []
+    for f in np.atleast_1d(f_hz):
+        z = np.exp(2j * np.pi * f * DT)
+        out.append((plant.cd @ np.linalg.solve(z * np.eye(2) - plant.ad, plant.bd))[0, 0] * z ** (-plant.nd))
+    return np.array(out)
+
+
+def _run_lagged(lag_s: float, gain: float, lead_s: float, window: int, cycles: int) -> tuple[np.ndarray, object]:
+    """α on the vessel plant, P feedback on the angle now; the learner sees the angle ``lag_s``
+    ago (an exact smoother).  Returns the complex error line per cycle and harmonic (cycles, 3)."""
+    plant = AxisPlant(LAG_K, LAG_F0, LAG_D, LAG_TD, DT)
+    rc = RepetitiveController(ReducedAttitudeController(LAG_KP), LAG_T, DT, gain, lead_s, window, lag_s)
+    m, n_lag = round(LAG_T / DT), round(lag_s / DT)
+    hist = [0.0] * (n_lag + 1)
+    n = cycles * m
+    err = np.zeros(n)
+    for k in range(n):
+        t = k * DT
+        ref = sum(np.radians(a) * np.sin(2 * np.pi * h * t / LAG_T) for h, a in LAG_HARM)
+        y = plant.y
+        hist = [*hist[1:], y]
+        st = dataclasses.replace(make_state(t, y, 0.0, ref, 0.0), lagged_rad=(hist[0], 0.0) if lag_s > 0 else None)
+        out = rc.step(st, DT)
+        plant.step(out.tau_body_nm[1])
+        err[k] = ref - y
+    ph = np.exp(-2j * np.pi * np.arange(m) / m)
+    lines = np.array([[2.0 * np.mean(err[j * m:(j + 1) * m] * ph ** h) for h, _ in LAG_HARM] for j in range(cycles)])
+    return lines, rc
+
+
+def test_lagged_learner_matches_the_closed_form_per_harmonic() -> None:
+    """The learner fed the angle 130 ms old (the fluoroscopy lag), its lead counted from the
+    error's time: per harmonic, the per-cycle contraction and the error it converges to match
+    ``Q (1 − g k_p T e^{jωd})`` and ``S r (1 − Q) / (1 − Q (1 − g k_p T e^{jωd}))`` with ``S``,
+    ``T`` from the plant's own transfer function (the lag does not appear: it is undone by the
+    store index).  Stored at the tick's bin without the lag, the same gains do not converge."""
+    plant = AxisPlant(LAG_K, LAG_F0, LAG_D, LAG_TD, DT)
+    lag, gain, lead, window = 0.13, 1.0, 0.04, 5
+    f = np.array([h / LAG_T for h, _ in LAG_HARM])
+    g = _plant_frf(f, plant)
+    t_frf, s_frf = g / (1 + LAG_KP * g), 1 / (1 + LAG_KP * g)
+    q = np.sin(np.pi * f * window * DT) / (window * np.sin(np.pi * f * DT))
+    one = 1.0 - gain * LAG_KP * t_frf * np.exp(2j * np.pi * f * round(lead / DT) * DT)
+    rho = q * one
+    r = np.array([np.radians(a) / 1j for _, a in LAG_HARM])       # sin line: amplitude / j
+    e_inf = s_frf * r * (1 - q) / (1 - rho)
+    assert np.all(np.abs(rho) < 0.9)                                # the precondition: it converges
+    lines, rc = _run_lagged(lag, gain, lead, window, 40)
+    assert rc.lag_s == pytest.approx(lag)
+    measured = (lines[6] - e_inf) / (lines[5] - e_inf)
+    print(f"contraction per cycle: predicted {np.round(rho, 4)}, measured {np.round(measured, 4)}; "
+          f"left |e| deg predicted {np.round(np.degrees(np.abs(e_inf)), 5)}, "
+          f"measured {np.round(np.degrees(np.abs(lines[-1])), 5)}")
+    # the errors of a cycle's last lag are learned after its Q-filter ran (one cycle's filtering
+    # later): a small departure from the LTI model that grows with the harmonic (|1 − Q|)
+    assert np.abs(measured - rho) == pytest.approx(np.zeros(3), abs=0.08)
+    assert abs(measured[0] - rho[0]) < 0.01
+    assert np.abs(lines[-1]) == pytest.approx(np.abs(e_inf), rel=0.05, abs=np.radians(2e-4))
+    # feedback alone leaves |S r|; learning removes most of it
+    assert np.all(np.abs(lines[-1]) < 0.2 * np.abs(s_frf * r))
+    # the lag ignored in the store index (the lead then short by the lag): no convergence
+    wrong, _ = _run_lagged(lag, gain, max(lead - lag, 0.0), window, 40)
+    print(f"lag not undone: |e| deg after 40 cycles {np.round(np.degrees(np.abs(wrong[-1])), 4)}")
+    assert np.abs(wrong[-1, 0]) > 2.0 * np.abs(lines[-1, 0])
