@@ -183,6 +183,7 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
     tag = f"[{ps}]"
     sec = ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}" for k, v in b["sections_us"].items())
     alloc = b["sections_us"].get("allocate", {"p99": float("nan")})
+    w_alloc = w["sections_us"].get("allocate", {"p99": float("nan")})
     con = b["constrained_solve_us"]
     lat, slow, rtt = w["fresh_frame_latency_ms"], w["slow_client_frame_age_ms"], w["operator_ack_rtt_ms"]
     return [*(_before_after(tag, b) if ps == "images" else []),
@@ -197,7 +198,15 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
         f"{tag} pose age when first used p50/p99/max {_tri(b['pose_age_at_delivery_ms'])} ms"
         f" (configured camera latency {run['camera_latency_ms']:g} ms; a frame is never taken early)",
         f"{tag} allocate p99 {alloc['p99']:.0f} µs (target ≤ {ta:g} µs: {verdict(alloc['p99'], ta)});"
-        f" constrained solves {con['n']}" + (f", p99 {con['p99']:.0f} µs" if con["n"] else ""),
+        f" solve p99 {b['allocation_solve_us']['p99']:.0f} µs; constrained solves {con['n']}"
+        + (f", p99 {con['p99']:.0f} µs" if con["n"] else "")
+        + (" (the loop is idle in this phase: see the web load for allocation while it steers)"
+           if set(b["states"]) <= {"idle"} else ""),
+        f"{tag} web load allocation (operator in attitude, states {w['states']}): allocate p99"
+        f" {w_alloc['p99']:.0f} µs (target ≤ {ta:g} µs: {verdict(w_alloc['p99'], ta)}), solve p50/p99"
+        f" {w['allocation_solve_us']['p50']:.0f}/{w['allocation_solve_us']['p99']:.0f} µs,"
+        f" constrained solves {w['constrained_solve_us']['n']}"
+        + (f", p99 {w['constrained_solve_us']['p99']:.0f} µs" if w["constrained_solve_us"]["n"] else ""),
         f"{tag} states {b['states']}; faults {b['faults_seen'] or 'none'}; gaps that would stall-fault by default"
         f" {b['default_threshold_stalls']} (max gap {b['max_gap_ms']:.0f} ms); CPU cores {b['cpu_cores']};"
         f" fresh-frame latency p95 {b['fresh_frame_latency_ms']['p95']:.1f} ms;"

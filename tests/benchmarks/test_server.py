@@ -92,6 +92,9 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
     assert "overruns 2 (target 0: FAIL)" in text
     assert "floor p99 0.050 ms (target p99 ≤ 0.5 ms: FAIL)" in text             # p99 0.89 ms, floor allowed it
     assert "allocate p99" in text and "constrained solves 2" in text
+    assert "web load allocation (operator in attitude, states {'running': 6, 'hold': 2}): allocate p99 289 µs" in text
+    assert "(target ≤ 150 µs: FAIL), solve p50/p99 55/99 µs" in text    # solve_us 10 (seq + 1)
+    assert "the loop is idle in this phase" not in text
     assert "read 104/109" in text                                                # section p50/p99 in µs
     assert "configured camera latency 4 ms" in text
     assert "before -> after" not in text                                        # the before is the images run's
