@@ -282,6 +282,10 @@ def test_mode_switch_in_flight_is_not_undone_by_older_frames(console: Console, s
         page.get_by_role("radio", name="Manual").check()
         server.wait_state(lambda f: f["mode"] == "manual", what="mode manual")
         page.get_by_role("radio", name="Attitude").check()
+        t_end = time.monotonic() + 30.0
+        while not held:   # sent once the page has the Manual request's answer (mode requests go in order)
+            assert time.monotonic() < t_end, "the Attitude request was never sent"
+            page.wait_for_timeout(20)
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.0:   # frames of the manual mode keep arriving meanwhile
             assert page.get_by_role("radio", name="Attitude").is_checked()
@@ -449,10 +453,11 @@ def test_plots_update_and_running_screenshots(console: Console, server: Server, 
     server.wait_state(lambda f: f["state"] == "running", what="running")
     n0 = page.evaluate("__emns.samples")
     img0 = page.locator("#plot-currents canvas").screenshot()
-    time.sleep(1.5)
-    n1 = page.evaluate("__emns.samples")
+    r0 = page.evaluate("__emns.renders")
+    # 30 more samples (every telemetry frame is one) and redraws since: 0.5 s at 60 Hz; a loaded
+    # machine's page gets fewer frames a second, so the count, not a 1.5 s sleep, ends the wait
+    page.wait_for_function(f"__emns.samples > {n0 + 30} && __emns.renders > {r0 + 2}", timeout=60_000)
     img1 = page.locator("#plot-currents canvas").screenshot()
-    assert n1 > n0 + 30, (n0, n1)
     assert img0 != img1, "the currents plot did not change while driving"
     # uPlot holds the new data: the last x of the angle chart advanced
     console.screenshot("console_running_manual")
