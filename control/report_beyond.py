@@ -276,7 +276,7 @@ def estimate_bias_of(spec_name: str, overlays: list | None) -> dict[str, float]:
     """What the gain design says of a spec's loop: the closed-loop estimate's relative error over
     the references' band (``control.controllers.design.estimate_bias``: repetitive control drives
     the ESTIMATE to the reference, so this share of the reference stays on the true angle), the
-    pose latency (ms), the filter's measurement noise (deg) and its model."""
+    pose latency (ms), the filter's measurement noise (deg), its model and the learner's lag (ms)."""
     from control.controllers.design import estimate_bias, lifted
     from control.controllers.resolve import design_for
     from control.trials import spec_config
@@ -287,7 +287,7 @@ def estimate_bias_of(spec_name: str, overlays: list | None) -> dict[str, float]:
     return {"estimate_bias": estimate_bias(lifted(d.plant, d.loop, a.estimator_model), a.kp_nm_per_rad,
                                            a.kd_nms_per_rad),
             "latency_ms": 1e3 * d.plant.pose_latency_s, "noise_deg": math.degrees(d.loop.measurement_noise_rad),
-            "model": a.estimator_model}
+            "model": a.estimator_model, "lag_ms": d.repetitive.lag_ms}
 
 
 def fluoro_vs_stereo(run: ReportRun, m: dict) -> str:
@@ -298,9 +298,20 @@ def fluoro_vs_stereo(run: ReportRun, m: dict) -> str:
     if not (isinstance(stereo, (int, float)) and isinstance(fluoro, (int, float)) and stereo > 0):
         return "The 15 Hz stereo run is the comparison (target: within 1.5×); not available in this run."
     ratio = fluoro / stereo
-    if ratio <= 1.5:
-        return f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *holds* (target: within 1.5×)."
     f, s = estimate_bias_of(FLUORO_SPEC, run.overlays), estimate_bias_of("alpha_437mm_15hz", run.overlays)
+    # what each learner learns from: the prediction across the latency (lag 0) or the smoothed estimate
+    learns = (f"Both learners learn the error {f['lag_ms']:.0f} / {s['lag_ms']:.0f} ms before the tick on the "
+              f"filter's smoothed estimate, not on its prediction across {f['latency_ms']:.0f} / "
+              f"{s['latency_ms']:.0f} ms, which is {100 * f['estimate_bias']:.1f} / {100 * s['estimate_bias']:.1f} % "
+              "off the true angle over 0.1–0.75 Hz (the design's closed-loop estimate bias; docs/fluoroscopy.md)."
+              if f["lag_ms"] > 0.0 and s["lag_ms"] > 0.0 else "")
+    if ratio <= 1.5:
+        return (f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *holds* (target: within 1.5×). "
+                + learns).strip()
+    if learns:
+        return (f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *differs* (target: within 1.5×). "
+                f"The rate is the same and the noise is what the filter assumes ({f['noise_deg']:.3f}° per axis). "
+                + learns)
     return (f"That is {ratio:.2f}× the 15 Hz stereo run ({stereo:.3f}°): *differs* (target: within 1.5×). "
             "The rate is the same and the noise is not the cause (the fluoroscopy pose's measured noise, "
             f"{f['noise_deg']:.3f}° per axis, is what its filter assumes). The latency is: repetitive control "

@@ -76,9 +76,10 @@ def test_fluoroscopy_closed_loop_is_graded_against_the_stereo_run() -> None:
     run.trials["alpha_437mm_15hz"] = {"metrics": {"rmse_true_deg": {"alpha": 0.2}}}
     assert "1.50× the 15 Hz stereo run (0.200°): *holds*" in fluoro_vs_stereo(run, {"rmse_true_deg": {"alpha": 0.3}})
     text = fluoro_vs_stereo(run, {"rmse_true_deg": {"alpha": 0.64}})
-    assert "3.20×" in text and "*differs*" in text and "predicted across 60 ms (the cameras': 4 ms)" in text
-    bias = [float(x) for x in re.findall(r"estimate is ([0-9.]+) % off the true angle over 0.1–0.75 Hz against "
-                                         r"([0-9.]+) %", text)[0]]
+    # the designed lags (latency + one frame: 130 / 80 ms) and the prediction the learners avoid
+    assert "3.20×" in text and "*differs*" in text and "error 130 / 80 ms before the tick" in text
+    assert "prediction across 60 / 4 ms" in text
+    bias = [float(x) for x in re.findall(r"which is ([0-9.]+) / ([0-9.]+) % off the true angle", text)[0]]
     assert bias[0] > bias[1] > 0.0          # the longer prediction leaves the larger estimate bias
 
 
