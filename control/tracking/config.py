@@ -152,6 +152,8 @@ class TrackingConfig(StrictModel):
     max_reprojection_px: float = Field(2.5, gt=0.0)
     length_tolerance: float = Field(0.35, gt=0.0, lt=1.0)    # |measured length / magnet length − 1|
     magnet_length_m: float = Field(0.009, gt=0.0)
+    magnet_diameter_m: float = Field(0.0006, gt=0.0)
+    width_tolerance: float = Field(0.5, gt=0.0)              # blob width ≤ (1 + this) × the magnet's
     max_jump_m: float = Field(0.003, ge=0.0)                 # allowed jump = max_jump + speed · dt
     max_speed_m_s: float = Field(0.2, ge=0.0)
     max_jump_deg: float = Field(15.0, ge=0.0)

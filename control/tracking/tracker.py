@@ -3,9 +3,10 @@ background subtraction → magnet blob and principal axis per view → triangula
 and axis direction in the holder frame H, with validity checks.
 
 Every measurement carries its capture time and frame index; an invalid one says why (not found
-in a view, truncated, degenerate geometry, reprojection error or length mismatch, jump, frozen or
-stale image).  The axis sign points to the distal end: continuous with the last valid pose when
-that is recent, otherwise along ``distal_prior_h`` (the rest direction e_Hz).
+in a view, truncated, degenerate geometry, reprojection error, length mismatch, a blob wider than
+the magnet (merged with an artefact), jump, frozen or stale image).  The axis sign points to the
+distal end: continuous with the last valid pose when that is recent, otherwise along
+``distal_prior_h`` (the rest direction e_Hz).
 """
 
 from __future__ import annotations
@@ -169,6 +170,21 @@ class StereoTracker:
                 and bool(np.array_equal(prev[k], sample[k])) for k in range(2)]
         return same[0] or same[1]
 
+    def _merged_view(self, p_h: np.ndarray, blob_l: Blob, blob_r: Blob) -> str:
+        """Why a view's blob is wider than the magnet can look ("" if neither is): its diameter
+        seen at the triangulated depth, × (1 + ``width_tolerance``).  A wider blob is the magnet
+        merged with an artefact touching it (a bubble, a smudge): its principal axis is tilted
+        (a bubble on the magnet's side turned a 4.8° tip into 1.9°, with a 1.6 px reprojection
+        error and its length within tolerance), so the pose is not trusted."""
+        for name, cam, blob in (("left", self.cameras.left, blob_l), ("right", self.cameras.right, blob_r)):
+            depth_m = float(cam.to_camera(p_h)[0, 2])
+            magnet_px = self.cfg.magnet_diameter_m * cam.focal_px / max(depth_m, 1e-6)
+            width_px = 2.0 * blob.half_width_px
+            if width_px > (1.0 + self.cfg.width_tolerance) * magnet_px:
+                return (f"{name} blob {width_px:.1f} px wide, the magnet {magnet_px:.1f} px there "
+                        "(merged with an artefact)")
+        return ""
+
     def track(self, frame: StereoFrame) -> TipMeasurement:
         """Measure the tip in one stereo frame (H frame)."""
         t0 = time.perf_counter()
@@ -217,6 +233,9 @@ class StereoTracker:
         if abs(rel) > self.cfg.length_tolerance:
             return self._invalid(frame, f"magnet length {est.length_m * 1e3:.1f} mm inconsistent", t0,
                                  p, n, est.reprojection_px, est.length_m)
+        wide = self._merged_view(p, blob_l, blob_r)
+        if wide:
+            return self._invalid(frame, wide, t0, p, n, est.reprojection_px, est.length_m)
         if ref is not None:
             dt = t_cap - ref[2]
             jump_m = float(np.linalg.norm(p - ref[0]))

@@ -1,8 +1,8 @@
 """The live console's attitude step on the default configuration (issue: defaults that work).
 
 One ``emns serve`` on ``config/default.yaml`` as shipped (vessel preset, 100 Hz loop, designed
-gains with integral action; ``POSE_SOURCE``: the twin pose for now, see docs/architecture.md §5)
-under the harness's loaded-machine timing overlay.  The operator claims,
+gains with integral action, image pose source: the twin's cameras rendered and tracked in the
+camera worker process) under the harness's loaded-machine timing overlay.  The operator claims,
 chooses attitude mode, holds the deadman and steps α from 0 to 5°.  Graded on the twin's TRUE
 tip angle (not the estimate) in every frame the server recorded (its live MCAP: the telemetry
 socket may deliver a handful of frames per second on a loaded machine) and on the loop's own
@@ -17,7 +17,9 @@ ack before sending the next command (fixed: ``tests.harness.Driver`` keeps its c
 console does), and on a loaded 2-core machine the server process, below the real-time loop and
 camera worker, can go without the CPU for longer than the 250 ms deadman.  This module's server
 therefore runs with ``DEADMAN_MS``; the deadman itself is tested at 250 ms in
-``tests/server/test_live.py`` and ``tests/reliability/test_faults.py``.
+``tests/server/test_live.py`` and ``tests/reliability/test_faults.py``.  Another run missed by
+0.7° on a wrong pose from the tracker (a blob merged with a bubble, now refused:
+``tests/control/tracking/test_tracker.py``).
 """
 
 from __future__ import annotations
@@ -32,14 +34,17 @@ STEP_DEG = 5.0
 SETTLE_S = 3.0
 HOLD_S = 1.0
 TOL_DEG = 0.5
-DEADMAN_MS = 2000.0      # this module's deadman (see the module docstring); the default is 250 ms
-POSE_SOURCE = "twin_pose"   # None: the config's (images); see docs/architecture.md §5 for why not yet
+DEADMAN_MS = 5000.0      # this module's deadman (see the module docstring); the default is 250 ms
+CLAIM_TIMEOUT_S = 60.0   # and claim timeout (the harness's 5 s once lapsed here on a loaded machine)
+POSE_SOURCE: str | None = None   # the config's: images (rendered and tracked in the camera worker)
 
 
 @pytest.fixture(scope="module")
 def images_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """``emns serve`` on the default configuration with ``POSE_SOURCE``, the deadman at ``DEADMAN_MS``."""
-    s = Server(tmp_path_factory.mktemp("step"), {"safety": {"deadman_ms": DEADMAN_MS}}, pose_source=POSE_SOURCE)
+    """``emns serve`` on the default configuration with ``POSE_SOURCE``, the deadman at ``DEADMAN_MS``
+    and the claim timeout at ``CLAIM_TIMEOUT_S`` (neither is under test here)."""
+    s = Server(tmp_path_factory.mktemp("step"), {"safety": {"deadman_ms": DEADMAN_MS}}, pose_source=POSE_SOURCE,
+               claim_timeout_s=CLAIM_TIMEOUT_S)
     try:
         yield s
     finally:

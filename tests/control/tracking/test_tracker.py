@@ -238,3 +238,32 @@ def test_area_of_interest_tracking_equals_full_frame_and_reacquires(config: Conf
     assert trackers[0].next_windows() is None                 # full frame to re-acquire
     found = trackers[0].track(cams[0].grab(0.07))            # (late enough for the jump gate)
     assert found.valid and np.linalg.norm(found.p_h_m - pose["p"]) < 1e-4
+
+
+# The live image step's wrong pose (docs/architecture.md §5): the default configuration's camera seed
+# (twin seed 0), frame 627, the tip held at α = 4.82°: a bubble drawn against the magnet's side in the
+# left view merges with its blob, whose axis tilts; the pose came out α = 1.86° with a 1.58 px
+# reprojection error and its length within tolerance (accepted), and the filter followed it.
+LIVE_CAMERA_SEED = 3685993406
+MERGED_K = 627
+MERGED_POSE_H = (np.array([0.0010088, -0.0000128, -0.0000425]), unit([0.0840683, -0.00106700, 0.9964594]))
+
+
+def test_a_blob_merged_with_a_bubble_is_not_taken_for_the_magnet(config: Config, calib: StereoCalibration) -> None:
+    from control.twin.cameras import resolve_render
+
+    cams = TwinStereoCamera(config.cameras, resolve_render(config.cameras.render, in_water=True),
+                            lambda t: MERGED_POSE_H, FaultKnobs(), LIVE_CAMERA_SEED, 100.0, 0.004, -0.004)
+    cams.connect()
+    tr = StereoTracker(calib, config.tracking)
+    tr.set_background(*cams.background())
+    p, n = MERGED_POSE_H
+    out = {}
+    for k in range(MERGED_K - 6, MERGED_K + 3):      # tracked frame by frame on the areas of interest
+        out[k] = tr.track(cams.capture(k, p, n))
+        cams.set_windows(tr.next_windows())
+    m = out.pop(MERGED_K)
+    assert not m.valid and "merged with an artefact" in m.reason, (m.reason, rotation_angle_deg(m.n_h, n))
+    for k, good in out.items():                       # the frames around it: valid and accurate
+        assert good.valid, (k, good.reason)
+        assert rotation_angle_deg(good.n_h, n) < 0.5, k
