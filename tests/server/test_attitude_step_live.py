@@ -34,7 +34,7 @@ STEP_DEG = 5.0
 SETTLE_S = 3.0
 HOLD_S = 1.0
 TOL_DEG = 0.5
-DEADMAN_MS = 5000.0      # this module's deadman (see the module docstring); the default is 250 ms
+DEADMAN_MS = 2000.0      # this module's deadman, the most the config allows (see the module docstring)
 CLAIM_TIMEOUT_S = 60.0   # and claim timeout (the harness's 5 s once lapsed here on a loaded machine)
 POSE_SOURCE: str | None = None   # the config's: images (rendered and tracked in the camera worker)
 
