@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from fastapi import HTTPException
 
-from control.controllers.design import AttitudeDesign, Plant, design_controller
+from control.controllers.design import ESTIMATOR_MODELS, AttitudeDesign, Loop, Plant, design_controller, lifted
 from control.controllers.resolve import loop_of, plant_name
 from control.sysid.multisine import SysidConfig
 from control.sysid.results import fit_problems
@@ -75,6 +75,21 @@ def design_problems(params: dict[str, Any], a: AttitudeDesign, pose_rate_hz: flo
     return problems
 
 
+# A request's design is refused beyond this many lifted-loop states: the design's CPU grows with
+# their cube (x the ticks per hyperperiod), so a plant that needs more would hold the server for
+# minutes (a 0.25 s delay at a 7.5 Hz pose: 80 states, ~100 s of CPU).  The paper's plants, the
+# 15 Hz stereo and both fluoroscopy rates need at most 29 (docs/architecture.md §7.3).
+MAX_REQUEST_STATES = 40
+
+
+def check_design_size(plant: Plant, loop: Loop) -> None:
+    """ValueError naming the sizes when the plant's lifted loop is beyond what a request may cost."""
+    n = max(lifted(plant, loop, m).n for m in ESTIMATOR_MODELS)
+    if n > MAX_REQUEST_STATES:
+        raise ValueError(f"the lifted loop needs {n} states (at most {MAX_REQUEST_STATES} per request): delay "
+                         f"{plant.delay_s:g} s at a {loop.pose_rate_hz:g} Hz pose is outside what is designed here")
+
+
 def design_proposal(cfg: Config, params: dict[str, Any], pose_latency_s: float, pose_rate_hz: float | None
                     ) -> dict[str, Any]:
     """The rule's gains for an identified plant (``params``: K, f0, D, T_d with ``*_se``), their
@@ -83,6 +98,7 @@ def design_proposal(cfg: Config, params: dict[str, Any], pose_latency_s: float, 
     plant = Plant(float(params["K_rad_per_nm"]), float(params["f0_hz"]), float(params["damping"]),
                   float(params["delay_s"]), float(pose_latency_s))
     loop = loop_of(cfg, pose_rate_hz)
+    check_design_size(plant, loop)
     dc = cfg.controllers.design
     ic = cfg.controllers.integral
     d = design_controller(plant, loop, dc.phase_margin_deg, dc.gain_margin_db,

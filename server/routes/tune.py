@@ -34,7 +34,10 @@ class TuneRequest(StrictModel):
 
     The ranges bound what a guidewire tip on an eMNS can be (the paper's wires: K ~ 1e4–1e6 rad/(N m),
     f0 ~ 3–15 Hz, D ~ 0.03–0.5), with decades of room on each side; outside them the request is
-    refused (422), not designed for."""
+    refused (422), not designed for.  Delays: the paper identifies T_d = 15–48 ms and fluoroscopy
+    adds ~60 ms; up to 0.25 s each is accepted.  The lifted loop carries one state per delay
+    sample, and a design's CPU grows with their cube (0.02 s: ~0.3 s of CPU here, 0.42 s: ~7 s),
+    so longer ones are refused rather than tying up the server for a plant no wire has."""
 
     K_rad_per_nm: float = Field(ge=1.0, le=1e10)
     K_rad_per_nm_se: float = Field(ge=0.0)
@@ -42,10 +45,10 @@ class TuneRequest(StrictModel):
     f0_hz_se: float = Field(ge=0.0)
     damping: float = Field(ge=1e-4, le=20.0)
     damping_se: float = Field(ge=0.0)
-    delay_s: float = Field(ge=0.0, le=1.0)
+    delay_s: float = Field(ge=0.0, le=0.25)
     delay_s_se: float = Field(ge=0.0)
     sigma_ratio_median: float | None = Field(None, ge=0.0)
-    pose_latency_s: float = Field(0.0, ge=0.0, le=1.0)
+    pose_latency_s: float = Field(0.0, ge=0.0, le=0.25)
     pose_rate_hz: float | None = Field(None, ge=1.0, le=1000.0)
 
 

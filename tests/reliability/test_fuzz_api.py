@@ -118,7 +118,9 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
         oper.ensure_claim()
         before = snapshot(s, settle_periods=1)
         headers = oper.headers() if caller == "operator" else None
-        resp = case.call(base_url=s.url, headers=headers, timeout=20)
+        # answered at all is what is under test, not how fast: a plant design is seconds of CPU, and
+        # on a loaded 2-core machine it took more than 20 s (a CI failure)
+        resp = case.call(base_url=s.url, headers=headers, timeout=120)
         code = resp.status_code
         stats[f"{code}"] += 1
         assert code < 500, f"{method} {path} ({caller}, {mode}) → {code}: {resp.text[:300]}\n{case.as_curl_command()}"

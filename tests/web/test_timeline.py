@@ -5,6 +5,8 @@ server's own timeline (``GET /api/events``)."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from tests.harness import ROOT
@@ -31,7 +33,14 @@ def test_events_appear_on_the_strip_and_a_click_shows_details(console: Console, 
     for ev in (claim, mode, estop):
         page.wait_for_selector(f'#tl-strip .tl-ev[data-id="{ev["id"]}"]', state="attached", timeout=30_000)
     assert page.locator('#tl-detail').is_hidden()
-    page.locator(f'#tl-strip .tl-ev[data-id="{estop["id"]}"]').click()
+    # the strip holds still under the pointer (else a marker slides ~30 px/s in a 1 min window and
+    # a click at its position a moment ago misses it: seen on a loaded machine)
+    marker = page.locator(f'#tl-strip .tl-ev[data-id="{estop["id"]}"]')
+    page.locator("#tl-strip").hover(position={"x": 2, "y": 2})
+    held = marker.evaluate("(m) => m.style.left")
+    page.wait_for_function("(t0) => Date.now() - t0 > 2500", arg=page.evaluate("Date.now()"))
+    assert marker.evaluate("(m) => m.style.left") == held
+    marker.click()
     detail = page.locator("#tl-detail")
     detail.wait_for(state="visible")
     text = detail.inner_text()
@@ -51,3 +60,6 @@ def test_events_appear_on_the_strip_and_a_click_shows_details(console: Console, 
     assert "loop" in detail.inner_text()
     page.locator("#tl-detail [data-close]").click()
     detail.wait_for(state="hidden")
+    # the pointer left the strip: it scrolls with time again
+    page.wait_for_function(f"document.querySelector('#tl-strip .tl-ev[data-id=\"{estop['id']}\"]').style.left"
+                           f" !== {json.dumps(held)}")

@@ -48,6 +48,8 @@ export class Timeline {
     this.marks = new Map();        // event id → marker element
     this.bars = new Map();         // constraint_start id → bar element
     this.selected = null;
+    this.heldNow = null;           // the strip's clock while the pointer is over it (markers hold still)
+    this.drawnNow = null;          // the clock of the last render
     this.offsetS = 0;              // server clock − this page's clock (from the telemetry's server_t)
     this.ws = null;
     this.backoffMs = 250;
@@ -66,6 +68,9 @@ export class Timeline {
   async start() {
     this.windowSel?.addEventListener("change", () => this.render());
     this.detail.querySelector("[data-close]")?.addEventListener("click", () => this.select(null));
+    // a marker does not slide away under the pointer: the strip stops scrolling while it is hovered
+    this.strip.addEventListener("pointerenter", () => { this.heldNow = this.drawnNow ?? this.now(); });
+    this.strip.addEventListener("pointerleave", () => { this.heldNow = null; this.render(); });
     await this.backfill();
     this.connect();
     this.render();
@@ -118,7 +123,8 @@ export class Timeline {
   pos(t, now, w) { return Math.max(0, Math.min(100, 100 * (1 - (now - t) / w))); }
 
   render() {
-    const now = this.now();
+    const now = this.heldNow ?? this.now();
+    this.drawnNow = now;           // the clock the markers stand at (held from here on hover)
     const w = this.windowS;
     const t0 = now - w;
     const keep = new Set();
