@@ -52,6 +52,12 @@ class AxisPlant:
         u_del = self.buf.popleft()
         self.x = self.ad @ self.x + self.bd[:, 0] * u_del
 
+    def frf(self, f_hz: np.ndarray) -> np.ndarray:
+        """G(e^{jωT}) = C (zI − A)⁻¹ B z^{−nd} at ``f_hz`` (rad/(N m)), from the state space itself."""
+        z = np.exp(2j * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float)) * self.dt_s)
+        return np.array([(self.cd @ np.linalg.solve(zk * np.eye(2) - self.ad, self.bd))[0, 0] * zk ** (-self.nd)
+                         for zk in z])
+
     def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
         """(num, den) in z⁻¹-free descending powers of z, delay included."""
         num, den = signal.ss2tf(self.ad, self.bd, self.cd, np.zeros((1, 1)))

@@ -59,15 +59,6 @@ def test_estimators_find_both_periods_of_a_two_period_signal() -> None:
     assert resp.locked and resp.period_s == pytest.approx(4.2, rel=5e-3)
 
 
-def _plant_frf(f_hz: np.ndarray, plant: AxisPlant) -> np.ndarray:
-    """G(e^{jωT}) = C (zI − A)⁻¹ B z^{−nd} of the discretised plant."""
-    out = []
-    for f in np.atleast_1d(f_hz):
-        z = np.exp(2j * np.pi * f * DT)
-        out.append((plant.cd @ np.linalg.solve(z * np.eye(2) - plant.ad, plant.bd))[0, 0] * z ** (-plant.nd))
-    return np.array(out)
-
-
 def _simulate(cardiac: bool, resp: RhythmLearning | None, duration_s: float) -> tuple[np.ndarray, np.ndarray, object]:
     """α of the plant with output disturbance d (the vessel turning), measured y + d; the
     learners' estimators see d as the pivot's motion.  Returns (t, error rad, controller)."""
@@ -118,7 +109,7 @@ def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None
     plant = AxisPlant(K_RAD_PER_NM, F0_HZ, DAMPING, DT, DT)
     for key, line in got.items():
         f = np.array([_freq(key)])
-        g = _plant_frf(f, plant)
+        g = plant.frf(f)
         s, t_frf = 1.0 / (1.0 + KP * g), g / (1.0 + KP * g)
         model = s
         if case != "feedback":
@@ -138,7 +129,7 @@ def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None
         assert 20 * math.log10(abs(line) / want) == pytest.approx(0.0, abs=tol), (key, abs(line), want)
     if case != "feedback":   # and the learners do reject: ≥ 10 dB below feedback alone at every line they learn
         learned = [k for k in got if k[0] == "c" or case == "both"]
-        fb = {k: abs(1.0 / (1.0 + KP * _plant_frf(np.array([_freq(k)]), plant)[0])) * abs(d0[k]) for k in learned}
+        fb = {k: abs(1.0 / (1.0 + KP * plant.frf(_freq(k))[0])) * abs(d0[k]) for k in learned}
         assert all(abs(got[k]) < fb[k] / math.sqrt(10.0) for k in learned), {k: (abs(got[k]), fb[k]) for k in learned}
 
 

@@ -138,15 +138,6 @@ LAG_KP = 0.5 / 4.03e4                                          # P feedback, loo
 LAG_T, LAG_HARM = 0.8, ((1, 2.0), (2, 1.0), (3, 0.5))          # reference period (s), (k, amplitude deg)
 
 
-def _plant_frf(f_hz: np.ndarray, plant: AxisPlant) -> np.ndarray:
-    """G(e^{jωT}) = C (zI − A)⁻¹ B z^{−nd} of the discretised plant (its own state space)."""
-    out = []
-    for f in np.atleast_1d(f_hz):
-        z = np.exp(2j * np.pi * f * DT)
-        out.append((plant.cd @ np.linalg.solve(z * np.eye(2) - plant.ad, plant.bd))[0, 0] * z ** (-plant.nd))
-    return np.array(out)
-
-
 def _run_lagged(lag_s: float, gain: float, lead_s: float, window: int, cycles: int) -> tuple[np.ndarray, object]:
     """α on the vessel plant, P feedback on the angle now; the learner sees the angle ``lag_s``
     ago (an exact smoother).  Returns the complex error line per cycle and harmonic (cycles, 3)."""
@@ -179,7 +170,7 @@ def test_lagged_learner_matches_the_closed_form_per_harmonic() -> None:
     plant = AxisPlant(LAG_K, LAG_F0, LAG_D, LAG_TD, DT)
     lag, gain, lead, window = 0.13, 1.0, 0.04, 5
     f = np.array([h / LAG_T for h, _ in LAG_HARM])
-    g = _plant_frf(f, plant)
+    g = plant.frf(f)
     t_frf, s_frf = g / (1 + LAG_KP * g), 1 / (1 + LAG_KP * g)
     q = np.sin(np.pi * f * window * DT) / (window * np.sin(np.pi * f * DT))
     one = 1.0 - gain * LAG_KP * t_frf * np.exp(2j * np.pi * f * round(lead / DT) * DT)
