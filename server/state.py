@@ -199,6 +199,14 @@ class ServerState:
         self.event("loop_restarted", f"{why}; pid {self.loop.pid}")
         if self.claims.current is not None:
             await self.submit({"type": "claim", "owner": "operator"}, "server")
+        await self._first_frame(self.cfg.server.loop_call_timeout_s)
+
+    async def _first_frame(self, timeout_s: float) -> None:
+        """Wait (≤ ``timeout_s``) until the new loop's first frame is in the hub, so that whoever
+        restarted it reads the new loop's state, never the dead one's (``TelemetryHub.latest``)."""
+        t_end = time.monotonic() + timeout_s
+        while self.hub.latest is None and time.monotonic() < t_end:
+            await asyncio.sleep(0.01)
 
     async def watch(self) -> None:
         """Claim timeout and loop-death watcher (every 0.2 s; runs for the app's lifetime)."""

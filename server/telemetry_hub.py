@@ -38,6 +38,8 @@ class Latest:
     wall_t: float
     data: bytes
     frame: dict
+    ring: Any = None
+    """The ring this frame was read from: a frame of a loop that has been replaced is never served."""
 
 
 @dataclass(eq=False)
@@ -97,10 +99,13 @@ class TelemetryHub:
 
     @property
     def latest(self) -> Latest | None:
-        return self._latest
+        """The newest frame of the current loop's ring (None until that loop has published one: after
+        a restart the dead loop's last frame is not the state of the system any more)."""
+        lt = self._latest
+        return lt if lt is not None and lt.ring is self._ring_getter() else None
 
     def latest_frame(self) -> dict | None:
-        lt = self._latest
+        lt = self.latest
         return None if lt is None else lt.frame
 
     def reset_ring(self) -> None:
@@ -140,7 +145,7 @@ class TelemetryHub:
                     frame = json.loads(data)
                 except ValueError:
                     frame = {"error": "undecodable telemetry frame"}
-                self._latest = Latest(idx, wall, data, frame)
+                self._latest = Latest(idx, wall, data, frame, ring)
                 for fn in self._frame_listeners:
                     try:
                         fn(frame)
@@ -180,13 +185,13 @@ class TelemetryHub:
         while True:
             await c.wake.wait()
             c.wake.clear()
-            lt = self._latest
+            lt = self.latest
             if c.credit <= 0 or lt is None or lt.index == c.last_index:
                 continue
             wait = c.last_send_mono + min_dt - time.monotonic()
             if wait > 0:
                 await asyncio.sleep(wait)
-                lt = self._latest or lt
+                lt = self.latest or lt
                 if c.credit <= 0:
                     continue
             c.credit -= 1

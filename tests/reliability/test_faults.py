@@ -268,6 +268,9 @@ def test_loop_process_killed(server: Server) -> None:
             h2 = s.health()
             assert h2["status"] == "ok" and h2["loop"]["alive"] and h2["loop"]["starts"] == starts + 1
             assert h2["loop"]["pid"] != pid
+            # the state served once reset has answered is the new loop's, never the dead one's last
+            # frame (which said manual)
+            assert s.state()["mode"] == "idle"
             f = s.wait_state(lambda f: f["owner"] == "operator", timeout_s=10.0, what="the claim handed over")
         assert f["mode"] == "idle" and max_abs(f["currents"]["cmd"]) == 0
         record_figure("fault_loop_killed", currents_before_a=round(ses.i_before, 2),
