@@ -21,6 +21,9 @@ thread.  Exchanges:
   the loop thread after a period's frame, like any queued operation); the server keeps the
   newest with its arrival time, so ``/api/health`` never waits on a busy loop and says how old
   its figures are (``LoopProcess.latest_stats``).
+- **Fault injection** (``server.allow_fault_injection``): the ``fault_knobs`` operation sets the
+  twin's knobs and :data:`REPLY_DELAY_KNOB`, which holds every reply back by a fixed latency
+  (a slow round trip, docs/architecture.md §7.3; ``tests/server/test_operator_flow.py``).
 
 The loop process asks for real-time scheduling (``server.loop_priority``: SCHED_FIFO, else
 nice −10) before it starts any thread, so all its threads (loop, command pipe, replies) run
@@ -67,6 +70,24 @@ STATS_REQ_ID = -1
 """Request id of the loop's unsolicited stats messages on the reply pipe (requests count from 1)."""
 STATS_PERIOD_S = 0.5
 """How often the loop pushes its stats (s): 2 Hz."""
+
+REPLY_DELAY_KNOB = "reply_delay_ms"
+"""Fault knob of the loop process itself (``POST /api/debug/fault_knobs``, with the twin's):
+every reply to the server leaves the loop this long (ms, 0..5000) after it was made, the
+command already applied -- a slow round trip as on a starved server, without slowing the loop.
+``clear`` sets it back to 0."""
+REPLY_DELAY_MAX_MS = 5000.0
+
+
+def reply_delay_error(delay_ms: object) -> str | None:
+    """Why ``delay_ms`` is not a value of :data:`REPLY_DELAY_KNOB` (None if it is, or is absent)."""
+    if delay_ms is None:
+        return None
+    if (isinstance(delay_ms, bool) or not isinstance(delay_ms, int | float) or not math.isfinite(delay_ms)
+            or not 0.0 <= delay_ms <= REPLY_DELAY_MAX_MS):
+        return f"fault knob {REPLY_DELAY_KNOB} must be a number of ms in 0..{REPLY_DELAY_MAX_MS:.0f}, not {delay_ms!r}"
+    return None
+
 
 class LoopDiedError(RuntimeError):
     """The loop process is not running (died or not started)."""
@@ -140,13 +161,21 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
     from control.telemetry import encode_frame
     from control.trials import TrialDriver, TrialSpec
 
-    replies: queue.SimpleQueue = queue.SimpleQueue()
+    replies: queue.SimpleQueue = queue.SimpleQueue()      # (monotonic time queued, (req_id, result)) or None
+    reply_delay_s = [0.0]                                 # the REPLY_DELAY_KNOB fault knob
+
+    def reply(item: tuple[int, dict] | None) -> None:
+        replies.put(None if item is None else (time.monotonic(), item))
 
     def reply_sender() -> None:
         while True:
-            item = replies.get()
-            if item is None:
+            got = replies.get()
+            if got is None:
                 return
+            t_queued, item = got
+            wait_s = t_queued + reply_delay_s[0] - time.monotonic()
+            if wait_s > 0.0:
+                time.sleep(wait_s)      # each reply that long after it was made: a latency, not a rate limit
             try:
                 rep_conn.send(item)
             except (OSError, EOFError, BrokenPipeError):
@@ -159,7 +188,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         cfg = config_from_dict(cfg_dict)
         rt = build_runtime(cfg, seed=seed, realtime=True)
     except Exception as exc:
-        replies.put((0, {"ok": False, "error": f"runtime start failed: {exc}",
+        reply((0, {"ok": False, "error": f"runtime start failed: {exc}",
                          "traceback": traceback.format_exc()}))
         time.sleep(0.5)
         raise
@@ -189,12 +218,22 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         if op == "fault_knobs":
             if not allow_fault_injection:
                 return {"ok": False, "error": "fault injection is disabled (server.allow_fault_injection)"}
+            twin_set = dict(payload.get("set", {}))
+            delay_ms = twin_set.pop(REPLY_DELAY_KNOB, None)
+            err = reply_delay_error(delay_ms)
+            if err is not None:
+                return {"ok": False, "error": err}
             knobs = fault_knobs_of(rt)
-            if knobs is None:
+            if knobs is None and (twin_set or delay_ms is None):
                 return {"ok": False, "error": "this backend has no fault knobs"}
+            if knobs is not None:
+                if payload.get("clear"):
+                    knobs.clear()
+                knobs.set(**twin_set)           # ValueError (nothing set) for an unknown knob
             if payload.get("clear"):
-                knobs.clear()
-            knobs.set(**payload.get("set", {}))
+                reply_delay_s[0] = 0.0
+            if delay_ms is not None:
+                reply_delay_s[0] = float(delay_ms) * 1e-3
             return {"ok": True, "error": None}
         return {"ok": False, "error": f"unknown loop operation {op!r}"}
 
@@ -204,7 +243,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
         now = time.monotonic()
         if now >= next_stats[0]:
             next_stats[0] = now + STATS_PERIOD_S
-            replies.put((STATS_REQ_ID, {**_finite(runner.stats()), "scheduling": scheduling}))
+            reply((STATS_REQ_ID, {**_finite(runner.stats()), "scheduling": scheduling}))
 
     def on_frame(frame: TelemetryFrame) -> None:
         d = rt.trial
@@ -225,7 +264,7 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                 res = loop_op(op, payload)
             except Exception as exc:
                 res = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-            replies.put((req_id, res))
+            reply((req_id, res))
 
     def pipe_reader() -> None:
         while not stop.is_set():
@@ -239,12 +278,12 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                     res = rt.submit(payload["command"], source=payload["source"])
                 except Exception as exc:
                     res = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "seq": None}
-                replies.put((req_id, res))
+                reply((req_id, res))
             elif op == "ping":
-                replies.put((req_id, {"ok": True, "error": None, "pid": os.getpid()}))
+                reply((req_id, {"ok": True, "error": None, "pid": os.getpid()}))
             elif op == "identify_result":
                 d = ident_box[0]
-                replies.put((req_id, {"ok": False, "error": "no identification has run in this loop"} if d is None
+                reply((req_id, {"ok": False, "error": "no identification has run in this loop"} if d is None
                              else {"ok": True, "error": None, **d.snapshot()}))
             elif op in ("gains", "revert_gains"):
                 # a confirmed proposal only (server/tune_jobs.py); queued, applied between two periods
@@ -253,16 +292,16 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                     res = rt.submit(cmd, source="server")
                 except Exception as exc:
                     res = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "seq": None}
-                replies.put((req_id, res))
+                reply((req_id, res))
             elif op == "gains_state":
                 bank = rt.controllers
                 prev = bank.previous_gains
-                replies.put((req_id, {"ok": True, "error": None, "in_effect": bank.gains.as_dict(),
+                reply((req_id, {"ok": True, "error": None, "in_effect": bank.gains.as_dict(),
                                       "previous": None if prev is None else prev.as_dict()}))
             elif op == "trial_result":
                 # here, not in the loop thread: packing thousands of rows is Python work that yields
                 # the GIL to the loop (1 ms switch interval); one big pickle of dicts would not
-                replies.put((req_id, trial_result(driver_box[0])))
+                reply((req_id, trial_result(driver_box[0])))
             elif op == "fluoro_frame":
                 # here, not in the loop thread: the newest exposure's two ROI images, copied as bytes
                 # (the server encodes them; server/routes/fluoro.py)
@@ -270,23 +309,23 @@ def _loop_main(cfg_dict: dict, ring_name: str, req_conn: Any, rep_conn: Any, see
                     res = display_frame(rt.backend.pose, int((payload or {}).get("after", 0)))
                 except Exception as exc:
                     res = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-                replies.put((req_id, res))
+                reply((req_id, res))
             elif op == "stop":
-                replies.put((req_id, {"ok": True, "error": None}))
+                reply((req_id, {"ok": True, "error": None}))
                 stop.set()
             else:
                 pending.put((req_id, op, payload))
 
     runner = RealTimeRunner(rt, on_frame=on_frame)
     threading.Thread(target=pipe_reader, name="loop-commands", daemon=True).start()
-    replies.put((0, {"ok": True, "error": None, "pid": os.getpid()}))     # ready
+    reply((0, {"ok": True, "error": None, "pid": os.getpid()}))     # ready
     try:
         runner.run(stop)
     finally:
         try:
             rt.close()
         finally:
-            replies.put(None)
+            reply(None)
             ring.close()
 
 

@@ -12,6 +12,8 @@ import contextlib
 import json
 import logging
 import time
+from collections.abc import Coroutine
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -145,7 +147,11 @@ class ServerState:
     # -- loop calls --
     async def call(self, op: str, payload: Any = None, timeout_s: float | None = None) -> dict:
         """One loop operation (504 when it does not answer in time, 409 when the loop is dead)."""
-        fut = self.loop.call(op, payload)
+        return await self._reply(op, self.loop.call(op, payload), timeout_s)
+
+    async def _reply(self, op: str, fut: Future, timeout_s: float | None = None) -> dict:
+        """The loop's reply to a call already sent (504 / 409 as :meth:`call`); the timeout runs
+        from the first await."""
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s or self.cfg.server.loop_call_timeout_s)
         except TimeoutError:
@@ -153,10 +159,22 @@ class ServerState:
         except LoopDiedError as exc:
             raise HTTPException(409, f"{exc}; POST /api/reset restarts it") from None
 
+    def submit_nowait(self, command: dict, source: str) -> Coroutine[Any, Any, dict]:
+        """Send ``command`` to the loop now and return the awaitable of its ack (the same ack and
+        errors as :meth:`submit`).  Commands sent this way reach the loop in call order (one
+        FIFO pipe, one reader thread there), however many are in flight, so a caller can pipeline
+        (``server/ws/operator.py``)."""
+        fut = self.loop.call("submit", {"command": command, "source": source})
+
+        async def ack() -> dict:
+            res = await self._reply("submit", fut)
+            self.record_command(source, command, res)
+            return res
+
+        return ack()
+
     async def submit(self, command: dict, source: str) -> dict:
-        ack = await self.call("submit", {"command": command, "source": source})
-        self.record_command(source, command, ack)
-        return ack
+        return await self.submit_nowait(command, source)
 
     async def submit_or_409(self, command: dict, source: str) -> Ack:
         ack = await self.submit(command, source)
