@@ -19,18 +19,24 @@ from tests.harness import Server
 
 SLOW_HOLD_S = 0.5             # the slow viewer keeps each frame this long before acking
 OPERATOR_HZ = 50.0
+STEER_HZ = 0.5                # the steering operator's torque direction turns at this rate
 
 
 @dataclass(frozen=True)
 class LoadSpec:
     """What runs during a phase: ``viewers`` acking telemetry clients (plus one slow one), an
-    operator in attitude mode at OPERATOR_HZ with the deadman held, REST polling at ``rest_hz``;
-    a viser client always."""
+    operator at OPERATOR_HZ with the deadman held, REST polling at ``rest_hz``; a viser client
+    always.  The operator holds the attitude setpoint (``steer_norm`` 0) or steers in manual
+    torque mode: ``torque_norm`` of magnitude ``steer_norm`` (of ``controllers.manual.
+    max_torque_nm``) turning at STEER_HZ, so that part of each turn lies beyond what the
+    pseudoinverse realises within the current limit at the pose (the constrained allocation
+    active) and part within it."""
 
     viewers: int
     slow_viewer: bool
     operator: bool
     rest_hz: float
+    steer_norm: float = 0.0
 
 
 async def telemetry_client(url: str, stop: asyncio.Event, lat_ms: list[float], slow: bool) -> None:
@@ -55,9 +61,10 @@ async def telemetry_client(url: str, stop: asyncio.Event, lat_ms: list[float], s
 
 
 async def operator_client(url: str, token: str, stop: asyncio.Event, rtt_ms: list[float],
-                          refused: list[str]) -> None:
-    """Attitude mode, then ``command`` messages at OPERATOR_HZ with enable held; records the ack
-    round trip (ms) of every command."""
+                          refused: list[str], steer_norm: float = 0.0) -> None:
+    """Attitude mode (``steer_norm`` 0) or manual torque mode steering (see ``LoadSpec``), then
+    ``command`` messages at OPERATOR_HZ with enable held; records the ack round trip (ms) of
+    every command."""
     from websockets.asyncio.client import connect
 
     sent: dict[int, float] = {}
@@ -65,7 +72,7 @@ async def operator_client(url: str, token: str, stop: asyncio.Event, rtt_ms: lis
         hello = json.loads(await ws.recv())
         if hello.get("type") != "hello":
             raise RuntimeError(f"operator websocket refused: {hello}")
-        await ws.send(json.dumps({"type": "mode", "mode": "attitude", "seq": 0}))
+        await ws.send(json.dumps({"type": "mode", "mode": "manual" if steer_norm else "attitude", "seq": 0}))
 
         async def receiver() -> None:
             async for raw in ws:
@@ -81,12 +88,14 @@ async def operator_client(url: str, token: str, stop: asyncio.Event, rtt_ms: lis
 
         rx = asyncio.create_task(receiver())
         seq, dt = 0, 1.0 / OPERATOR_HZ
-        t_next = time.perf_counter()
+        t_next = t_start = time.perf_counter()
         try:
             while not stop.is_set():
                 seq += 1
-                sent[seq] = time.perf_counter()
-                await ws.send(json.dumps({"type": "command", "seq": seq, "enable": True, "torque_norm": [0.0, 0.0]}))
+                sent[seq] = now = time.perf_counter()
+                phi = 2.0 * np.pi * STEER_HZ * (now - t_start)
+                torque = [round(steer_norm * np.cos(phi), 6), round(steer_norm * np.sin(phi), 6)]
+                await ws.send(json.dumps({"type": "command", "seq": seq, "enable": True, "torque_norm": torque}))
                 t_next += dt
                 await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
             await ws.send(json.dumps({"type": "command", "seq": seq + 1, "enable": False}))
@@ -152,7 +161,7 @@ async def load_phase(srv: Server, spec: LoadSpec, seconds: float) -> dict[str, A
         if spec.slow_viewer:
             tasks.append(asyncio.create_task(telemetry_client(srv.ws, stop, slow, True)))
         if token is not None:
-            tasks.append(asyncio.create_task(operator_client(srv.ws, token, stop, rtt, refused)))
+            tasks.append(asyncio.create_task(operator_client(srv.ws, token, stop, rtt, refused, spec.steer_norm)))
         await asyncio.sleep(1.0)                          # connect and settle
         marks = [len(x) for x in normal]
         m_slow, m_rtt, m_rest, m_msg, m_bytes = len(slow), len(rtt), len(rest), viser["messages"], viser["bytes"]

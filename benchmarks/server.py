@@ -12,6 +12,11 @@ from outside, beside the machine's floor.
 2. **web load** (shorter): 20 viewers (one slow: holds each frame 0.5 s), an operator at 50 Hz
    with the deadman held, viser, REST at 20 Hz: fresh-frame latency, the slow client's frame
    age, the operator's command round trip, and the loop figures again.
+3. **steering** (as long as the web load): the budget's clients and an operator steering in
+   manual torque mode, the torque turning at 0.5 Hz with half the manual limit (5 µN m; at the
+   default 437 mm the pseudoinverse realises 2.3-5.9 µN m within 45 A, depending on the
+   direction), so the current limit is active in most periods and not in some: the ``allocate``
+   section p50/p99 with and without an active constraint, as the frames report it.
 
 The server runs under the harness's ``LOADED_MACHINE`` policy (``tests/harness.py``): on a loaded
 machine a stall would otherwise latch a fault and the rest of the run would time a loop that
@@ -55,6 +60,8 @@ ISSUE13_BEFORE = {
 }
 BUDGET = LoadSpec(viewers=8, slow_viewer=False, operator=False, rest_hz=10.0)
 WEB_LOAD = LoadSpec(viewers=19, slow_viewer=True, operator=True, rest_hz=20.0)
+STEER = LoadSpec(viewers=8, slow_viewer=False, operator=True, rest_hz=10.0, steer_norm=0.5)
+_SOLVED = ("pinv", "qp", "exact", "clip", "zero")   # the frame's allocation method when it solved
 DEFAULT_STALL_PERIODS = 5.0        # config/default.yaml safety.stall_fault_periods
 
 
@@ -86,6 +93,10 @@ def window_stats(frames: list[tuple[float, dict]], t0: float, t1: float, period_
                 fresh_age_ms.append(tip["age_ms"])
             last_cap = cap
     gaps_s = np.diff([f["t"] for f in sel]) if len(sel) > 1 else np.zeros(0)
+    # the allocate section of the periods that solved an allocation, by whether the limit was active
+    steer = [(f["timing"]["sections_us"]["allocate"], bool(a.get("active_constraint")))
+             for f, a in zip(sel, alloc, strict=True) if f["state"] == "running" and a.get("method") in _SOLVED
+             and "allocate" in (f.get("timing") or {}).get("sections_us", {})]
     return {
         "periods": len(sel),
         "expected_periods": round((t1 - t0) / period_s),
@@ -97,6 +108,8 @@ def window_stats(frames: list[tuple[float, dict]], t0: float, t1: float, period_
         "allocation_solve_us": pct(solve_all, (50, 99, 100)),
         "pose_age_at_delivery_ms": pct(fresh_age_ms, (50, 99, 100)),
         "constrained_solve_us": pct(solve_con, (50, 99, 100)),
+        "allocate_constrained_us": pct([v for v, act in steer if act], (50, 99, 100)),
+        "allocate_unconstrained_us": pct([v for v, act in steer if not act], (50, 99, 100)),
         "states": states,
         "faults_seen": sorted({x.get("code") for f in sel for x in f.get("faults") or ()}),
         "default_threshold_stalls": int((gaps_s > DEFAULT_STALL_PERIODS * period_s + 1e-6).sum()),
@@ -151,6 +164,9 @@ def one_run(pose_source: str, overlays: list | None, budget_s: float, web_s: flo
             meter.mark()
             web = asyncio.run(load_phase(srv, WEB_LOAD, web_s))
             cpu_web = meter.fractions()
+            meter.mark()
+            steer = asyncio.run(load_phase(srv, STEER, web_s))
+            cpu_steer = meter.fractions()
             health = srv.health()
             rec = health.get("recording")
         finally:
@@ -161,6 +177,7 @@ def one_run(pose_source: str, overlays: list | None, budget_s: float, web_s: flo
         "startup_s": round(startup_s, 1),
         "budget": {**window_stats(frames, *budget.pop("window")), **budget, "cpu_cores": cpu_budget},
         "web_load": {**window_stats(frames, *web.pop("window")), **web, "cpu_cores": cpu_web},
+        "steering": {**window_stats(frames, *steer.pop("window")), **steer, "cpu_cores": cpu_steer},
         "loop_scheduling": health["loop"]["stats"].get("scheduling", "?"),
         "camera_latency_ms": _camera_latency_s(overlays) * 1e3,
     }
@@ -219,7 +236,21 @@ def summary(run: dict[str, Any], floor: dict[str, Any]) -> list[str]:
         f" slow client frame age max {slow['max']:.1f} ms (target ≤ {t['slow_client_frame_age_max_ms']} ms:"
         f" {verdict(slow['max'], t['slow_client_frame_age_max_ms'])}); operator ack p50/p95"
         f" {rtt['p50']:.1f}/{rtt['p95']:.1f} ms ({w['operator_commands_refused']} refused)",
+        _steering_line(tag, run["steering"], floor, ta),
     ]
+
+
+def _steering_line(tag: str, s: dict[str, Any], floor: dict[str, Any], target_us: float) -> str:
+    """The steering phase: the allocate section with and without an active current limit."""
+    con, free = s["allocate_constrained_us"], s["allocate_unconstrained_us"]
+    n = con["n"] + free["n"]
+    share = f"{con['n'] / n * 100:.0f} %" if n else "no"
+    fl = floor["period_error_ms"]
+    return (f"{tag} steering ({s['seconds']:.0f} s, manual torque, states {s['states']}): {share} of the solved"
+            f" periods with the current limit active; allocate p50/p99/max constrained {_tri(con)} µs (target p99 ≤"
+            f" {target_us:g} µs: {verdict(con['p99'], target_us) if con['n'] else 'NOT REACHED'}), unconstrained"
+            f" {_tri(free)} µs; compute p99 {s['compute_ms']['p99']:.3f} ms, overruns {s['overruns']}, period"
+            f" error p99 {s['period_error_ms']['p99']:.3f} ms (floor p50/p99/max {_tri(fl)} ms)")
 
 
 def _before_after(tag: str, b: dict[str, Any]) -> list[str]:

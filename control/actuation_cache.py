@@ -13,6 +13,13 @@ r = 0.5 m), the g rows by
 where the gradient enters through the force moment ``ℓ n × f``, errs by < 0.05 % at the default
 ``allocation.model_cache_tol_m`` = 0.25 mm (worst of 3000 random poses: 0.027 %).
 ``tests/control/test_actuation_cache.py`` checks these bounds against the exact model.
+
+In real time the model's evaluation (~30-70 µs) would land in the period that crosses the
+tolerance.  ``refresh`` moves it into slack time: after the period (``Runtime.slack_work``, called
+by the real-time runner when the next deadline is far enough), it re-evaluates at the last
+position asked once that is more than half the tolerance from the cached point, so that a period
+evaluates only when the magnet moved more than ``tol_m / 2`` within it.  The batch runner does
+not refresh (its results stay those of the in-period rule).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ _FIVE = np.array([0, 1, 2, 4, 5])  # flat indices of G00, G01, G02, G11, G12 (pa
 class ActuationCache:
     """``A(p)`` of ``model`` (M frame, m), re-evaluated beyond ``tol_m`` (0: every call)."""
 
-    __slots__ = ("_a0", "_gt", "_p0", "evaluations", "model", "tol_m")
+    __slots__ = ("_a0", "_gt", "_p0", "_p_last", "evaluations", "model", "tol_m")
 
     def __init__(self, model: MpemModel, tol_m: float) -> None:
         if not (np.isfinite(tol_m) and tol_m >= 0.0):
@@ -35,6 +42,7 @@ class ActuationCache:
         self.model = model
         self.tol_m = float(tol_m)
         self._p0: np.ndarray | None = None
+        self._p_last: np.ndarray | None = None
         self._a0 = np.zeros((8, model.n_coils))
         self._gt = np.zeros((3, model.n_coils, 3))   # G[c, i, j] as (i, c, j): ∂b_i/∂p_j per coil
         self.evaluations = 0
@@ -48,7 +56,8 @@ class ActuationCache:
 
     def actuation_matrix(self, p_m: np.ndarray) -> np.ndarray:
         """``A(p)`` (8, C) at ``p_m`` (3,) m in M: a fresh array the caller may keep."""
-        p = np.asarray(p_m, dtype=float)
+        p = np.array(p_m, dtype=float)   # a copy: kept for ``refresh``
+        self._p_last = p
         p0 = self._p0
         if p0 is None:
             self._evaluate(p)
@@ -62,6 +71,18 @@ class ActuationCache:
         if d2 > 0.0:
             out[:3] += self._gt @ np.array([dx, dy, dz])
         return out
+
+    def refresh(self) -> bool:
+        """Slack-time work: evaluate the model at the last position ``actuation_matrix`` was
+        asked for if that is more than ``tol_m / 2`` from the cached point.  True if it did."""
+        p, p0 = self._p_last, self._p0
+        if p is None or p0 is None:
+            return False
+        d = p - p0
+        if float(d @ d) <= 0.25 * self.tol_m * self.tol_m:
+            return False
+        self._evaluate(p)
+        return True
 
     def invalidate(self) -> None:
         """Forget the cached point (the next call evaluates the model)."""

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgesdd as _dgesdd
 
 from control.box_qp import (
     BoxQpSolution,
@@ -66,7 +67,7 @@ PINV_RTOL = 1e-9
 OSQP_BOUND_TOL = 1e-6
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class AllocationResult:
     """One allocation.  Currents in A, residual relative to the commanded torque (or field).
 
@@ -111,6 +112,29 @@ def _as_vector(v: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
+def _rows(lam: np.ndarray, name: str = "lam") -> tuple[np.ndarray, list[list[float]]]:
+    """``_as_matrix`` and its rows as lists.  Finiteness from the sum of the entries (finite
+    unless an entry is inf/NaN or the sum overflows; only then entry by entry)."""
+    m = np.asarray(lam, dtype=float)
+    if m.ndim != 2 or m.shape[0] != 3 or m.shape[1] < 1:
+        raise ValueError(f"{name} must have shape (3, C) with C >= 1 coils, got {np.shape(lam)}")
+    rows = m.tolist()
+    if not math.isfinite(sum(rows[0]) + sum(rows[1]) + sum(rows[2])) and not np.isfinite(m).all():
+        raise ValueError(f"{name} contains non-finite values")
+    return m, rows
+
+
+def _vector_list(v: np.ndarray, name: str) -> tuple[np.ndarray, list[float]]:
+    """``_as_vector`` and the vector as a list."""
+    x = np.asarray(v, dtype=float)
+    if x.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {np.shape(v)}")
+    xl = x.tolist()
+    if not (math.isfinite(xl[0]) and math.isfinite(xl[1]) and math.isfinite(xl[2])):
+        raise ValueError(f"{name} contains non-finite values")
+    return x, xl
+
+
 def _check_limit(i_max_a: float) -> float:
     i_max = float(i_max_a)
     if not math.isfinite(i_max) or i_max <= 0.0:
@@ -125,9 +149,18 @@ def _check_eps(eps: float) -> float:
     return e
 
 
+def _svd(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``m = U S Vᵀ`` (full U, Vᵀ): LAPACK's divide-and-conquer SVD (the routine behind
+    ``np.linalg.svd``) called directly -- a third of numpy's wrapper time on a (3, C) matrix."""
+    u, s, vt, info = _dgesdd(m)
+    if info != 0:  # not converged (or a bad argument): numpy's path, which raises LinAlgError
+        return np.linalg.svd(m)
+    return u, s, vt
+
+
 def _pinv_parts(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """SVD ``m = U S Vᵀ`` and the numerical rank under ``PINV_RTOL``."""
-    u, s, vt = np.linalg.svd(m)
+    u, s, vt = _svd(m)
     sl = s.tolist()
     rank = sum(v > PINV_RTOL * sl[0] for v in sl) if sl[0] > 0.0 else 0
     return u, s, vt, rank
@@ -137,6 +170,27 @@ def _pinv_apply(u: np.ndarray, s: np.ndarray, vt: np.ndarray, rank: int, y: np.n
     if rank == 0:
         return np.zeros(vt.shape[1])
     return vt[:rank].T @ ((u[:, :rank].T @ y) / s[:rank])
+
+
+def _pinv_lists(m: np.ndarray, y: list[float]) -> tuple[list[float], float, int]:
+    """``(Λ⁺ y, σ_max, rank)`` for ``Λ = m`` (3, C), y as a list: the SVD, then the product in
+    plain floats (a few coils: no numpy call overhead)."""
+    u, s, vt = _svd(m)
+    sl = s.tolist()
+    s0 = sl[0]
+    n = m.shape[1]
+    if s0 <= 0.0:
+        return [0.0] * n, 0.0, 0
+    rank = sum(v > PINV_RTOL * s0 for v in sl)
+    ul, vl = u.tolist(), vt.tolist()
+    y0, y1, y2 = y
+    x = [0.0] * n
+    for k in range(rank):
+        c = (ul[0][k] * y0 + ul[1][k] * y1 + ul[2][k] * y2) / sl[k]
+        vk = vl[k]
+        for j in range(n):
+            x[j] += c * vk[j]
+    return x, s0, rank
 
 
 def pinv_solve(lam: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -336,8 +390,8 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
     calls (its warm start; a cold active-set one is used if None).  See the module docstring.
     """
     t0 = time.perf_counter_ns()
-    m = _as_matrix(lam)
-    t = _as_vector(tau_nm, "tau_nm")
+    m, ml = _rows(lam)
+    t, tl = _vector_list(tau_nm, "tau_nm")
     i_max = _check_limit(i_max_a)
     eps = _check_eps(eps)
     if method not in METHODS:
@@ -346,21 +400,19 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
     if solver is not None and solver.n_coils != n:
         raise ValueError(f"solver was built for {solver.n_coils} coils, Λ has {n}")
 
-    u, s, vt, rank = _pinv_parts(m)
-    i_pinv = _pinv_apply(u, s, vt, rank, t)
-    ml, tl = m.tolist(), t.tolist()
-    violation = max(map(abs, i_pinv.tolist())) > i_max
+    # Plain floats from here on (a few coils: each numpy call would cost more than its work).
+    ip, s0, rank = _pinv_lists(m, tl)
+    violation = max(map(abs, ip)) > i_max
     status, gap = "", 0.0
 
     if rank == 0 or not any(tl):
         # Nothing to realise (τ = 0) or nothing can be realised (Λ = 0): zero currents.
-        i, used, active = np.zeros(n), "zero", False
+        il, used, active = [0.0] * n, "zero", False
     elif method == "pinv" or not violation:
-        i, used, active = i_pinv, "pinv", False
+        il, used, active = ip, "pinv", False
     elif method == "clip":
-        i, used, active = np.clip(i_pinv, -i_max, i_max), "clip", True
+        il, used, active = [min(max(v, -i_max), i_max) for v in ip], "clip", True
     else:
-        s0 = float(s[0])
         h, b = _scaled_normal_equations(ml, tl, s0, i_max, eps)
         sol, gap = (solver or QpAllocator(n))._solve(h, b, lambda: (m / s0, t / (s0 * i_max), eps))
         # "interior": no bound active at the optimum (pinv violates the bound by less than
@@ -369,13 +421,14 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
         used = "qp" if sol.status == "solved" else "exact"
         # |x_k| ≤ 1 exactly (free variables inside the box, fixed ones at ±1), and rounding is
         # monotone, so |x_k ī| ≤ ī: no clip needed.
-        i, active = sol.x * i_max, True
+        il, active = [v * i_max for v in sol.x.tolist()], True
 
+    i_pinv = np.array(ip)
     return AllocationResult(
-        currents_a=i,
+        currents_a=i_pinv if il is ip else np.array(il),
         method=used,
         active_constraint=active,
-        residual_rel=_residual_rel_lists(ml, i.tolist(), tl),
+        residual_rel=_residual_rel_lists(ml, il, tl),
         solve_us=(time.perf_counter_ns() - t0) * 1e-3,
         currents_pinv_a=i_pinv,
         pinv_violation=violation,

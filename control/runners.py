@@ -5,8 +5,9 @@ collects and freezes everything built so far (``gc.freeze``: the runtime, models
 never scanned again), disables automatic collection, and runs a young-generation collection
 only in slack time — after a period's work, when the next deadline is at least
 ``gc_slack_s`` away — every ``gc_every`` periods (a full one every ``gc_full_every``).  The work a
-period leaves for after its frame (``Runtime.slack_work``: the 20 Hz torque headroom, 36 LPs)
-runs there too; without the slack the next ``step`` does it first.
+period leaves for after its frame (``Runtime.slack_work``: the 20 Hz torque headroom, 36 LPs, and
+in real time the actuation model's re-expansion at the pose) runs there too; without the slack
+the next ``step`` does the headroom first.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class RealTimeRunner:
             if self.on_frame is not None:
                 self.on_frame(frame)
             if t0 + k * T - clock.now() >= self.gc_slack_s:
-                rt.slack_work()   # else the next step does it first (counted in its compute)
+                rt.slack_work(refresh_model=True)   # else the next step does it first (in its compute)
             if self.manage_gc and self.periods % self.gc_every == 0:
                 self._collect_in_slack(clock.now(), t0 + k * T)
 

@@ -270,10 +270,14 @@ class Runtime:
             body = build_frame_body(self, t, rd, tr, es, ct, al, sf, wr)
         return self._close_period(body, period_error_s)
 
-    def slack_work(self) -> bool:
+    def slack_work(self, refresh_model: bool = False) -> bool:
         """Work a period leaves for after its frame (the headroom, ``control.runtime_frame``):
-        the runners call it in slack time; ``step`` does it first otherwise.  True if it did any."""
-        return headroom_due(self)
+        the runners call it in slack time; ``step`` does it first otherwise.  True if it did any.
+        ``refresh_model`` (the real-time runner): also re-expand the actuation cache at the
+        period's pose (``ActuationCache.refresh``), keeping the model's evaluation out of the
+        periods."""
+        did = headroom_due(self)
+        return (self.actuation.refresh() if refresh_model else False) or did
 
     def _read(self, t: float) -> Reading:
         """Commands queued since the last period, the trial's schedule, then the devices."""

@@ -79,3 +79,31 @@ def test_rejects_a_bad_tolerance(navion) -> None:
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="tol_m"):
             ActuationCache(navion, bad)
+
+
+def test_refresh_re_expands_beyond_half_the_tolerance_only(config, navion, rng) -> None:
+    """``refresh`` (slack time): nothing within tol/2 of the cached point; beyond it, the exact
+    model at the last position asked, which the next period then gets without evaluating."""
+    p0 = _points_m(config, rng, 1)[0]
+    cache = ActuationCache(navion, TOL_M)
+    assert not cache.refresh()                        # nothing asked yet
+    cache.actuation_matrix(p0)
+    assert not cache.refresh() and cache.evaluations == 1
+    u = _unit(rng)
+    near = cache.actuation_matrix(p0 + 0.49 * TOL_M * u)
+    assert not cache.refresh() and cache.evaluations == 1
+    np.testing.assert_array_equal(cache.actuation_matrix(p0 + 0.49 * TOL_M * u), near)
+    p1 = p0 + 0.51 * TOL_M * u
+    first_order = cache.actuation_matrix(p1)
+    assert cache.evaluations == 1
+    assert cache.refresh() and cache.evaluations == 2
+    np.testing.assert_array_equal(cache.actuation_matrix(p1), navion.actuation_matrix(p1))
+    assert not np.array_equal(first_order, navion.actuation_matrix(p1))
+    assert not cache.refresh() and cache.evaluations == 2
+    # the position kept is a copy: changing the caller's array afterwards changes nothing
+    p2 = p1 + 0.6 * TOL_M * u
+    cache.actuation_matrix(p2)
+    p2[:] = p1
+    assert cache.refresh()
+    np.testing.assert_array_equal(cache.actuation_matrix(p1 + 0.6 * TOL_M * u),
+                                  navion.actuation_matrix(p1 + 0.6 * TOL_M * u))

@@ -306,3 +306,28 @@ def test_constrained_across_scales_and_regularisation(config: Config, navion: Mp
         assert r.pinv_violation and np.abs(r.currents_a).max() <= I_MAX
         _, f_ref = _enumerate_oracle(lam, tau, I_MAX, eps)
         assert (constrained_objective(lam, tau, r.currents_a, eps) - f_ref) / f_ref <= 1e-9
+
+
+@pytest.mark.parametrize("n_coils", [1, 2, 3, 4, 6])
+def test_pinv_of_any_rank_and_coil_count_equals_numpy(rng: np.random.Generator, n_coils: int) -> None:
+    """The plain-float pseudoinverse (LAPACK's SVD, rank under PINV_RTOL) against numpy's pinv at
+    the same relative cutoff, for (3, C) matrices of every rank, scaled from 1e-12 to 1e3."""
+    for _ in range(200):
+        rank = int(rng.integers(0, min(3, n_coils) + 1))
+        lam = rng.normal(size=(3, rank)) @ rng.normal(size=(rank, n_coils)) * 10.0 ** rng.uniform(-12, 3)
+        tau = rng.normal(size=3) * np.abs(lam).max() if rank else rng.normal(size=3)
+        r = allocate(lam, tau, 1e30, method="pinv")
+        ref = np.linalg.pinv(lam, rcond=1e-9) @ tau
+        np.testing.assert_allclose(r.currents_pinv_a, ref, rtol=1e-8, atol=1e-9 * np.abs(ref).max())
+        assert r.method == ("zero" if rank == 0 else "pinv") and r.currents_a.shape == (n_coils,)
+
+
+def test_large_finite_entries_are_not_taken_for_non_finite_ones() -> None:
+    """Finiteness is read from the sum of the entries; a sum that overflows is checked entry by entry."""
+    lam = np.array([[1e308, 1e308, 0.0], [0.0, 1e308, 1e308], [0.0, 0.0, 0.0]])
+    r = allocate(lam, np.array([1e308, 0.0, 0.0]), 45.0, method="pinv")
+    assert np.isfinite(r.currents_pinv_a).all()
+    with pytest.raises(ValueError, match="non-finite"):
+        allocate(np.where(np.eye(3) > 0, np.inf, 1.0), np.ones(3), 45.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        allocate(np.eye(3), np.array([0.0, 0.0, np.nan]), 45.0)
