@@ -20,6 +20,7 @@ proposals made from their fits, and applying one only after the operator confirm
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import math
@@ -144,6 +145,7 @@ class TuneJobs:
         self.running: str | None = None
         self.newest_proposal: str | None = None
         self._tasks: set[asyncio.Task] = set()
+        self._followers: dict[str, asyncio.Task] = {}     # running identifications' _follow tasks
 
     def _new_id(self, prefix: str) -> str:
         return f"{prefix}{next(self._ids):04d}-{int(time.time()) % 100000:05d}"
@@ -165,10 +167,13 @@ class TuneJobs:
             raise HTTPException(409, f"realtime trial {st.trials.realtime_id} is running")
         if not st.loop.alive:
             raise HTTPException(409, "the loop process is not running; POST /api/reset restarts it")
-        after = st.newest_loop_seq()
         res = await st.call("start_identify", {"sysid": s.model_dump()})
         if not res.get("ok"):
             raise HTTPException(409, res.get("error") or "the loop refused the identification")
+        # read after the answer: the loop starts the run after publishing a frame, so frames up to
+        # the newest one now may predate it (read before the call, such a frame, with no trial
+        # field, looked like the run's end to _follow)
+        after = st.newest_loop_seq()
         jid = self._new_id("id")
         job = {"id": jid, "state": "running", "progress": 0.0, "created": time.time(), "duration_s": duration,
                "hold_deg": res.get("hold_deg"), "sysid": s.model_dump(), "error": None, "fit": None,
@@ -180,6 +185,8 @@ class TuneJobs:
         task = asyncio.get_running_loop().create_task(self._follow(job, s, after))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        self._followers[jid] = task
+        task.add_done_callback(lambda _t: self._followers.pop(jid, None))
         return job
 
     async def _keep_claim(self) -> None:
@@ -220,18 +227,33 @@ class TuneJobs:
             job["state"], job["error"] = "failed", f"{type(exc).__name__}: {getattr(exc, 'detail', exc)}"
         finally:
             keep.cancel()
-            self.running = None
             st.event("trial_finished", f"identification {job['id']}: {job['state']}", {"identify": job["id"]})
-            await self._give_back()
-
-    async def _give_back(self) -> None:
-        """The run leaves the loop idle and unowned: an operator holding the seat gets it back."""
-        st = self.st
-        if st.claims.current is not None and st.loop.alive:
             try:
-                await st.submit({"type": "claim", "owner": "operator"}, "server")
-            except HTTPException:
-                log.warning("could not give the loop back to the operator")
+                await self._give_back()
+            finally:
+                self.running = None      # not before: a new run must not start under the give-back
+
+    async def _give_back(self, timeout_s: float = 10.0) -> None:
+        """The run leaves the loop idle and unowned: an operator holding the seat gets it back,
+        and this returns once the server's newest frame shows it (a frame published before the
+        loop applied the claim says the run's owner; docs/architecture.md §7.3)."""
+        st = self.st
+        if st.claims.current is None or not st.loop.alive:
+            return
+        try:
+            await st.submit({"type": "claim", "owner": "operator"}, "server")
+        except HTTPException:
+            log.warning("could not give the loop back to the operator")
+            return
+        # the loop applies a command at the start of the period after the one it arrived in
+        after = st.newest_loop_seq() + 1
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and st.loop.alive:
+            f = st.hub.latest_frame() or {}
+            if f.get("seq", -1) > after and f.get("owner") == "operator":
+                return
+            await asyncio.sleep(0.02)
+        log.warning("the loop's frames did not show the operator as owner within %.0f s", timeout_s)
 
     async def _propose(self, job: dict[str, Any]) -> str:
         """The design (seconds of CPU) runs in a worker thread: the event loop keeps serving the
@@ -263,9 +285,10 @@ class TuneJobs:
         res = await self.st.call("cancel_trial")
         if not res.get("ok"):
             raise HTTPException(409, res.get("error") or "the loop refused the cancel")
-        t_end = time.monotonic() + 30.0
-        while job["state"] in ("running", "analysing") and time.monotonic() < t_end:
-            await asyncio.sleep(0.05)
+        task = self._followers.get(jid)
+        if task is not None:     # its end: the job's state, and the loop given back to the operator
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(asyncio.shield(task), 30.0)
         return job
 
     def job(self, jid: str) -> dict[str, Any]:

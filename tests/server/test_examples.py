@@ -21,6 +21,14 @@ def run(script: str, *args: str, timeout_s: float = 400.0) -> str:
     return p.stdout
 
 
+def assert_seat_given_back(server: Server) -> None:
+    """The script released the seat: the server's claim is gone at once, and the loop's frames
+    show no owner (a frame read at once may predate the release: the loop applies it a period
+    later and the server's newest frame can lag that)."""
+    assert server.health()["operator"]["claimed"] is False
+    server.wait_state(lambda f: f["owner"] is None, what="the loop without an owner after the release")
+
+
 def test_every_example_has_a_docstring_and_a_test() -> None:
     scripts = sorted(p.name for p in EXAMPLES.glob("[0-9][0-9]_*.py"))
     assert scripts, "no examples"
@@ -41,7 +49,7 @@ def test_02_live_attitude_sequence(server: Server) -> None:
     out = run("02_live_attitude_sequence.py", "--url", server.url, "--steps", "3", "0", "--settle-s", "2")
     lines = [ln for ln in out.splitlines() if ln.startswith("set-point")]
     assert len(lines) == 2 and all("state running" in ln for ln in lines), out
-    assert server.state()["owner"] is None                       # the seat was given back
+    assert_seat_given_back(server)
 
 
 def test_03_identify_and_tune(server: Server) -> None:
@@ -49,7 +57,7 @@ def test_03_identify_and_tune(server: Server) -> None:
               "--periods", "3", "--apply", "--revert")
     assert "K_rad_per_nm" in out and "proposal" in out, out
     assert "applied: gains in effect from p" in out and "reverted: gains in effect from config" in out, out
-    assert server.state()["owner"] is None                       # the seat was given back
+    assert_seat_given_back(server)
 
 
 def test_04_plot_recording(server: Server, tmp_path: Path) -> None:

@@ -117,7 +117,11 @@ def test_identify_cancel_leaves_the_loop_idle_with_the_operator(server: Server) 
         r = server.http.post(f"/api/tune/identify/{jid}/cancel", headers=auth(token))
         assert r.status_code == 200, r.text
         assert r.json()["state"] == "cancelled" and r.json()["proposal_id"] is None
-        server.wait_state(lambda f: f["owner"] == "operator" and f["mode"] == "idle", 10.0, "operator owns it, idle")
+        # the answer comes once the loop is back with the operator: the server's newest frame says so
+        # (it answered before the give-back, and a poll for the operator could be met by a frame
+        # from before the run)
+        f = server.state()
+        assert f["owner"] == "operator" and f["mode"] == "idle" and f["trial"] is None, (f["owner"], f["mode"])
         assert server.get("/api/tune/gains")["in_effect"] == before
         assert server.http.post(f"/api/tune/identify/{jid}/cancel", headers=auth(token)).status_code == 409
     server.release(token)
