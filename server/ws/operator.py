@@ -119,6 +119,7 @@ class OperatorSession:
         self._room = asyncio.Event()        # the outbox lost one (or the acker ended)
         self._send_lock = asyncio.Lock()
         self._pump_scheduled = False
+        self._tasks: set[asyncio.Task[dict]] = set()     # the forwarded messages' acks being awaited
         self._aloop = asyncio.get_running_loop()
 
     async def send(self, reply: dict) -> None:
@@ -133,8 +134,9 @@ class OperatorSession:
             self.closed = True
             self.pump(flush=True)           # what was read before the close still reaches the loop, in order
             acker.cancel()
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError):
-                await acker
+            await asyncio.wait([acker])          # it ends with the socket: its error, if any, is that
+            if not acker.cancelled():
+                acker.exception()
 
     async def _read(self) -> None:
         while True:
@@ -197,7 +199,9 @@ class OperatorSession:
             # caller's command, e.g. the release's zero, comes behind it)
             ack = self.st.submit_nowait(msg, "server" if kind == "estop" else "operator")
             task = asyncio.create_task(self._forwarded(ack, msg, seq))
-            task.add_done_callback(lambda t, fut=fut: _settle(fut, t))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+            task.add_done_callback(lambda t, fut=fut, seq=seq: _settle(fut, t, seq))
 
     async def _forwarded(self, ack_of: Coroutine[Any, Any, dict], msg: dict, seq: int | None) -> dict:
         """The reply to a message already sent to the loop, from its ack."""
@@ -229,14 +233,14 @@ class OperatorSession:
             self._room.set()
 
 
-def _settle(fut: asyncio.Future[dict], task: asyncio.Task[dict]) -> None:
+def _settle(fut: asyncio.Future[dict], task: asyncio.Task[dict], seq: int | None) -> None:
     """Resolve an outbox entry with its forwarding task's ack."""
     if fut.done():
         return
     if task.cancelled():
-        fut.set_result({"type": "ack", "seq": None, "ok": False, "error": "server shutting down"})
+        fut.set_result({"type": "ack", "seq": seq, "ok": False, "error": "server shutting down"})
     elif task.exception() is not None:
-        fut.set_result({"type": "ack", "seq": None, "ok": False, "error": f"server error: {task.exception()}"})
+        fut.set_result({"type": "ack", "seq": seq, "ok": False, "error": f"server error: {task.exception()}"})
     else:
         fut.set_result(task.result())
 

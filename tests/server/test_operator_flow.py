@@ -91,6 +91,31 @@ def test_burst_of_commands_newest_wins(server: Server, slow_replies: None) -> No
     assert not wait_for(applied, 30.0, 0.2, "the newest command in the live recording") & superseded
 
 
+def test_estop_behind_a_full_window(server: Server, slow_replies: None) -> None:
+    """An e-stop behind more commands than the forwarding window holds, all owed acks from a slow
+    loop: the loop e-stops, every message is acked once in order, the e-stop's last and ok."""
+    token = server.claim("estop-window")
+    server.knobs(reply_delay_ms=BURST_REPLY_MS)
+    ws = connect(f"{server.ws}/ws/operator?token={token}")
+    try:
+        assert json.loads(ws.recv(timeout=5))["type"] == "hello"
+        ws.send(json.dumps({"type": "mode", "mode": "manual", "seq": 1}))
+        assert json.loads(ws.recv(timeout=10))["ok"]
+        seqs = list(range(300, 400))
+        for s in seqs:
+            ws.send(json.dumps({"type": "command", "seq": s, "enable": True, "torque_norm": [0.1, 0.0]}))
+        ws.send(json.dumps({"type": "estop", "reason": "test: behind a full window", "seq": 400}))
+        f = server.wait_state(lambda f: f["state"] == "estop", timeout_s=10, what="the e-stop applied")
+        replies = [json.loads(ws.recv(timeout=30)) for _ in range(len(seqs) + 1)]
+    finally:
+        ws.close()
+        server.knobs(clear=True)
+        server.release(token)
+    assert [r["seq"] for r in replies] == [*seqs, 400]
+    assert replies[-1]["ok"] is True and not replies[-1].get("superseded")
+    assert f["state"] == "estop"                 # (the next claim resets it)
+
+
 def test_slow_loop_replies_do_not_slow_the_commands(server: Server, slow_replies: None) -> None:
     """An operator at 40 Hz behind a loop whose every reply takes 600 ms: the loop still gets
     (nearly) every command, in order, and the deadman holds only if the operator lets go.
