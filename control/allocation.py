@@ -29,6 +29,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 import scipy.sparse as sp
@@ -226,28 +227,32 @@ def _scaled_normal_equations(lam: list[list[float]], tau: list[float], s0: float
     """``H = LᵀL + εI`` and ``b = Lᵀt`` of the scaled problem (``L = Λ/s0``, ``t = τ/(s0 ī)``)
     from Λ (3, C) and τ (3,) as lists (plain floats: a few coils, no numpy call overhead)."""
     c = 1.0 / (s0 * s0)
-    cols = list(zip(*lam, strict=True))
-    h = [[c * (a[0] * q[0] + a[1] * q[1] + a[2] * q[2]) for q in cols] for a in cols]
-    for k in range(len(cols)):
-        h[k][k] += eps
     ct = c / i_max
-    return h, [ct * (a[0] * tau[0] + a[1] * tau[1] + a[2] * tau[2]) for a in cols]
+    r0, r1, r2 = lam
+    t0, t1, t2 = tau
+    n = len(r0)
+    h = [[0.0] * n for _ in range(n)]
+    b = [0.0] * n
+    for k in range(n):
+        a0, a1, a2 = r0[k], r1[k], r2[k]
+        hk = h[k]
+        hk[k] = c * (a0 * a0 + a1 * a1 + a2 * a2) + eps
+        for j in range(k):
+            hk[j] = h[j][k] = c * (a0 * r0[j] + a1 * r1[j] + a2 * r2[j])
+        b[k] = ct * (a0 * t0 + a1 * t1 + a2 * t2)
+    return h, b
 
 
 def _residual_rel_lists(m: list[list[float]], x: list[float], y: list[float]) -> float:
     """``_residual_rel`` in plain floats (m as rows; a few coils: no numpy call overhead)."""
-    ny2 = 0.0
-    for v in y:
-        ny2 += v * v
+    y0, y1, y2 = y
+    ny2 = y0 * y0 + y1 * y1 + y2 * y2
     if ny2 == 0.0:
         return 0.0
-    r2 = 0.0
-    for row, yj in zip(m, y, strict=True):
-        rj = -yj
-        for a, c in zip(row, x, strict=True):
-            rj += a * c
-        r2 += rj * rj
-    return math.sqrt(r2 / ny2)
+    r0 = sum(map(mul, m[0], x)) - y0
+    r1 = sum(map(mul, m[1], x)) - y1
+    r2 = sum(map(mul, m[2], x)) - y2
+    return math.sqrt((r0 * r0 + r1 * r1 + r2 * r2) / ny2)
 
 
 def _residual_rel(m: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
