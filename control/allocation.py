@@ -53,6 +53,7 @@ __all__ = [
     "allocate",
     "allocate_field",
     "allocation_matrix",
+    "body_torque_m",
     "constrained_objective",
     "nullspace",
     "pinv_solve",
@@ -384,6 +385,21 @@ def _objective(l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float, x: np.nda
 
 # --------------------------------------------------------------------------------------------
 # the public allocators
+
+
+def body_torque_m(alpha_rad: float, beta_rad: float, r_wh: np.ndarray, r_mw: list[list[float]],
+                  tau_body_nm: np.ndarray) -> np.ndarray:
+    """The body torque ``(τx, τy)`` (N m, body frame B) in the model's frame M:
+    ``R_MW R_WB[:, :2] τ`` with ``R_WB = R_WH R_y(α) R_x(β)`` (``control.frames.body_rotation``),
+    written out in floats (once per control period).  ``r_mw`` is ``R_MW`` as rows."""
+    ca, sa = math.cos(alpha_rad), math.sin(alpha_rad)
+    cb, sb = math.cos(beta_rad), math.sin(beta_rad)
+    t0, t1 = tau_body_nm.tolist()
+    # R_y(α) R_x(β) e_x = (cα, 0, −sα); R_y(α) R_x(β) e_y = (sα sβ, cβ, cα sβ)
+    hx, hy, hz = t0 * ca + t1 * sa * sb, t1 * cb, t1 * ca * sb - t0 * sa
+    w = [r[0] * hx + r[1] * hy + r[2] * hz for r in r_wh.tolist()]
+    return np.array([r[0] * w[0] + r[1] * w[1] + r[2] * w[2] for r in r_mw])
+
 
 
 def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = "constrained",

@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from control.actuation_cache import ActuationCache
-from control.allocation import QpAllocator, allocate, allocate_field
+from control.allocation import QpAllocator, allocate, allocate_field, body_torque_m
 from control.backend import Backend, build_backend
 from control.commands import CommandInbox, GainsCommand, RevertGainsCommand
 from control.config import Config
@@ -33,7 +33,7 @@ from control.controllers.manual import limit_radial
 from control.controllers.resolve import resolve_design
 from control.cycle_timer import CycleTimer
 from control.estimation import DelayAwareKalman, omega_body_from_rates
-from control.frames import angles_from_n, body_rotation, n_from_angles
+from control.frames import angles_from_n, n_from_angles
 from control.loop_state import (
     ActiveTrial,
     Allocation,
@@ -90,6 +90,7 @@ class Runtime:
         self.qp = QpAllocator(co.n_coils)
         self.allocation_method = cfg.allocation.method
         self._w2m = cfg.mpem_to_world.inverse()
+        self._r_mw = self._w2m.rotation.tolist()
         self.commands = CommandInbox()
         self.operator = OperatorState()
         self.pose = PoseTrack(cfg.tracking, cfg.world_from_holder.rotation)
@@ -370,8 +371,7 @@ class Runtime:
             # no command and nothing flowing (the supervisor keeps zero at zero): no field to report
             return Allocation(None, None, _E_Z, None, np.zeros(3), np.zeros(n))
         w2m, tip = self._w2m, self.cfg.tip
-        tau_w = body_rotation(es.alpha_rad, es.beta_rad, self.pose.r_wh)[:, :2] @ ct.tau_body_nm
-        tau_m = w2m.apply_vector(tau_w)
+        tau_m = body_torque_m(es.alpha_rad, es.beta_rad, self.pose.r_wh, self._r_mw, ct.tau_body_nm)
         n_m = w2m.apply_vector(es.n_w)
         a_mat = self.actuation.actuation_matrix(w2m.apply(es.p_w_m))
         lam = allocation_from_actuation(a_mat, n_m, tip.m_abs_am2, tip.lever_m)

@@ -331,3 +331,18 @@ def test_large_finite_entries_are_not_taken_for_non_finite_ones() -> None:
         allocate(np.where(np.eye(3) > 0, np.inf, 1.0), np.ones(3), 45.0)
     with pytest.raises(ValueError, match="non-finite"):
         allocate(np.eye(3), np.array([0.0, 0.0, np.nan]), 45.0)
+
+
+def test_body_torque_in_the_model_frame_equals_the_rotation_matrices(config: Config, rng: np.random.Generator) -> None:
+    """``body_torque_m`` against ``R_MW body_rotation(α, β, R_WH)[:, :2] τ`` built from the matrices."""
+    from control.allocation import body_torque_m
+    from control.frames import body_rotation
+
+    r_mw = config.mpem_to_world.inverse().rotation
+    for _ in range(200):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        r_wh = q * np.sign(np.linalg.det(q))
+        a, b = rng.uniform(-1.5, 1.5, 2)
+        tau = rng.normal(size=2) * 1e-6
+        ref = r_mw @ (body_rotation(a, b, r_wh)[:, :2] @ tau)
+        np.testing.assert_allclose(body_torque_m(a, b, r_wh, r_mw.tolist(), tau), ref, rtol=0, atol=1e-15 * 1e-6)
