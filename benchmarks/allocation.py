@@ -1,6 +1,9 @@
 """Allocation benchmark: pinv, constrained (the active-set solver, warm-started; OSQP with the
 KKT acceptance test; the face enumeration alone), Λ per pose, and the loop's ``allocate``
-section (Λ from the MPEM model at the pose and the allocation) inside a batch run.
+section (Λ from the MPEM model at the pose and the allocation) inside a batch run: the α trial
+at 437 mm, and an operator steering in manual torque mode (the current limit active in most
+periods), split by active constraint (``emns bench --only server`` measures the same in the
+live loop process).
 
 Targets on one core: constrained p99 ≤ 150 µs; field + Λ evaluation ≤ 50 µs per pose.
 The trajectory cases follow the paper's Fig. allocation_limit: the tip 437 mm from the
@@ -111,6 +114,54 @@ def _in_loop(config_overlays: list | None, backend: str, duration_s: float) -> d
     return out
 
 
+def _steering(config_overlays: list | None, periods: int, steer_norm: float = 0.5) -> dict:
+    """The ``allocate`` section (µs) of the default runtime (``twin_pose``, batch clock) steered in
+    manual torque mode as the server benchmark's steering phase does (``benchmarks.live_clients``:
+    ``steer_norm`` of the manual limit turning at STEER_HZ, at 437 mm), split by whether the
+    current limit was active; the slack-time work of the real-time runner between periods (the
+    actuation cache's refresh, the headroom), the garbage collector kept out of the periods."""
+    import gc
+    import math
+
+    from benchmarks.live_clients import STEER_HZ
+    from control.config import config_from_dict, deep_merge, load_config_dict
+    from control.runtime import build_runtime
+
+    cfg = config_from_dict(deep_merge(load_config_dict(config_overlays), {"loop": {"pose_source": "twin_pose"}}))
+    rt = build_runtime(cfg, seed=0, realtime=False, preset=cfg.twin.guidewire.preset)
+    rt.submit({"type": "claim", "owner": "operator"}, source="server")
+    sections, active, evaluations = [], [], 0
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        for k in range(periods + 50):
+            if k == 2:
+                rt.submit({"type": "mode", "mode": "manual"})
+            if k >= 3:
+                phi = 2.0 * math.pi * STEER_HZ * k * rt.period_s
+                rt.submit({"type": "command", "seq": k, "enable": True,
+                           "torque_norm": [steer_norm * math.cos(phi), steer_norm * math.sin(phi)]})
+            rt.clock.sleep_until(rt.clock.now() + rt.period_s)
+            ev = rt.actuation.evaluations
+            frame = rt.step()
+            if k >= 50 and frame.state == "running" and frame.allocation.solve_us > 0.0:
+                sections.append(frame.timing.sections_us["allocate"])
+                active.append(frame.allocation.active_constraint)
+                evaluations += rt.actuation.evaluations != ev
+            rt.slack_work(refresh_model=True)
+            gc.collect(0)
+    finally:
+        gc.enable()
+        gc.unfreeze()
+        rt.close()
+    sec, act = np.asarray(sections), np.asarray(active, dtype=bool)
+    return {"constrained": summary_us(sec[act], target_p99_us=150.0) if act.any() else None,
+            "unconstrained": summary_us(sec[~act]) if (~act).any() else None,
+            "active_fraction": round(float(act.mean()), 3) if act.size else 0.0,
+            "periods_evaluating_the_model": evaluations}
+
+
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     cfg = load_config(config_overlays)
     model = load_mpem(cfg.resolve(cfg.magnetics.model_file))
@@ -184,6 +235,13 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
     for backend in QpAllocator.BACKENDS:
         out[f"loop_allocate_section_alpha_437mm_{backend}"] = _in_loop(config_overlays, backend,
                                                                        4.0 if quick else 20.0)
+    out["loop_allocate_section_steering_437mm"] = st = _steering(config_overlays, 500 if quick else 3000)
+    c, u = st["constrained"] or {}, st["unconstrained"] or {}
+    print(f"[allocation] steering in the loop (manual torque at 437 mm, {st['active_fraction'] * 100:.0f} % of the"
+          f" periods constrained): allocate section p50/p99 constrained {c.get('median_us', float('nan')):.0f}/"
+          f"{c.get('p99_us', float('nan')):.0f} µs (target p99 ≤ 150 µs), unconstrained"
+          f" {u.get('median_us', float('nan')):.0f}/{u.get('p99_us', float('nan')):.0f} µs;"
+          f" {st['periods_evaluating_the_model']} periods evaluated the field model", flush=True)
     return out
 
 

@@ -10,7 +10,9 @@ machine's floor (issue 13):
   (``benchmarks.floor``), per section, and for images the pose age when the loop first takes a
   frame beside the configured camera latency;
 - **batch speed**: ``run_trial`` as ``emns trial run`` does it (fresh twin, MCAP recording and
-  outputs), wall time including start-up, as a multiple of real time.
+  outputs), wall time including start-up, as a multiple of real time, and the process's CPU
+  time beside it (on a loaded machine the wall time is the machine's share, the CPU time the
+  trial's own cost).
 
 The compute figures include the twin's own physics (and rendering, in batch) inside the device
 calls, which a hardware backend would not spend in the loop; ``sections_without_device_io_ms``
@@ -20,6 +22,7 @@ leaves them out.  Figures depend on the machine's load (reported).
 from __future__ import annotations
 
 import os
+import resource
 import tempfile
 import threading
 import time
@@ -126,9 +129,12 @@ def _trial_speed(overlays, pose_source: str, duration_s: float) -> dict:
         cmd = [sys.executable, "-m", "server.cli", "trial", "run", spec_path, "--out", os.path.join(tmp, "out")]
         for ov in overlays or []:
             cmd += ["--config", str(ov)]
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, check=True)
         wall = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         with open(os.path.join(tmp, "out", "metrics.json")) as fh:
             loop = json.load(fh)["loop"]
     out = proc.stdout
@@ -138,6 +144,7 @@ def _trial_speed(overlays, pose_source: str, duration_s: float) -> dict:
     per_period = {"loop_wall": round(timing["loop"] / periods * 1e6, 1),
                   **{k: v["p50"] for k, v in loop["sections_us"].items()}}
     return {"duration_s": duration_s, "wall_s": round(wall, 3), "x_realtime": round(duration_s / wall, 2),
+            "cpu_s": round(cpu, 3), "x_realtime_cpu": round(duration_s / max(cpu, 1e-9), 2),
             "step_ms": loop["compute_ms"], "phases_s": phases, "per_period_us": per_period}
 
 
@@ -174,7 +181,9 @@ def summary(out: dict[str, Any]) -> list[str]:
         s = out[f"trial_speed_{ps}"]
         tx = t["trial_speed_x_realtime"][ps]
         lines.append(f"[{ps}] emns trial run {s['duration_s']:g} s: {s['wall_s']:.2f} s wall incl. start-up ="
-                     f" {s['x_realtime']:.1f}x real time (target ≥ {tx:g}x: {_verdict(s['x_realtime'] >= tx)})")
+                     f" {s['x_realtime']:.1f}x real time (target ≥ {tx:g}x: {_verdict(s['x_realtime'] >= tx)});"
+                     f" {s['cpu_s']:.2f} s of CPU = {s['x_realtime_cpu']:.1f}x (what an unloaded core would"
+                     f" reach: the wall figure shares the machine)")
         ph = ", ".join(f"{k} {v:.2f}" for k, v in s["phases_s"].items())
         pp = ", ".join(f"{k} {v:.0f}" for k, v in s["per_period_us"].items())
         lines.append(f"[{ps}] where it goes (s): {ph}; per period (µs, p50 of the sections): {pp}")

@@ -57,6 +57,10 @@ def test_window_stats_counts_skips_overruns_sections_and_allocation() -> None:
                                                                 abs=1e-3)
     assert w["allocation_solve_us"]["n"] == 8
     assert w["constrained_solve_us"]["n"] == 2 and w["constrained_solve_us"]["max"] == pytest.approx(70.0)
+    # the allocate section of the running periods that solved, by active limit (seq 2, 6 | 0, 1, 3, 7)
+    assert w["allocate_constrained_us"]["n"] == 2 and w["allocate_constrained_us"]["max"] == pytest.approx(260.0)
+    assert w["allocate_constrained_us"]["p50"] == pytest.approx(240.0)
+    assert w["allocate_unconstrained_us"]["n"] == 4 and w["allocate_unconstrained_us"]["max"] == pytest.approx(270.0)
     assert window_stats(frames, 100.025, 100.065)["periods"] == 2          # seq 3 and 6 only
     empty = window_stats(frames, 200.0, 201.0)
     assert empty["periods"] == 0 and empty["overruns"] == 0 and math.isnan(empty["compute_ms"]["p99"])
@@ -84,7 +88,8 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
                "slow_client_frame_age_ms": pct([], (50, 100)), "operator_ack_rtt_ms": pct([], (50, 95, 100)),
                "operator_commands_refused": 0}
     run = {"pose_source": "twin_pose", "startup_s": 3.0, "loop_scheduling": "SCHED_FIFO 50",
-           "budget": {**stats, **clients}, "web_load": {**stats, **clients}, "camera_latency_ms": 4.0}
+           "budget": {**stats, **clients}, "web_load": {**stats, **clients}, "steering": {**stats, **clients},
+           "camera_latency_ms": 4.0}
     lines = summary(run, {"period_error_ms": {"p50": 0.0, "p99": 0.05, "max": 0.1}})
     text = "\n".join(lines)
     compute = next(ln for ln in lines if "loop compute" in ln)
@@ -95,6 +100,10 @@ def test_summary_prints_each_target_with_its_verdict() -> None:
     assert "web load allocation (operator in attitude, states {'running': 6, 'hold': 2}): allocate p99 289 µs" in text
     assert "(target ≤ 150 µs: FAIL), solve p50/p99 55/99 µs" in text    # solve_us 10 (seq + 1)
     assert "the loop is idle in this phase" not in text
+    steer = next(ln for ln in lines if "steering" in ln)
+    assert "33 % of the solved periods with the current limit active" in steer          # 2 of 6
+    assert "allocate p50/p99/max constrained 240.000/259.600/260.000 µs (target p99 ≤ 150 µs: FAIL)" in steer
+    assert "unconstrained 220.000/" in steer and "floor p50/p99/max 0.000/0.050/0.100 ms" in steer
     assert "read 104/109" in text                                                # section p50/p99 in µs
     assert "configured camera latency 4 ms" in text
     assert "before -> after" not in text                                        # the before is the images run's
