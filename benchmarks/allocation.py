@@ -119,9 +119,13 @@ def _steering(config_overlays: list | None, periods: int, steer_norm: float = 0.
     manual torque mode as the server benchmark's steering phase does (``benchmarks.live_clients``:
     ``steer_norm`` of the manual limit turning at STEER_HZ, at 437 mm), split by whether the
     current limit was active; the slack-time work of the real-time runner between periods (the
-    actuation cache's refresh, the headroom), the garbage collector kept out of the periods."""
+    actuation cache's refresh, the headroom), the garbage collector kept out of the periods.
+    Scheduled ``SCHED_FIFO`` like the loop process where permitted (else the figures include
+    preemption by the machine's other processes), with a 2 ms pause after each period."""
     import gc
     import math
+    import os
+    import time
 
     from benchmarks.live_clients import STEER_HZ
     from control.config import config_from_dict, deep_merge, load_config_dict
@@ -131,6 +135,12 @@ def _steering(config_overlays: list | None, periods: int, steer_norm: float = 0.
     rt = build_runtime(cfg, seed=0, realtime=False, preset=cfg.twin.guidewire.preset)
     rt.submit({"type": "claim", "owner": "operator"}, source="server")
     sections, active, evaluations = [], [], 0
+    policy = os.sched_getscheduler(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        scheduling = "SCHED_FIFO 10"
+    except (OSError, AttributeError):
+        scheduling = "normal"
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -151,15 +161,18 @@ def _steering(config_overlays: list | None, periods: int, steer_norm: float = 0.
                 evaluations += rt.actuation.evaluations != ev
             rt.slack_work(refresh_model=True)
             gc.collect(0)
+            time.sleep(0.002)
     finally:
         gc.enable()
         gc.unfreeze()
+        if scheduling != "normal":
+            os.sched_setscheduler(0, policy, os.sched_param(0))
         rt.close()
     sec, act = np.asarray(sections), np.asarray(active, dtype=bool)
     return {"constrained": summary_us(sec[act], target_p99_us=150.0) if act.any() else None,
             "unconstrained": summary_us(sec[~act]) if (~act).any() else None,
             "active_fraction": round(float(act.mean()), 3) if act.size else 0.0,
-            "periods_evaluating_the_model": evaluations}
+            "periods_evaluating_the_model": evaluations, "scheduling": scheduling}
 
 
 def run(quick: bool = False, config_overlays: list | None = None) -> dict:
@@ -237,9 +250,10 @@ def run(quick: bool = False, config_overlays: list | None = None) -> dict:
                                                                        4.0 if quick else 20.0)
     out["loop_allocate_section_steering_437mm"] = st = _steering(config_overlays, 500 if quick else 3000)
     c, u = st["constrained"] or {}, st["unconstrained"] or {}
-    print(f"[allocation] steering in the loop (manual torque at 437 mm, {st['active_fraction'] * 100:.0f} % of the"
-          f" periods constrained): allocate section p50/p99 constrained {c.get('median_us', float('nan')):.0f}/"
-          f"{c.get('p99_us', float('nan')):.0f} µs (target p99 ≤ 150 µs), unconstrained"
+    print(f"[allocation] steering in the loop ({st['scheduling']}; manual torque at 437 mm,"
+          f" {st['active_fraction'] * 100:.0f} % of the periods constrained): allocate section p50/p99 constrained"
+          f" {c.get('median_us', float('nan')):.0f}/{c.get('p99_us', float('nan')):.0f} µs (target p99 ≤ 150 µs),"
+          " unconstrained"
           f" {u.get('median_us', float('nan')):.0f}/{u.get('p99_us', float('nan')):.0f} µs;"
           f" {st['periods_evaluating_the_model']} periods evaluated the field model", flush=True)
     return out
