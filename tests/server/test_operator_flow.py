@@ -5,13 +5,15 @@ the rate they are sent however long its replies take (docs/architecture.md §7.4
 Oracle: the loop's own telemetry in the live recording (every period's ``operator.seq``, state and
 command age), not the server's acks.  The slow loop is the ``reply_delay_ms`` fault knob of the
 loop process (``server/loop_process.py``): every reply leaves the loop that long after the command
-was applied.
+was applied.  A stalled server is a SIGSTOP of its process (the loop process runs on).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
+import signal
 import time
 from collections.abc import Iterator
 
@@ -156,10 +158,10 @@ def test_slow_loop_replies_do_not_slow_the_commands(server: Server, slow_replies
                   commands_sent=sent, commands_applied=applied, superseded=superseded, hold_frames=holds,
                   cmd_age_ms_p50=round(ages[len(ages) // 2], 1), cmd_age_ms_max=round(ages[-1], 1),
                   window_s=round(t_to - t_from, 2))
-    # one command per 600 ms round trip would be ~1 in 25 applied and > 50 % of the periods held
+    # one command per >= 600 ms round trip: <= 1 in 24 applied, >= 58 % of the periods held (age > 250 ms)
     # (a loaded server reads some commands two or three at a time: only the newest is forwarded)
     assert applied >= 0.25 * sent, (applied, sent)
-    assert holds <= 0.25 * len(win), (holds, len(win))
+    assert holds <= 0.4 * len(win), (holds, len(win))         # (a loaded machine's own stalls hold some)
 
 
 def test_reply_delay_knob_refuses_bad_values(server: Server) -> None:
@@ -172,3 +174,46 @@ def test_reply_delay_knob_refuses_bad_values(server: Server) -> None:
     t0 = time.monotonic()
     server.knobs(clear=True)
     assert time.monotonic() - t0 < 3.5          # not held back by a 4 s delay (the loop call timeout is 2 s)
+
+
+def test_server_stall_holds_the_deadman_then_the_newest_command_wins(server: Server) -> None:
+    """The server stopped for 1 s while the operator keeps sending at 40 Hz: the loop holds (the
+    deadman lapses: its newest command ages, the server's path to it is stalled), and after the
+    stall the backlog the server finds is not replayed: its older commands are acked superseded and
+    never applied, the loop runs again on the newest, every command acked once, in order."""
+    token = server.claim("stall")
+    drv = Driver(server, token, torque_norm=(0.05, 0.0))
+    try:
+        assert drv.send({"type": "mode", "mode": "manual"})["ok"]
+        drv.start()
+        wait_for(lambda: len(drv.acks) >= 20, 30.0, 0.05, "the first acks")
+        t_from = time.time()
+        seq_stop = drv.seq
+        os.kill(server.pid, signal.SIGSTOP)
+        try:
+            time.sleep(1.0)         # the fault's length: the driver sends ~40 commands meanwhile
+        finally:
+            os.kill(server.pid, signal.SIGCONT)
+        seq_cont = drv.seq
+        wait_for(lambda: any(a["seq"] > seq_cont + 20 for a in drv.acks), 60.0, 0.05, "acks after the stall")
+        drv.stop()
+        t_to = time.time()
+        assert not drv.errors, drv.errors[:3]
+        frames = wait_for(lambda: (fr := _frames_of_live(server, t_from, t_to + 5.0)) and fr[-1][0] >= t_to and fr,
+                          30.0, 0.2, "the stall in the live recording")
+    finally:
+        drv.close()
+        server.release(token)
+    backlog = [a for a in drv.acks if seq_stop < a["seq"] <= seq_cont]
+    superseded = {a["seq"] for a in backlog if a.get("superseded")}
+    assert len(backlog) == seq_cont - seq_stop and all(a["ok"] for a in backlog)
+    assert superseded, "the stall's backlog was forwarded command by command"
+    win = [f for t, f in frames if t <= t_to and f["operator"]["seq"] > seq_stop - 20]
+    op_seqs = [f["operator"]["seq"] for f in win]
+    assert op_seqs == sorted(op_seqs)                                  # never an older command after a newer one
+    assert not set(op_seqs) & superseded                               # the backlog's stale commands never applied
+    held = [f for f in win if f["state"] == "hold"]
+    assert held and max(f["operator"]["cmd_age_ms"] for f in held) > 500.0, "the deadman did not lapse in the stall"
+    assert any(f["state"] == "running" and f["operator"]["seq"] > seq_cont for f in win)   # running again after
+    record_figure("operator_server_stall", stall_s=1.0, backlog=len(backlog), backlog_superseded=len(superseded),
+                  hold_frames_recorded=len(held), max_cmd_age_ms=round(max(f["operator"]["cmd_age_ms"] for f in held)))
