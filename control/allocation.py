@@ -7,8 +7,9 @@ it) and the realisable torques are the plane ``n⊥``.
 
 Methods (``allocate(method=...)``):
 
-- ``pinv``: the Moore–Penrose solution ``i = Λ⁺ τ`` (minimum 2-norm exact realisation), from
-  an SVD with a relative rank tolerance; no bounds.
+- ``pinv``: the Moore–Penrose solution ``i = Λ⁺ τ`` (minimum 2-norm exact realisation) with a
+  relative rank tolerance (``control/pinv.py``: the loop's rank-2 Λ in closed form, else the
+  SVD); no bounds.
 - ``constrained``: ``i = Λ⁺ τ`` when ``‖i‖∞ ≤ ī``; else the regularised problem
   (Eq. regularized_allocation) ``min ‖Λi − τ‖² + ε‖Λ‖₂²‖i‖²  s.t. ‖i‖∞ ≤ ī``, solved exactly
   by a primal active-set method warm-started from the previous period (``QpAllocator``,
@@ -33,7 +34,6 @@ from operator import mul
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg.lapack import dgesdd as _dgesdd
 
 from control.box_qp import (
     BoxQpSolution,
@@ -45,6 +45,7 @@ from control.box_qp import (
     working_set_of,
 )
 from control.magnetics.wrench import allocation_matrix
+from control.pinv import pinv_apply, pinv_lists, pinv_parts
 
 __all__ = [
     "AllocationResult",
@@ -62,9 +63,6 @@ __all__ = [
 ]
 
 METHODS = ("constrained", "pinv", "clip")
-# Singular values below PINV_RTOL · σ_max are treated as zero (Λ has rank 2 by construction,
-# its third singular value is ~1e-16 σ_max).
-PINV_RTOL = 1e-9
 # OSQP's variables within this of a bound (in units of ī) are taken as fixed on it.
 OSQP_BOUND_TOL = 1e-6
 
@@ -151,55 +149,11 @@ def _check_eps(eps: float) -> float:
     return e
 
 
-def _svd(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``m = U S Vᵀ`` (full U, Vᵀ): LAPACK's divide-and-conquer SVD (the routine behind
-    ``np.linalg.svd``) called directly -- a third of numpy's wrapper time on a (3, C) matrix."""
-    u, s, vt, info = _dgesdd(m)
-    if info != 0:  # not converged (or a bad argument): numpy's path, which raises LinAlgError
-        return np.linalg.svd(m)
-    return u, s, vt
-
-
-def _pinv_parts(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """SVD ``m = U S Vᵀ`` and the numerical rank under ``PINV_RTOL``."""
-    u, s, vt = _svd(m)
-    sl = s.tolist()
-    rank = sum(v > PINV_RTOL * sl[0] for v in sl) if sl[0] > 0.0 else 0
-    return u, s, vt, rank
-
-
-def _pinv_apply(u: np.ndarray, s: np.ndarray, vt: np.ndarray, rank: int, y: np.ndarray) -> np.ndarray:
-    if rank == 0:
-        return np.zeros(vt.shape[1])
-    return vt[:rank].T @ ((u[:, :rank].T @ y) / s[:rank])
-
-
-def _pinv_lists(m: np.ndarray, y: list[float]) -> tuple[list[float], float, int]:
-    """``(Λ⁺ y, σ_max, rank)`` for ``Λ = m`` (3, C), y as a list: the SVD, then the product in
-    plain floats (a few coils: no numpy call overhead)."""
-    u, s, vt = _svd(m)
-    sl = s.tolist()
-    s0 = sl[0]
-    n = m.shape[1]
-    if s0 <= 0.0:
-        return [0.0] * n, 0.0, 0
-    rank = sum(v > PINV_RTOL * s0 for v in sl)
-    ul, vl = u.tolist(), vt.tolist()
-    y0, y1, y2 = y
-    x = [0.0] * n
-    for k in range(rank):
-        c = (ul[0][k] * y0 + ul[1][k] * y1 + ul[2][k] * y2) / sl[k]
-        vk = vl[k]
-        for j in range(n):
-            x[j] += c * vk[j]
-    return x, s0, rank
-
-
 def pinv_solve(lam: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Moore–Penrose ``Λ⁺ τ`` (C,) through an SVD with relative tolerance ``PINV_RTOL``."""
     m = _as_matrix(lam)
     t = _as_vector(tau, "tau")
-    return _pinv_apply(*_pinv_parts(m), t)
+    return pinv_apply(*pinv_parts(m), t)
 
 
 def nullspace(lam: np.ndarray) -> np.ndarray:
@@ -422,7 +376,7 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
         raise ValueError(f"solver was built for {solver.n_coils} coils, Λ has {n}")
 
     # Plain floats from here on (a few coils: each numpy call would cost more than its work).
-    ip, s0, rank = _pinv_lists(m, tl)
+    ip, s0, rank = pinv_lists(m, tl, ml)
     violation = max(map(abs, ip)) > i_max
     status, gap = "", 0.0
 
@@ -469,8 +423,8 @@ def allocate_field(a_b: np.ndarray, b_sp_t: np.ndarray, i_max_a: float) -> Alloc
     m = _as_matrix(a_b, "a_b")
     b = _as_vector(b_sp_t, "b_sp_t")
     i_max = _check_limit(i_max_a)
-    u, s, vt, rank = _pinv_parts(m)
-    i_pinv = _pinv_apply(u, s, vt, rank, b)
+    u, s, vt, rank = pinv_parts(m)
+    i_pinv = pinv_apply(u, s, vt, rank, b)
     violation = bool(np.max(np.abs(i_pinv)) > i_max)
     if rank == 0 or not np.any(b):
         i, used = np.zeros(m.shape[1]), "zero"

@@ -346,3 +346,34 @@ def test_body_torque_in_the_model_frame_equals_the_rotation_matrices(config: Con
         tau = rng.normal(size=2) * 1e-6
         ref = r_mw @ (body_rotation(a, b, r_wh)[:, :2] @ tau)
         np.testing.assert_allclose(body_torque_m(a, b, r_wh, r_mw.tolist(), tau), ref, rtol=0, atol=1e-15 * 1e-6)
+
+
+def test_closed_form_rank2_pseudoinverse_against_numpy(config: Config, navion: MpemModel,
+                                                       rng: np.random.Generator) -> None:
+    """``_pinv_rank2`` (adjugate, Cramer's rule) against numpy's SVD pinv and ‖Λ‖₂: the loop's Λ
+    at random poses and random rank-2 matrices from 1e-12 to 1e3; None (the SVD instead) for
+    rank 3, rank 1, σ₂ ≪ σ₁ and σ₁ ≈ σ₂."""
+    from control.pinv import pinv_rank2 as _pinv_rank2
+
+    cases = [_pose(config, navion, rng)[0] for _ in range(300)]
+    cases += [rng.normal(size=(3, 2)) @ rng.normal(size=(2, 3)) * 10.0 ** rng.uniform(-12, 3) for _ in range(700)]
+    taken = 0
+    for lam in cases:
+        y = rng.normal(size=3) * np.abs(lam).max()
+        got = _pinv_rank2(lam.tolist(), y.tolist())
+        if got is None:
+            continue
+        taken += 1
+        ref = np.linalg.pinv(lam, rcond=1e-9) @ y
+        np.testing.assert_allclose(got[0], ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+        assert got[1] == pytest.approx(np.linalg.norm(lam, 2), rel=1e-10)
+    assert taken >= 990
+    assert _pinv_rank2(rng.normal(size=(3, 3)).tolist(), [1.0, 2.0, 3.0]) is None               # rank 3
+    assert _pinv_rank2(np.outer(rng.normal(size=3), rng.normal(size=3)).tolist(), [1.0, 0.0, 0.0]) is None
+    q1, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q2, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    for s2 in (1e-6, 1.0 - 1e-9):        # σ₂ ≪ σ₁, and σ₁ ≈ σ₂: left to the SVD
+        lam = q1 @ np.diag([1.0, s2, 0.0]) @ q2.T
+        assert _pinv_rank2(lam.tolist(), [1.0, 2.0, 3.0]) is None
+        np.testing.assert_allclose(allocate(lam, np.array([1.0, 2.0, 3.0]), 1e30, method="pinv").currents_pinv_a,
+                                   np.linalg.pinv(lam, rcond=1e-9) @ [1.0, 2.0, 3.0], rtol=1e-9)
