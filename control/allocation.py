@@ -42,6 +42,7 @@ from control.box_qp import (
     solve_box_qp,
     solve_box_qp_exact,
     solve_warm,
+    solve_warm_lists,
     working_set_of,
 )
 from control.magnetics.wrench import allocation_matrix
@@ -278,20 +279,28 @@ class QpAllocator:
     def solve(self, l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float) -> BoxQpSolution:
         """The certified optimum of the scaled problem (see the class docstring)."""
         h, b = normal_equations(l_scaled, t_scaled, eps)
-        return self._solve(h.tolist(), b.tolist(), lambda: (l_scaled, t_scaled, eps))[0]
+        x, ws, it, status, _ = self._solve(h.tolist(), b.tolist(), lambda: (l_scaled, t_scaled, eps))
+        return BoxQpSolution(np.array(x), ws, it, status)
 
-    def _solve(self, h: list[list[float]], b: list[float],
-               scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]) -> tuple[BoxQpSolution, float]:
-        """(solution, OSQP's relative objective excess over it; 0 for the active-set backend).
-        ``h``, ``b`` as lists; ``scaled()`` gives (L, t, ε) for the enumeration and OSQP."""
-        gap = 0.0
+    def _solve(self, h: list[list[float]], b: list[float], scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]
+               ) -> tuple[list[float], tuple[float, ...], int, str, float]:
+        """(x, working set, iterations, status, OSQP's relative objective excess over the
+        optimum: 0 for the active-set backend); ``h``, ``b`` as lists; ``scaled()`` gives
+        (L, t, ε) for the enumeration and OSQP.  Lists throughout on the active-set path (no
+        array per period)."""
         if self._solver is None:
-            sol = solve_warm(h, b, self._x_warm, self._fixed_warm) or _enumerated(scaled)
+            out = solve_warm_lists(h, b, self._x_warm, self._fixed_warm)
+            if out is not None:
+                x, fixed, it = out
+                self._x_warm, self._fixed_warm = x, fixed
+                return x, tuple(fixed), it, "warm" if it == 1 else "iterated", 0.0
+            sol, gap = _enumerated(scaled), 0.0
         else:
             sol, gap = self._solve_osqp(h, b, scaled)
-        self._x_warm = sol.x.tolist()
+        x = sol.x.tolist()
+        self._x_warm = list(x)
         self._fixed_warm = list(sol.working_set)
-        return sol, gap
+        return x, sol.working_set, sol.iterations, sol.status, gap
 
     def _solve_osqp(self, h: list[list[float]], b: list[float],
                     scaled: Callable[[], tuple[np.ndarray, np.ndarray, float]]) -> tuple[BoxQpSolution, float]:
@@ -389,14 +398,15 @@ def allocate(lam: np.ndarray, tau_nm: np.ndarray, i_max_a: float, method: str = 
         il, used, active = [min(max(v, -i_max), i_max) for v in ip], "clip", True
     else:
         h, b = _scaled_normal_equations(ml, tl, s0, i_max, eps)
-        sol, gap = (solver or QpAllocator(n))._solve(h, b, lambda: (m / s0, t / (s0 * i_max), eps))
+        x, ws, _, status, gap = (solver or QpAllocator(n))._solve(h, b, lambda: (m / s0, t / (s0 * i_max), eps))
+        used = "qp" if status == "solved" else "exact"
         # "interior": no bound active at the optimum (pinv violates the bound by less than
         # the regularisation shrinks it): the ridge solution itself.
-        status = "interior" if not any(sol.working_set) else sol.status
-        used = "qp" if sol.status == "solved" else "exact"
+        if not any(ws):
+            status = "interior"
         # |x_k| ≤ 1 exactly (free variables inside the box, fixed ones at ±1), and rounding is
         # monotone, so |x_k ī| ≤ ī: no clip needed.
-        il, active = [v * i_max for v in sol.x.tolist()], True
+        il, active = [v * i_max for v in x], True
 
     i_pinv = np.array(ip)
     return AllocationResult(

@@ -30,6 +30,7 @@ __all__ = [
     "solve_box_qp",
     "solve_box_qp_exact",
     "solve_warm",
+    "solve_warm_lists",
     "working_set_of",
 ]
 
@@ -234,15 +235,22 @@ def solve_box_qp(l_scaled: np.ndarray, t_scaled: np.ndarray, eps: float, x0: np.
     return sol
 
 
-def solve_warm(h: list[list[float]], b: list[float], x: list[float], fixed: list[float]) -> BoxQpSolution | None:
+def solve_warm_lists(h: list[list[float]], b: list[float], x: list[float],
+                     fixed: list[float]) -> tuple[list[float], list[float], int] | None:
     """``active_set`` (iteration cap ``4C + 8``) from a warm start: x inside the box (the
     list is overwritten), the variables with ``fixed[k] ≠ 0`` put on the bound ``sign(fixed[k])``;
-    None if it does not certify (the caller enumerates)."""
+    (x, working set, iterations) as lists, or None if it does not certify (the caller enumerates)."""
     fixed = [(1.0 if s > 0.0 else -1.0) if s else 0.0 for s in fixed]
     for k, s in enumerate(fixed):
         if s:
             x[k] = s
-    out = active_set(h, b, x, fixed, 4 * len(b) + 8)
+    return active_set(h, b, x, fixed, 4 * len(b) + 8)
+
+
+def solve_warm(h: list[list[float]], b: list[float], x: list[float], fixed: list[float]) -> BoxQpSolution | None:
+    """``solve_warm_lists`` as a ``BoxQpSolution`` (status ``warm``: one reduced solve, else
+    ``iterated``); None if it does not certify."""
+    out = solve_warm_lists(h, b, x, fixed)
     if out is None:
         return None
     xs, fx, it = out
