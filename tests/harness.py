@@ -170,6 +170,30 @@ def recorded_frames(path: Path | str, t_from: float = 0.0, t_to: float = float("
     return [(t_ns * 1e-9, m) for _, t_ns, m in read_messages(path, {"/telemetry"}) if t_from <= t_ns * 1e-9 <= t_to]
 
 
+def recorded_through(path: Path | str, t_reach: float, t_from: float = 0.0, write_timeout_s: float = 60.0,
+                     max_reads: int = 20) -> list[tuple[float, dict]]:
+    """:func:`recorded_frames` from ``t_from`` once the recording holds a frame published at or
+    after wall time ``t_reach``.  Reading a recording parses every record (an 8000-frame one took
+    100 s at load 18, and held up the reader's other threads -- a test's deadman driver -- for up
+    to 9 s), so it is read only after the file was written at or after ``t_reach`` (the file's
+    time, a cheap poll), and again only after a newer write; how long a read takes is not bounded
+    (the machine's speed is not under test), the recorder is: a write within ``write_timeout_s``,
+    the frame within ``max_reads`` writes (the recorder flushes every 0.5 s)."""
+    path = Path(path)
+
+    def written_after(t_s: float) -> float:
+        return wait_for(lambda: (m := path.stat().st_mtime if path.exists() else 0.0) > t_s and m,
+                        write_timeout_s, 0.1, f"a write of {path.name} after {t_s:.3f}")
+
+    seen = written_after(t_reach)
+    for _ in range(max_reads):
+        fr = recorded_frames(path, t_from)
+        if fr and fr[-1][0] >= t_reach:
+            return fr
+        seen = written_after(seen)
+    raise AssertionError(f"{path.name}: no frame published at or after {t_reach:.3f} in {max_reads} writes after it")
+
+
 # --- the server ---------------------------------------------------------------------------------
 
 
@@ -182,7 +206,7 @@ class Server:
                  claim_timeout_s: float | None = 5.0,
                  record_dir: Path | None = None, log_level: str = "info", env: dict[str, str] | None = None,
                  api_key: str | None = None, settle_claim: bool = True, config_files: list[Path] | None = None,
-                 ready_timeout_s: float = 120.0) -> None:
+                 ready_timeout_s: float = 120.0, wait_timeout_s: float = 5.0) -> None:
         self.tmp = Path(tmp)
         self.tmp.mkdir(parents=True, exist_ok=True)
         self.port, self.viser_port = free_port(), free_port()
@@ -198,6 +222,7 @@ class Server:
         self.overlay_path.write_text(yaml.safe_dump(self.overlay))
         self.log_path = self.tmp / "server.log"
         self.api_key = api_key
+        self.wait_timeout_s = wait_timeout_s      # wait_state's default patience
         cfg = [a for f in (config_files or []) for a in ("--config", str(f))]
         self._log = open(self.log_path, "ab")  # noqa: SIM115 (closed in stop/kill)
         self.proc = subprocess.Popen(
@@ -306,8 +331,11 @@ class Server:
     def loop_pid(self) -> int:
         return self.health()["loop"]["pid"]
 
-    def wait_state(self, pred: Callable[[dict], bool], timeout_s: float = 5.0, what: str = "condition") -> dict:
-        """Poll /api/state until ``pred(frame)``; the frame.  AssertionError with the last frame."""
+    def wait_state(self, pred: Callable[[dict], bool], timeout_s: float | None = None,
+                   what: str = "condition") -> dict:
+        """Poll /api/state until ``pred(frame)`` (for ``timeout_s``, default ``wait_timeout_s``); the
+        frame.  AssertionError with the last frame."""
+        timeout_s = self.wait_timeout_s if timeout_s is None else timeout_s
         t_end = time.monotonic() + timeout_s
         f: dict = {}
         while True:

@@ -20,9 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.harness import Driver, Presence, Server, pid_alive, record_figure, recorded_frames, wait_for, ws_send
-
-SETTLE_S = 1.2            # > the recorder's flush interval (0.5 s): the frames are on disk
+from tests.harness import Driver, Presence, Server, pid_alive, record_figure, recorded_through, wait_for, ws_send
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +73,10 @@ class Session:
         return t
 
     def frames(self, t_from: float) -> list[tuple[float, dict]]:
-        time.sleep(SETTLE_S)
-        return recorded_frames(self.rec, t_from - 0.5)
+        """The recorded frames from ``t_from`` (-0.5 s) once the recording holds one published now
+        or later: everything before the call is on disk (a fixed wait past the recorder's flush
+        interval assumed a server process that gets the CPU on time)."""
+        return recorded_through(self.rec, time.time(), t_from - 0.5)
 
     def reset(self) -> None:
         self.s.knobs(clear=True)

@@ -39,6 +39,10 @@ from schemathesis.specs.openapi.checks import (
 from tests.harness import Server, record_figure
 
 FUZZ_EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "4"))
+# ~84 x FUZZ_EXAMPLES requests, each between state snapshots: 336 took 94 s at load 4 on 2 cores and
+# more than the suite's 600 s per test at load 15-18; 6 s a request (what is checked is every
+# answer, not its time)
+FUZZ_TIMEOUT_S = max(600, 6 * 84 * FUZZ_EXAMPLES)
 KEY_ENV = "EMNS_FUZZ_API_KEY"
 # What an anonymous caller may be granted (reads, and stopping).
 ANON_ALLOWED = {("POST", "/api/estop")}
@@ -172,6 +176,7 @@ def fuzz_operation(s: Server, schema: Any, op: Any, mode: GenerationMode, caller
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(FUZZ_TIMEOUT_S)
 def test_fuzz_every_operation(fuzz_server: Server) -> None:
     s = fuzz_server
     schema = schemathesis.openapi.from_url(f"{s.url}/openapi.json")

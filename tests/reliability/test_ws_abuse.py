@@ -32,6 +32,8 @@ CHURN_CYCLES = 200
 # RSS tolerance after 400 connections have come and gone (CPython keeps freed arenas): 40 MB
 RSS_TOLERANCE_KB = 40_000
 FD_TOLERANCE = 8
+# a connection's opening handshake: not what is tested (a churn handshake took > 15 s at load 40)
+CONNECT_TIMEOUT_S = 60.0
 
 
 @pytest.fixture(scope="module")
@@ -169,8 +171,10 @@ def test_frames_above_the_limit_close_the_connection_only(server: Server) -> Non
 
 
 def _flood(url: str, messages: list[str], out: dict, budget_s: float, finished: Callable[[list[dict]], bool]) -> None:
-    """Send ``messages`` evenly over just under ``budget_s`` (bursts of 50); a reader thread drains
-    the answers until ``finished(answers)`` (≤ 60 s)."""
+    """Send every one of ``messages``, paced to spread them over just under ``budget_s`` (bursts
+    of 50; a client the machine slows sends them more slowly, but all of them: stopping at the
+    budget left a loaded machine's flood 3151 of 5000 short); a reader thread drains the answers
+    until ``finished(answers)`` (≤ 60 s)."""
     w = connect(url, open_timeout=10, max_queue=None)
     if "operator" in url:
         w.recv(timeout=5)                     # hello
@@ -192,8 +196,6 @@ def _flood(url: str, messages: list[str], out: dict, budget_s: float, finished: 
     sent = 0
     rate = len(messages) / budget_s * 1.05          # paced: a sustained flood over (just under) the budget
     for m in messages:
-        if time.monotonic() - t0 > budget_s:
-            break
         if sent % 50 == 0:
             time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
         w.send(m)
@@ -300,14 +302,18 @@ def test_connection_churn_returns_resources(server: Server) -> None:
     drv = Driver(s, token)
     try:
         drv.start()
-        base_clients = s.health()["clients"]["telemetry"]
+        # the baseline is no client: an earlier test's closed connections may still be unregistering
+        # (a count read now could include one that leaves later, and the count never came back to it)
+        base_clients = 0
+        wait_for(lambda: s.health()["clients"]["telemetry"] == base_clients, 20.0,
+                 what="the earlier tests' telemetry clients unregistered")
         watchers = [Telemetry(s) for _ in range(3)]
         time.sleep(1.0)
         p0 = s.proc_figures()
         h0, t0 = s.health(), time.monotonic()
         held = []
         for _ in range(CHURN_HELD):
-            held.append(connect(f"{s.ws}/ws/telemetry?credit=2", open_timeout=15))
+            held.append(connect(f"{s.ws}/ws/telemetry?credit=2", open_timeout=CONNECT_TIMEOUT_S))
         n_peak = wait_for(lambda: (n := s.health()["clients"]["telemetry"]) >= base_clients + 3 + CHURN_HELD and n,
                           20.0, what="all held clients registered")
         p_peak = s.proc_figures()
@@ -317,7 +323,7 @@ def test_connection_churn_returns_resources(server: Server) -> None:
             else:
                 w.close()
         for k in range(CHURN_CYCLES):
-            w = connect(f"{s.ws}/ws/telemetry?credit=1", open_timeout=15)
+            w = connect(f"{s.ws}/ws/telemetry?credit=1", open_timeout=CONNECT_TIMEOUT_S)
             if k % 4 == 0:
                 w.recv(timeout=5)
             if k % 2:
@@ -325,7 +331,7 @@ def test_connection_churn_returns_resources(server: Server) -> None:
             else:
                 w.close()
         # silent operator connections that never authenticate are closed by the server (5 s)
-        silent = [connect(f"{s.ws}/ws/operator", open_timeout=15) for _ in range(50)]
+        silent = [connect(f"{s.ws}/ws/operator", open_timeout=CONNECT_TIMEOUT_S) for _ in range(50)]
         t_silent = time.monotonic()
         silent_codes = [closed_code(w, timeout_s=12.0) for w in silent]
         silent_s = time.monotonic() - t_silent

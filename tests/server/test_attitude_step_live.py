@@ -24,11 +24,12 @@ therefore runs with ``DEADMAN_MS``; the deadman itself is tested at 250 ms in
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import pytest
 
-from tests.harness import Driver, Server, Telemetry, auth, recorded_frames, wait_for
+from tests.harness import Driver, Server, Telemetry, auth, recorded_through
 
 STEP_DEG = 5.0
 SETTLE_S = 3.0
@@ -56,12 +57,16 @@ def _put(server: Server, path: str, body: dict, token: str) -> None:
     assert r.status_code == 200, r.text
 
 
-def _recorded(server: Server, t_until: float) -> list[dict]:
-    """Every frame the server recorded, once the recording reaches loop time ``t_until``."""
+def _recorded(server: Server, tel: Telemetry, t_until: float) -> list[dict]:
+    """Every frame the server recorded, once the recording reaches loop time ``t_until``: first
+    waited for on the telemetry socket, and the recording read only then.  Reading it in this
+    process is seconds of parsing that held up the driver's thread (a CI-shaped failure: no
+    command from the driver for 4 s while the recording was polled, the deadman lapsed 2.96 s
+    after the step); after the graded second a lapse no longer matters."""
     path = server.health()["recording"]
     assert path, "the server records no live session"
-    return wait_for(lambda: (fr := [m for _, m in recorded_frames(path)]) and fr[-1]["t"] >= t_until and fr,
-                    120.0, 0.5, "the recording past the graded second")
+    tel.wait(lambda fr: fr and fr[-1]["t"] >= t_until, 120.0, "the loop past the graded second")
+    return [m for _, m in recorded_through(path, time.time())]
 
 
 def test_attitude_step_settles_within_half_a_degree_in_3_s(images_server: Server) -> None:
@@ -80,7 +85,7 @@ def test_attitude_step_settles_within_half_a_degree_in_3_s(images_server: Server
         _put(s, "/api/setpoint", {"alpha_deg": STEP_DEG, "beta_deg": 0.0}, token)
         seen = tel.wait(lambda fr: next((f for f in fr if abs(f["ref"]["alpha_deg"] - STEP_DEG) < 1e-9), None),
                         60.0, "the step in telemetry")
-        frames = _recorded(s, seen["t"] + SETTLE_S + HOLD_S + 0.05)
+        frames = _recorded(s, tel, seen["t"] + SETTLE_S + HOLD_S + 0.05)
         assert not drv.errors, drv.errors
     finally:
         if drv is not None:

@@ -48,16 +48,22 @@ def _subscribe(port: int, duration_ms: int) -> dict:
 
 
 def test_foxglove_client_sees_every_channel_live(fox_server: Server) -> None:
-    def churn() -> None:               # claims and releases make runtime events: /log gets messages
-        time.sleep(1.0)
-        for _ in range(2):
+    client_done = threading.Event()
+
+    def churn() -> None:
+        """Claims and releases make runtime events (/log gets messages) for as long as the client
+        runs: a fixed two, a second after the start, came before a client that took seconds to
+        start and subscribe on a loaded machine (a CI failure: no message on /log)."""
+        while not client_done.wait(0.5):
             fox_server.release(fox_server.claim("fox-test"))
-            time.sleep(0.5)
 
     t = threading.Thread(target=churn)
     t.start()
-    summary = _subscribe(fox_server.foxglove_port, 5000)
-    t.join()
+    try:
+        summary = _subscribe(fox_server.foxglove_port, 5000)
+    finally:
+        client_done.set()
+        t.join()
     assert summary["errors"] == [], summary["errors"]
     assert summary["protocol"] == "foxglove.sdk.v1"
     assert summary["serverInfo"]["name"] == "emns-console"
@@ -68,7 +74,7 @@ def test_foxglove_client_sees_every_channel_live(fox_server: Server) -> None:
         assert chans[topic]["schemaName"] == schema
         assert chans[topic]["messages"] > 0, f"no message on {topic}: {chans[topic]}"
     assert chans["/tf"]["encoding"] == "protobuf" and chans["/angles"]["encoding"] == "json"
-    assert chans["/tf"]["messages"] >= 30                 # ~20 Hz for 5 s, on a loaded machine
+    assert chans["/tf"]["messages"] >= 30                 # ~20 Hz for 5 s subscribed, on a loaded machine
     sample = chans["/currents"]["sample"]
     assert len(sample["cmd_a"]) == 3 and sample["limit_a"] > 0
     health = fox_server.health()

@@ -1,5 +1,5 @@
 // Foxglove's own client (@foxglove/ws-protocol) against `emns serve --foxglove-port`:
-// subscribes to every advertised channel for DURATION_MS and prints one JSON summary line
+// subscribes to every advertised channel for DURATION_MS from the first advertisement and prints one JSON summary line
 // ({serverInfo, channels: [{topic, schemaName, encoding, messages, firstBytes}]}).
 // Usage: node subscribe.js ws://127.0.0.1:PORT DURATION_MS
 "use strict";
@@ -18,7 +18,15 @@ const errors = [];
 
 client.on("error", (e) => errors.push(String(e && e.message ? e.message : e)));
 client.on("serverInfo", (info) => { serverInfo = { name: info.name, capabilities: info.capabilities }; });
+let timer = null;
+const finish = () => {
+  process.stdout.write(JSON.stringify({ serverInfo, protocol: ws.protocol, errors, channels: [...channels.values()] }) + "\n");
+  ws.close();
+  process.exit(0);
+};
 client.on("advertise", (chs) => {
+  // the window starts once subscribed: start-up and connecting (seconds on a loaded machine) are not in it
+  if (timer === null) timer = setTimeout(finish, durationMs);
   for (const c of chs) {
     const rec = { topic: c.topic, schemaName: c.schemaName, encoding: c.encoding, messages: 0, firstBytes: 0 };
     channels.set(c.id, rec);
@@ -32,8 +40,4 @@ client.on("message", (m) => {
   if (!rec.firstBytes) rec.firstBytes = m.data.byteLength;
   if (rec.encoding === "json" && !rec.sample) rec.sample = JSON.parse(Buffer.from(m.data.buffer, m.data.byteOffset, m.data.byteLength).toString());
 });
-setTimeout(() => {
-  process.stdout.write(JSON.stringify({ serverInfo, protocol: ws.protocol, errors, channels: [...channels.values()] }) + "\n");
-  ws.close();
-  process.exit(0);
-}, durationMs);
+setTimeout(finish, durationMs + 50000);   // never advertised: report what there is
