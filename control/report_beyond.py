@@ -64,9 +64,11 @@ def _col(rows: list[dict], key: str) -> np.ndarray:
 
 
 def _resp_phase(rows: list[dict], respiration_hz: float) -> np.ndarray:
-    """The twin's true respiratory phase (cycles) where the rows carry it, else ``f_r t``."""
-    if rows and np.isfinite(rows[0].get("respiratory_phase_true", np.nan)):
-        return _col(rows, "respiratory_phase_true")
+    """The twin's true respiratory phase (cycles) where the rows carry it (the first row, before
+    the twin's first sample, does not), else ``f_r t``."""
+    ph = np.array([r.get("respiratory_phase_true", np.nan) for r in rows], dtype=float)
+    if np.isfinite(ph).any():
+        return ph
     return respiration_hz * _col(rows, "t_s")
 
 

@@ -1,7 +1,8 @@
 # As physio_cerebral, with the breathing rate drifting: 15 +- 2 /min over 30 s (an assumption,
 # no cited figure), the heart rate constant.  The respiratory estimator's 20 s window lags the
-# breathing period by 10 s, a third of the variability's period: this spec shows where the
-# respiratory learner stops helping (docs/physiology.md).
+# breathing period by 10 s, a third of the variability's period; the respiratory learner's memory
+# is therefore indexed by the breath's phase tracked sample by sample from the measured motion
+# (control/controllers/phase_tracker.py; docs/physiology.md, "A phase reference per breath").
 name: physio_breathing_drift
 environment: vessel
 tip_distance_m: 0.437

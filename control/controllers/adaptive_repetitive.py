@@ -37,7 +37,12 @@ was given.  A heartbeat's period is not given and not constant, so here:
   estimator on the same signal and its own learner (``RhythmChannel``), its Q-filter applied
   twice; both learn from the same error and their corrections add.  Its gain and window are
   designed on the loop the cardiac learner closes, which keeps the combined loop stable
-  (``control.controllers.learning_loop``).
+  (``control.controllers.learning_loop``);
+- a breathing rate drifts by up to ≈ 10 % a breath, faster than the 20 s window and the
+  phase-locked loop (bandwidth about a breath) follow.  With ``phase: tracked`` (the
+  respiratory default) the learner's phase follows instead the rhythm's phase tracked sample
+  by sample from the same measured motion (``control.controllers.phase_tracker``; the window
+  estimator still decides lock), and the period shown is the last cycle's.
 """
 
 from __future__ import annotations
@@ -49,12 +54,20 @@ import numpy as np
 from control.controllers.attitude import ReducedAttitudeController
 from control.controllers.base import Controller, ControlOutput, ControlState
 from control.controllers.period_estimator import PeriodEstimateConfig, PeriodEstimator
+from control.controllers.phase_tracker import PhaseTracker
 from control.controllers.repetitive import lead_seconds, learning_gain, q_filter
 
 RESAMPLE_REL = 0.10
 # phase-locked loop: rate correction per rad of phase error (per period); with the detector's
 # low-pass over a period the phase error obeys T² s² + T s + PLL_GAIN = 0: damping 1/(2√PLL_GAIN) = 0.5
 PLL_GAIN = 1.0
+# the learner's phase follows a tracked phase (``phase: tracked``) through a second-order loop:
+# natural frequency TRACK_BW_REL / period_max (half the slowest rate it may lock to, so the
+# tracked phase's once-a-cycle ripple is attenuated, slower drift followed), damping TRACK_DAMPING;
+# its advance a sample within [1 − TRACK_LIMIT, 1 + TRACK_LIMIT] × dt f̂
+TRACK_BW_REL = 0.5
+TRACK_DAMPING = 0.7
+TRACK_LIMIT = 0.5
 
 
 class PhaseLearner:
@@ -124,6 +137,7 @@ class RhythmLearning:
     window: int
     estimate: PeriodEstimateConfig
     passes: int = 2
+    tracked: bool = True      # the learner's phase from ``PhaseTracker`` (else the window estimate + PLL)
 
 
 class RhythmChannel:
@@ -131,12 +145,16 @@ class RhythmChannel:
     of the error over about its period (module docstring)."""
 
     def __init__(self, estimate: PeriodEstimateConfig, dt_s: float, n_signal: int, lead_s: float, window: int,
-                 passes: int = 1) -> None:
+                 passes: int = 1, tracked: bool = False) -> None:
         self.dt_s = float(dt_s)
         self.lead_s = lead_seconds(lead_s)
         self.window = int(window)
         self.passes = int(passes)
         self.estimator = PeriodEstimator(estimate, dt_s, n_signal)
+        self.tracker = (PhaseTracker(dt_s, estimate.period_min_s, estimate.period_max_s, n_signal) if tracked
+                        else None)
+        self._phase_offset = 0.0
+        self._nu = 0.0
         self.learner: PhaseLearner | None = None
         self._learner_period_s: float | None = None
         self._was_locked = False
@@ -147,8 +165,19 @@ class RhythmChannel:
 
     @property
     def period_s(self) -> float | None:
-        """The estimated period (s) while locked, else None."""
-        return self.estimator.period_s if self.estimator.locked else None
+        """The estimated period (s) while locked, else None: the window estimate, or with a phase
+        tracker the last cycle's period once it has tracked one."""
+        if not self.estimator.locked:
+            return None
+        if self.tracker is not None and self.tracker.period_s is not None:
+            return self.tracker.period_s
+        return self.estimator.period_s
+
+    def push(self, x: np.ndarray) -> None:
+        """One sample of the measured signal (C,): to the estimator and to the tracker."""
+        self.estimator.push(x)
+        if self.tracker is not None:
+            self.tracker.push(x)
 
     @property
     def engaged(self) -> bool:
@@ -166,6 +195,8 @@ class RhythmChannel:
     def reset(self) -> None:
         self.forget()
         self.estimator.reset()
+        if self.tracker is not None:
+            self.tracker.reset()
         self._e_mean = None
 
     def _learner_for(self, period_s: float) -> PhaseLearner:
@@ -177,6 +208,9 @@ class RhythmChannel:
             self.learner = PhaseLearner(2, m, self.window, self.passes)
             self._learner_period_s = period_s
             self._demod = self._demod_ref = None
+            if self.tracker is not None:
+                self._phase_offset = self.tracker.phase
+                self._nu = 0.0
         elif rel > RESAMPLE_REL:
             self.learner.resample(m)
             self._learner_period_s = period_s
@@ -199,6 +233,22 @@ class RhythmChannel:
         return u
 
     def _phase_period(self, ln: PhaseLearner, period_s: float) -> float:
+        """The period the learner's phase advances by this sample (``dt`` over its advance)."""
+        tr = self.tracker
+        if tr is None:
+            return self._pll_period(ln, period_s)
+        # follow the tracked phase (less its value when the learner was made): a type-2 loop on
+        # the phase error δ (cycles) with the tracked frequency as feedforward,
+        # ψ̇ = f̂ + ν + 2ζω_n δ, ν̇ = ω_n² δ (zero lag for a constant rate error)
+        f = 1.0 / tr.period_s if tr.period_s else tr.frequency_hz
+        delta = (tr.phase - self._phase_offset - ln.phase + 0.5) % 1.0 - 0.5
+        wn = 2.0 * np.pi * TRACK_BW_REL / tr.period_max_s
+        self._nu = min(max(self._nu + wn * wn * delta * self.dt_s, -TRACK_LIMIT * f), TRACK_LIMIT * f)
+        step = (f + self._nu + 2.0 * TRACK_DAMPING * wn * delta) * self.dt_s
+        step = min(max(step, (1.0 - TRACK_LIMIT) * f * self.dt_s), (1.0 + TRACK_LIMIT) * f * self.dt_s)
+        return self.dt_s / step
+
+    def _pll_period(self, ln: PhaseLearner, period_s: float) -> float:
         """The period the learner's phase advances by this sample: the estimate, corrected by a
         phase-locked loop on the measured signal (module docstring).  The signal's high-passed
         sample demodulated at the learner's phase, low-passed over a period, is compared with
@@ -245,7 +295,8 @@ class AdaptiveRepetitiveController(Controller):
         if respiratory is not None:
             self.respiratory_gain = learning_gain(respiratory.gain)
             self.respiratory = RhythmChannel(respiratory.estimate.model_copy(update={"signal": est.signal}), dt_s,
-                                             n_sig, respiratory.lead_s, respiratory.window, respiratory.passes)
+                                             n_sig, respiratory.lead_s, respiratory.window, respiratory.passes,
+                                             respiratory.tracked)
         k, f0, damping, delay = (float(x) for x in plant)
         if not (k > 0.0 and f0 > 0.0 and damping > 0.0 and delay >= 0.0):
             raise ValueError(f"plant (K, f0, D, T_d) must be positive, got {plant}")
@@ -332,7 +383,7 @@ class AdaptiveRepetitiveController(Controller):
         d = self.disturbance_nm(state, tau)
         x = state.p_w_m - self.lever_m * state.n_w if self.signal == "pivot" else d
         for ch in self._channels():
-            ch.estimator.push(x)
+            ch.push(x)
         est = self.cardiac.estimator
         info = {"tau_fb_nm": tau_fb, "tau_rc_nm": tau_rc, "rc_cycle": self.cycle_index,
                 "rc_period_est_s": est.last_estimate_s, "rc_period_score": est.score}

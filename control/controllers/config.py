@@ -51,9 +51,13 @@ class RespiratoryConfig(StrictModel):
     also estimated from the measured motion, beside the cardiac one (``period_source:
     estimated`` only; ``control.controllers.learning_loop``).  ``gain`` (× k_p) and ``window``
     (of the Q-filter, applied twice) ``None``: designed on the loop the cardiac learner closes;
-    the lead is the cardiac learner's."""
+    the lead is the cardiac learner's.  ``phase``: ``tracked`` indexes the learner's memory by
+    the phase tracked breath by breath from the measured motion
+    (``control.controllers.phase_tracker``), ``window`` by the phase integrated from the window
+    estimate with the phase-locked loop (as the cardiac learner)."""
 
     enabled: bool = True
+    phase: Literal["tracked", "window"] = "tracked"
     gain: float | None = Field(None, ge=0.0, le=100.0)
     window: OddWindow = Field(None, ge=1, le=401)
     estimate: PeriodEstimateConfig = Field(default_factory=_respiratory_estimate)

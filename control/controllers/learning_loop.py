@@ -219,7 +219,8 @@ def respiratory_learning(plant: Plant, loop: Loop, kp_nm_per_rad: float, kd_nms_
                                   cfg.estimate.period_min_s, cfg.estimate.period_max_s)
         gain = d.gain if gain is None else gain
         window = d.window if window is None else window
-    return RhythmLearning(float(gain), cardiac.lead_s, int(window), cfg.estimate, SECOND_PASSES)
+    return RhythmLearning(float(gain), cardiac.lead_s, int(window), cfg.estimate, SECOND_PASSES,
+                          tracked=cfg.phase == "tracked")
 
 
 __all__ = ["CombinedContraction", "Learner", "SecondLearnerDesign", "closed_by", "combined_contraction",

@@ -100,11 +100,15 @@ def _freq(key: tuple[str, int]) -> float:
     return key[1] / (T_CARDIAC if key[0] == "c" else T_RESP)
 
 
-@pytest.mark.parametrize("case", ["feedback", "cardiac", "both"])
+@pytest.mark.parametrize("case", ["feedback", "cardiac", "both", "both_tracked"])
 def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None:
-    resp = RhythmLearning(0.74, CARDIAC.lead_s, 21, RESP_EST, 2) if case == "both" else None
+    """``both``: the respiratory learner's phase from its window estimate (and the phase-locked
+    loop); ``both_tracked``: from the phase tracker (control.controllers.phase_tracker)."""
+    resp = (RhythmLearning(0.74, CARDIAC.lead_s, 21, RESP_EST, 2, tracked=case == "both_tracked")
+            if case.startswith("both") else None)
     # lock (cardiac 6.5 s, respiratory 21 s) and converge: every line within 0.1 dB of the model at 150 s
-    t, e, ctl = _simulate(case != "feedback", resp, {"feedback": 30.0, "cardiac": 50.0, "both": 140.0}[case])
+    duration = {"feedback": 30.0, "cardiac": 50.0}.get(case, 140.0)
+    t, e, ctl = _simulate(case != "feedback", resp, duration)
     got, d0 = _lines(t, e), _disturbance_lines()
     plant = AxisPlant(K_RAD_PER_NM, F0_HZ, DAMPING, DT, DT)
     for key, line in got.items():
@@ -116,7 +120,7 @@ def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None
             assert ctl.engaged and ctl.period_s == pytest.approx(T_CARDIAC, rel=2e-3)
             r_c = learner_frf(f, CARDIAC.gain * KP, CARDIAC.lead_s, CARDIAC.window, ctl.period_s, DT)
             model = s / (1.0 + t_frf * r_c)
-            if case == "both":
+            if case.startswith("both"):
                 assert ctl.respiratory_engaged and ctl.respiratory_period_s == pytest.approx(T_RESP, rel=5e-3)
                 first = Learner(CARDIAC.gain, CARDIAC.lead_s, CARDIAC.window, ctl.period_s, ctl.period_s)
                 t_c = closed_by(f, t_frf, KP, first, DT)[0]
@@ -124,11 +128,15 @@ def test_attenuation_at_each_harmonic_matches_the_closed_form(case: str) -> None
                 model = model / (1.0 + t_c * r_r)
         want = abs(model[0]) * abs(d0[key])
         # the model is linear time-invariant, the learners filter once a cycle: on a learner's own
-        # harmonics within 0.1 dB when written, off them (respiration, cardiac learner alone) 0.9 dB
-        tol = 1.5 if case == "cardiac" and key[0] == "r" else 0.5
+        # harmonics within 0.1 dB when written, off them (respiration, cardiac learner alone) 0.9 dB.
+        # The tracked phase carries a ripple once a breath (the waveform's second harmonic through
+        # the tracker's band), so its bins are not evenly spaced in time: the learner is
+        # periodically time-varying, its respiratory lines within 1 dB of the model when written
+        # (+0.4 dB at ×1, +0.9 dB at ×2)
+        tol = 1.5 if key[0] == "r" and case in ("cardiac", "both_tracked") else 0.5
         assert 20 * math.log10(abs(line) / want) == pytest.approx(0.0, abs=tol), (key, abs(line), want)
     if case != "feedback":   # and the learners do reject: ≥ 10 dB below feedback alone at every line they learn
-        learned = [k for k in got if k[0] == "c" or case == "both"]
+        learned = [k for k in got if k[0] == "c" or case.startswith("both")]
         fb = {k: abs(1.0 / (1.0 + KP * plant.frf(_freq(k))[0])) * abs(d0[k]) for k in learned}
         assert all(abs(got[k]) < fb[k] / math.sqrt(10.0) for k in learned), {k: (abs(got[k]), fb[k]) for k in learned}
 
