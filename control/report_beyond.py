@@ -335,11 +335,14 @@ def beyond_lines(run: ReportRun) -> list[str]:
              "(cerebral figures, `control/twin/physiology.py`). Repetitive control learns over the periods it "
              "estimates from the measured motion of the tip's centre of rotation "
              "(`control/controllers/adaptive_repetitive.py`): a cardiac learner (0.4–1.5 s, 6 s window) and a "
-             "respiratory one (2.5–7.5 s, 20 s window), their corrections added, each kept on the measured rhythm "
-             "by a phase-locked loop between estimates; feedback alone is the same run with both off (table and "
-             "argument: docs/physiology.md). Lines of the true-angle error (α, β combined) over the last "
-             f"{ANALYSIS_S:g} s (half the run when shorter), cardiac harmonics by the twin's true cardiac phase, "
-             "respiratory ones at its breathing rate:", "",
+             "respiratory one (2.5–7.5 s, 20 s window), their corrections added. The cardiac learner is kept on "
+             "the measured rhythm by a phase-locked loop between estimates; the respiratory learner's memory is "
+             "indexed by the breath's phase tracked sample by sample from the same motion "
+             "(`control/controllers/phase_tracker.py`), so a drifting breathing rate does not slip it. Feedback "
+             "alone is the same run with both off (table and argument: docs/physiology.md). Lines of the "
+             f"true-angle error (α, β combined) over the last {ANALYSIS_S:g} s (half the run when shorter), "
+             "cardiac harmonics by the twin's true cardiac phase, respiratory ones by its true respiratory "
+             "phase:", "",
              *physio_lines(run), ""]
     if "physio" in run.beyond:
         lines += ["![physio_rejection](figures/physio_rejection.png)", ""]
