@@ -116,9 +116,14 @@ class Console:
         """Start the page's reference 20 ms timer (``window.__ticks``)."""
         self.page.evaluate("__probeStart()")
 
-    def probe_stop(self) -> list[float]:
-        """Stop it; the page times (ms) at which it fired."""
-        return self.page.evaluate("__probeStop()")
+    def probe_stop_with_log(self, since_ms: float) -> tuple[list[float], list[dict], float]:
+        """Stop the reference timer and read the operator log since ``since_ms`` at one instant of
+        the page (two reads would let the timer tick on between them: on a loaded machine one
+        ``evaluate`` round trip takes ~1 s); (ticks, log entries, the page's time of the stop, ms)."""
+        got = self.page.evaluate(
+            f"(() => ({{ ticks: __probeStop(), log: window.__opLog.filter((e) => e.t >= {since_ms}),"
+            " now: performance.now() }))()")
+        return got["ticks"], got["log"], got["now"]
 
     def now_ms(self) -> float:
         return self.page.evaluate("performance.now()")

@@ -78,8 +78,8 @@ def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
     console.probe_start()
     t0 = console.now_ms()
     time.sleep(1.0)
-    held = commands(console.op_log(t0))
-    ticks = [t for t in console.probe_stop() if t >= t0]
+    ticks, log, _ = console.probe_stop_with_log(t0)
+    held, ticks = commands(log), [t for t in ticks if t >= t0]
     rate_hz = len(held) / ((held[-1]["t"] - held[0]["t"]) / 1e3) if len(held) > 1 else 0.0
     ref_hz = len(ticks) / ((ticks[-1] - ticks[0]) / 1e3) if len(ticks) > 1 else 0.0
     print(f"\n[web] operator command rate while the deadman is held: {rate_hz:.1f} Hz"
@@ -95,11 +95,10 @@ def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
     console.probe_start()
     t_rel = page.evaluate("(() => { const t = performance.now(); __pad.buttons[5] = 0; return t; })()")
     server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
-                      timeout_s=2.0, what="zero torque after release")
+                      timeout_s=10.0, what="zero torque after release")   # the page's timing is graded below
     time.sleep(0.3)
-    ticks = console.probe_stop()
-    t_end = console.now_ms()
-    after = commands(console.op_log(t_rel))
+    ticks, log, t_end = console.probe_stop_with_log(t_rel)
+    after = commands(log)
     assert len(after) == 1, f"expected exactly one (zero) command after release, got {after}"
     z = after[0]
     assert z["msg"]["enable"] is False and z["msg"]["torque_body_nm"] == [0, 0] and z["msg"]["advancer_mm_s"] == 0
