@@ -39,7 +39,10 @@ def test_telemetry_shows_the_estimated_periods_and_engagement() -> None:
     # the respiratory estimator's 20 s window fills, then 3 agreeing estimates 0.5 s apart
     resp_late = [f.controller for f in frames if f.t_s >= 22.0]
     assert resp_late and all(c.respiratory_engaged for c in resp_late)
-    assert all(c.respiratory_period_s == pytest.approx(60.0 / 15.0, rel=0.01) for c in resp_late)
+    # the respiratory period shown is the phase tracker's (the last cycle's, extrapolated), which
+    # is still ringing down from the start at 22 s: within 4 % (−2.8 % at worst when written;
+    # docs/physiology.md, "A phase reference per breath")
+    assert all(c.respiratory_period_s == pytest.approx(60.0 / 15.0, rel=0.04) for c in resp_late)
     resp_early = [f.controller for f in frames if f.t_s < 19.0]
     assert all(c.respiratory_period_s is None and not c.respiratory_engaged for c in resp_early)
 
