@@ -112,6 +112,9 @@ def lock_figures(rows: list[dict], respiration_hz: float | None = None) -> dict[
             continue
         i0 = int(np.argmax(eng))
         rel = np.abs(_col(rows, est_key)[eng] / true_s[eng] - 1.0)
+        rel = rel[np.isfinite(rel)]          # rows without the twin's truth (the first) compare nothing
+        if rel.size == 0:
+            rel = np.array([np.nan])
         out |= {f"{pre}lock_s": float(t[i0]), f"{pre}engaged_frac": float(eng[i0:].mean()),
                 f"{pre}period_err_median": float(np.median(rel)), f"{pre}period_err_max": float(np.max(rel))}
     return out

@@ -83,9 +83,12 @@ def test_fluoroscopy_closed_loop_is_graded_against_the_stereo_run() -> None:
     assert bias[0] > bias[1] > 0.0          # the longer prediction leaves the larger estimate bias
 
 
-def test_respiratory_lines_follow_the_true_respiratory_phase() -> None:
+@pytest.mark.parametrize("first_row_nan", [False, True])
+def test_respiratory_lines_follow_the_true_respiratory_phase(first_row_nan: bool) -> None:
     """Breathing 15 ± 3 /min: the lines by the rows' true respiratory phase are the amplitudes
-    put in; the lock figures compare against the period that phase gives."""
+    put in; the lock figures compare against the period that phase gives.  Also when the first
+    row has no true phase (a trial's first row comes before the twin's first sample): the
+    former code then fell back to the constant 15 /min for every row."""
     t = np.arange(0, 60.0, 0.01)
     ph_r = (15.0 * t + 3.0 * 30.0 * (1 - np.cos(2 * np.pi * t / 30.0)) / (2 * np.pi)) / 60.0
     rows = _rows(t, t / 0.8, {}, 0.0, np.full(t.size, 0.8), np.full(t.size, np.nan), np.zeros(t.size),
@@ -94,6 +97,8 @@ def test_respiratory_lines_follow_the_true_respiratory_phase() -> None:
         r["alpha_true_deg"] = 2.0 + 0.2 * math.sin(2 * math.pi * ph_r[i]) + 0.05 * math.sin(4 * math.pi * ph_r[i])
         r["beta_true_deg"] = 0.0
         r["respiratory_phase_true"] = float(ph_r[i])
+    if first_row_nan:
+        rows[0]["respiratory_phase_true"] = float("nan")
     lines = harmonic_lines(rows, 30.0, 0.25)
     assert lines["r1"] == pytest.approx(0.2, rel=5e-3) and lines["r2"] == pytest.approx(0.05, rel=5e-3)
     lk = lock_figures(rows, 0.25)
