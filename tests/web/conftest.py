@@ -19,6 +19,7 @@ from tests.harness import ROOT, Server
 
 ARTIFACTS = ROOT / "tests" / "_artifacts"
 CHROMIUM = "/usr/bin/chromium"
+PAGE_WAIT_S = 30.0     # the session server's wait_state patience (see ``server``)
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run"]
 
@@ -71,10 +72,13 @@ INIT_SCRIPT = """
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """``emns serve`` on the twin (``tests/harness.py``): ideal pose source and no estimator (no
     image pipeline or filtering: leaves the CPU to the browser), no live recording, fault
-    injection allowed (test-only endpoint), viser on its own free port."""
+    injection allowed (test-only endpoint), viser on its own free port.  Its ``wait_state`` waits
+    ``PAGE_WAIT_S`` by default: what the browser tests check there is the state a page's action
+    reaches, not how fast (a page on a loaded machine has held a request for seconds; where the
+    timing is the point, the tests measure it on the page's own clock)."""
     s = Server(tmp_path_factory.mktemp("emns_serve"), {"server": {"record_live": False},
                                                        "estimator": {"enabled": False}}, viser=True,
-               claim_timeout_s=None)
+               claim_timeout_s=None, wait_timeout_s=PAGE_WAIT_S)
     try:
         yield s
     finally:

@@ -21,6 +21,8 @@ pytestmark = pytest.mark.browser
 
 DEADZONE = 0.12          # the console's default radial deadzone
 COMMAND_PERIOD_MS = 20.0  # the console sends at 50 Hz while enabled
+# a batch trial's worker start-up and run, not under test here (> 90 s at load 30 on 2 cores)
+BATCH_TRIAL_MS = 300_000
 
 
 def expected_torque(max_nm: float, lx: float, ly: float, dz: float = DEADZONE, sens: float = 1.0) -> list[float]:
@@ -95,7 +97,7 @@ def test_gamepad_torque_release_zero(console: Console, server: Server) -> None:
     console.probe_start()
     t_rel = page.evaluate("(() => { const t = performance.now(); __pad.buttons[5] = 0; return t; })()")
     server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
-                      timeout_s=10.0, what="zero torque after release")   # the page's timing is graded below
+                      what="zero torque after release")   # the page's timing is graded below
     time.sleep(0.3)
     ticks, log, t_end = console.probe_stop_with_log(t_rel)
     after = commands(log)
@@ -124,7 +126,7 @@ def test_gamepad_disconnect_zeroes(console: Console, server: Server) -> None:
     server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], want), what=f"torque {want}")
     t_disc = page.evaluate("(() => { const t = performance.now(); __padDisconnect(); return t; })()")
     server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["operator"]["enable"] is False,
-                      timeout_s=2.0, what="zero torque after pad disconnect")
+                      what="zero torque after pad disconnect")
     time.sleep(0.2)
     after = commands(console.op_log(t_disc))
     assert len(after) == 1 and after[0]["msg"]["enable"] is False, after
@@ -145,7 +147,7 @@ def test_hidden_tab_sends_zero_once_then_nothing(console: Console, server: Serve
         document.dispatchEvent(new Event('visibilitychange'));
         return t;
     })()""")
-    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0], timeout_s=2.0, what="zero when hidden")
+    server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0], what="zero when hidden")
     time.sleep(0.5)   # the deadman button is still held on the pad
     after = console.op_log(t_hide)
     assert len(after) == 1 and after[0]["msg"]["type"] == "command" and after[0]["msg"]["enable"] is False, after
@@ -174,7 +176,7 @@ def test_keyboard_fallback(console: Console, server: Server) -> None:
     server.wait_state(lambda f: close(f["torque"]["cmd_body_nm"], [0.0, tmax]), what="keyboard τy = max")
     page.keyboard.up("Shift")
     server.wait_state(lambda f: f["torque"]["cmd_body_nm"] == [0.0, 0.0] and f["advancer"]["cmd_mm_s"] == 0.0,
-                      timeout_s=2.0, what="zero after Shift released")
+                      what="zero after Shift released")
     page.keyboard.up("KeyW")
     page.keyboard.up("KeyR")
 
@@ -187,8 +189,8 @@ def test_estop_button_space_and_pad(console: Console, server: Server) -> None:
     server.wait_state(lambda f: f["state"] == "running" and max(map(abs, f["currents"]["cmd"])) > 0,
                       what="running with currents")
     page.get_by_role("button", name="E-STOP").click()
-    f = server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (button)")
-    server.wait_state(lambda f: f["currents"]["cmd"] == [0.0, 0.0, 0.0], timeout_s=2.0, what="currents zero")
+    f = server.wait_state(lambda f: f["state"] == "estop", what="estop (button)")
+    server.wait_state(lambda f: f["currents"]["cmd"] == [0.0, 0.0, 0.0], what="currents zero")
     assert any(x["code"] == "estop" for x in f["faults"])
     page.wait_for_function("document.getElementById('state').classList.contains('state-estop')")
     page.wait_for_function("document.getElementById('fault-list').textContent.includes('estop')")
@@ -203,12 +205,12 @@ def test_estop_button_space_and_pad(console: Console, server: Server) -> None:
 
     page.locator("body").click(position={"x": 5, "y": 900})
     page.keyboard.press("Space")
-    server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (Space)")
+    server.wait_state(lambda f: f["state"] == "estop", what="estop (Space)")
     reset.click()
     server.wait_state(lambda f: f["state"] == "idle", what="idle after reset")
 
     page.evaluate("__pad.buttons[1] = 1")   # B
-    server.wait_state(lambda f: f["state"] == "estop", timeout_s=2.0, what="estop (pad B)")
+    server.wait_state(lambda f: f["state"] == "estop", what="estop (pad B)")
     page.evaluate("__pad.buttons[1] = 0")
     reset.click()
     server.wait_state(lambda f: f["state"] == "idle", what="idle after reset")
@@ -478,7 +480,7 @@ def test_fault_shown_and_reset(console: Console, server: Server) -> None:
     server.wait_state(lambda f: f["state"] == "running", what="running")
     server.post("/api/debug/fault_knobs", {"set": {"amplifier_fault_coil": 1}})
     try:
-        f = server.wait_state(lambda f: f["state"] == "fault", timeout_s=3.0, what="fault")
+        f = server.wait_state(lambda f: f["state"] == "fault", what="fault")
         codes = [x["code"] for x in f["faults"]]
         page.wait_for_function("document.getElementById('state').classList.contains('state-fault')")
         page.wait_for_function(f"document.getElementById('fault-list').textContent.includes({json.dumps(codes[0])})")
@@ -489,7 +491,7 @@ def test_fault_shown_and_reset(console: Console, server: Server) -> None:
         server.post("/api/debug/fault_knobs", {"clear": True})
     page.evaluate("__pad.buttons[5] = 0")
     page.get_by_role("button", name="Reset").click()
-    server.wait_state(lambda f: f["state"] == "idle" and not f["faults"], timeout_s=3.0, what="idle, no faults")
+    server.wait_state(lambda f: f["state"] == "idle" and not f["faults"], what="idle, no faults")
     page.wait_for_function("document.getElementById('fault-list').textContent === 'none'")
 
 
@@ -550,7 +552,7 @@ def test_trial_from_spec_results_and_recording(console: Console, server: Server)
     page.get_by_role("button", name="Start from spec").click()
     row = page.locator("#trial-rows tr", has_text="web_step_beta")
     row.wait_for(timeout=10000)
-    row.locator("td", has_text="done").wait_for(timeout=90000)
+    row.locator("td", has_text="done").wait_for(timeout=BATCH_TRIAL_MS)
     detail = page.locator("#trial-detail")
     detail.locator("table").wait_for(timeout=10000)
     text = detail.text_content()
@@ -569,7 +571,7 @@ def test_trial_from_spec_results_and_recording(console: Console, server: Server)
     page.get_by_role("button", name="Start trial").click()
     rows = page.locator("#trial-rows tr", has_text="step_beta_manual")
     rows.first.wait_for(timeout=10000)
-    rows.first.locator("td", has_text="done").wait_for(timeout=90000)
+    rows.first.locator("td", has_text="done").wait_for(timeout=BATCH_TRIAL_MS)
     page.locator("#trial-detail h2", has_text="step_beta_manual").wait_for(timeout=10000)
 
 
