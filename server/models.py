@@ -90,8 +90,9 @@ class EstopRequest(StrictModel):
 
 
 class FaultKnobsRequest(StrictModel):
-    """Test-only twin fault knobs (``server.allow_fault_injection``): names of
-    ``control.twin.faults.FaultKnobs``; ``clear`` resets all knobs first."""
+    """Test-only fault knobs (``server.allow_fault_injection``): names of
+    ``control.twin.faults.FaultKnobs`` and ``reply_delay_ms`` (every reply of the loop process held
+    back that long, 0–5000 ms, the loop itself unslowed); ``clear`` resets all knobs first."""
 
     clear: bool = False
     set: dict[str, bool | int | float | None] = Field(default_factory=dict)

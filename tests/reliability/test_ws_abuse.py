@@ -254,9 +254,10 @@ def test_floods_do_not_starve_the_operator_or_the_loop(server: Server) -> None:
         assert not refused, refused[:3]
         seqs = [a["seq"] for a in during + after]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
-        # the flooding connection: newest command wins (/ws/operator acks a command queued behind a
-        # newer one as superseded and never applies it late; beyond 256 queued messages the oldest go
-        # unanswered).  Every ack names a seq that was sent, in order, once; the newest is answered.
+        # the flooding connection: newest command wins (/ws/operator acks a command read together with
+        # a newer one as superseded and never applies it late; with 256 replies owed it stops reading
+        # until the client takes them).  Every ack names a seq that was sent, in order, once; the
+        # newest is answered.
         op_acks = [a for a in op_out["answers"] if a.get("type") == "ack"]
         op_seqs = [a["seq"] for a in op_acks]
         assert op_out["sent"] == FLOOD_N and op_acks, op_out["sent"]
